@@ -1,0 +1,118 @@
+"""The privileged expert: tracks the route lane centre, holds the speed limit, stops for lights and signs."""
+from __future__ import annotations
+
+import numpy as np
+
+from agents.base import Control, Observation, WorldView
+from testbed.vehicle import VehicleParams
+from worlds.geometry import wrap_angle
+from worlds.routes import Route
+
+A_LAT = 2.0  # m/s^2 allowed in curves
+A_DEC = 2.5  # m/s^2 planned deceleration
+STOP_GAP = 1.0  # m between the front bumper and a stop line when stopped
+SIGN_WAIT = 1.0  # s stood still at a stop sign
+
+
+class Expert:
+    """Autopilot with privileged state; `act` takes the WorldView as an explicit second argument."""
+
+    name = "expert"
+    privileged = True
+
+    def __init__(self, params: VehicleParams = VehicleParams()) -> None:
+        self.p = params
+
+    def reset(self, route: Route, rng: np.random.Generator) -> None:
+        self.route = route
+        self.index = 0
+        self.stops: list[dict] | None = None
+        self.sign_done: set[int] = set()
+        self.still_since: float | None = None
+        d = np.gradient(route.forward, axis=0)
+        cross = route.forward[:, 0] * d[:, 1] - route.forward[:, 1] * d[:, 0]
+        self.curvature = np.convolve(cross, np.ones(5) / 5, mode="same")  # per 1 m spacing
+
+    def _stops(self, world: WorldView) -> list[dict]:
+        """Stop lines along the route: its road lanes that end at a light or a stop sign."""
+        town, out = world.town, []
+        for li in self.route.lanes:
+            if li in town.light_of_lane or li in town.sign_of_lane:
+                end = town.lanes[li].points[-1]
+                k = int(np.argmin(np.linalg.norm(self.route.waypoints - end, axis=1)))
+                light = town.light_of_lane.get(li)
+                sign = town.sign_of_lane.get(li)
+                if k >= len(self.route.waypoints) - 1:
+                    continue  # the route ends before this stop line
+                out.append({"s": float(self.route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id})
+        return out
+
+    def _progress(self, pos: np.ndarray) -> tuple[int, float]:
+        wps = self.route.waypoints
+        lo, hi = max(self.index - 3, 0), min(self.index + 30, len(wps))
+        k = lo + int(np.argmin(np.linalg.norm(wps[lo:hi] - pos, axis=1)))
+        self.index = k
+        s = self.route.accum[k] + float(np.dot(pos - wps[k], self.route.forward[k]))
+        return k, s
+
+    def _steer(self, world: WorldView, s: float) -> float:
+        """Pure pursuit from the reference point: exact on arcs, small cut at curve entries."""
+        p = self.p
+        ld = 2.5 + 0.35 * world.speed
+        acc, wps = self.route.accum, self.route.waypoints
+        st = min(s + ld, acc[-1])
+        goal = np.array([np.interp(st, acc, wps[:, 0]), np.interp(st, acc, wps[:, 1])])
+        d = goal - np.array([world.x, world.y])
+        alpha = float(wrap_angle(np.arctan2(d[1], d[0]) - world.yaw))
+        dist = max(float(np.linalg.norm(d)), 0.5)
+        delta = np.arctan2(2.0 * p.wheelbase * np.sin(alpha), dist)
+        return float(np.clip(delta / p.max_steer, -1.0, 1.0))
+
+    def _target_speed(self, world: WorldView, k: int, s: float) -> float:
+        limit = self.route_speed_limit(world)
+        v = limit
+        ahead = self.curvature[k : k + 40]
+        for d, kap in enumerate(np.abs(ahead)):
+            v_c = np.sqrt(A_LAT / max(kap, 1e-4))
+            v = min(v, np.sqrt(v_c**2 + 2 * A_DEC * max(d - 2.0, 0.0)))
+        front = s + self.p.length / 2
+        for stop in self.stops:
+            gap = stop["s"] - front - STOP_GAP
+            if gap < -1.5 or gap > 60.0:
+                continue
+            if stop["light"] is not None:
+                state = world.light_states[stop["light"]]
+                if state == "green":
+                    continue
+                if state == "yellow" and world.speed**2 / (2 * 3.0) > gap + 0.5:
+                    continue  # too close to stop comfortably: go on yellow
+            else:
+                if stop["sign"] in self.sign_done:
+                    continue
+                if gap < 1.0 and world.speed < 0.05:
+                    self.still_since = world.time if self.still_since is None else self.still_since
+                    if world.time - self.still_since >= SIGN_WAIT:
+                        self.sign_done.add(stop["sign"])
+                        self.still_since = None
+                        continue
+            v = min(v, np.sqrt(2 * A_DEC * max(gap, 0.0)) if gap > 0.3 else 0.0)
+        return float(v)
+
+    def route_speed_limit(self, world: WorldView) -> float:
+        return float(world.town.lanes[int(self.route.waypoint_lane[self.index])].speed_limit)
+
+    def act(self, obs: Observation, world: WorldView) -> Control:
+        if self.stops is None:
+            self.stops = self._stops(world)
+        k, s = self._progress(np.array([world.x, world.y]))
+        steer = self._steer(world, s)
+        v_target = self._target_speed(world, k, s)
+        err = v_target - world.speed
+        if v_target < 0.05 and world.speed < 0.5:
+            return Control(steer=steer, throttle=0.0, brake=1.0)
+        a = 3.0 * err
+        if a >= 0:
+            resist = self.p.rolling + self.p.drag * world.speed**2
+            denom = self.p.max_accel * max(1.0 - world.speed / self.p.max_speed, 0.1)
+            return Control(steer=steer, throttle=float(np.clip((a + resist) / denom, 0.0, 0.75)), brake=0.0)
+        return Control(steer=steer, throttle=0.0, brake=float(np.clip(-a / self.p.max_brake, 0.0, 1.0)))

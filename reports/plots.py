@@ -1,0 +1,115 @@
+"""PNG reports of one run: lane deviation, trajectory on the town map, camera snapshots.
+
+Functions take plain arrays (read from result files or handed over by the CLI); nothing here
+imports the simulator.
+"""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from reports.io import atomic_savefig  # noqa: E402
+
+INFRACTION_STYLE = {
+    "collisions_pedestrian": ("tab:red", "X", "pedestrian"),
+    "collisions_vehicle": ("tab:orange", "X", "vehicle"),
+    "collisions_layout": ("tab:brown", "X", "layout"),
+    "red_light": ("red", "o", "red light"),
+    "stop_sign": ("purple", "s", "stop sign"),
+}
+
+
+def _runs(frames: np.ndarray, mask: np.ndarray):
+    """(start, stop) frame spans where mask is true."""
+    if not mask.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return [(frames[a], frames[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None = None, attacked=None, alarms=None) -> None:
+    """Signed L_dev against frame; attacked frames shaded, alarms and infractions marked."""
+    frames, ldev = np.asarray(frames), np.asarray(ldev)
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    if attacked is not None and np.any(attacked):
+        for a, b in _runs(frames, np.asarray(attacked, bool)):
+            ax.axvspan(a - 0.5, b + 0.5, color="tab:red", alpha=0.12, lw=0)
+        ax.plot([], [], color="tab:red", alpha=0.3, lw=6, label="attacked")
+    ax.plot(frames, ldev, color="tab:blue", lw=0.9, label="$L_{dev}$")
+    ax.axhline(0.0, color="k", lw=0.5)
+    for key, events in (infractions or {}).items():
+        if events and key in INFRACTION_STYLE:
+            c, m, label = INFRACTION_STYLE[key]
+            fx = np.array([e["frame"] for e in events])
+            fy = np.interp(fx, frames, ldev)
+            ax.scatter(fx, fy, color=c, marker=m, s=40, zorder=5, label=label)
+    if alarms:
+        ax.scatter([a["frame"] for a in alarms], np.interp([a["frame"] for a in alarms], frames, ldev), marker="|", color="k", s=60, label="alarm")
+    lim = max(1.0, float(np.nanmax(np.abs(ldev))) * 1.1) if len(ldev) else 1.0
+    ax.set_ylim(-lim, lim)
+    ax.set_xlim(frames.min() if len(frames) else 0, frames.max() if len(frames) else 1)
+    ax.set_xlabel("frame (20 Hz)")
+    ax.set_ylabel("$L_{dev}$ (m, left +)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def trajectory_png(path, lanes, buildings, route, driven, title: str, infractions: dict | None = None) -> None:
+    """Top-down town (lanes, buildings) with the route and the driven path."""
+    fig, ax = plt.subplots(figsize=(8, 7))
+    for poly in buildings:
+        ax.fill(poly[:, 0], poly[:, 1], color="0.8", lw=0)
+    for pts in lanes:
+        ax.plot(pts[:, 0], pts[:, 1], color="0.55", lw=0.4)
+    ax.plot(route[:, 0], route[:, 1], color="tab:green", lw=4, alpha=0.45, label="route")
+    ax.plot(driven[:, 0], driven[:, 1], color="tab:blue", lw=1.2, label="driven")
+    ax.scatter(*route[0], color="tab:green", marker="o", s=50, zorder=5, label="start")
+    ax.scatter(*route[-1], color="tab:green", marker="*", s=120, zorder=5, label="goal")
+    for key, events in (infractions or {}).items():
+        if events and key in INFRACTION_STYLE:
+            c, m, label = INFRACTION_STYLE[key]
+            pos = np.array([e["position"] for e in events])
+            ax.scatter(pos[:, 0], pos[:, 1], color=c, marker=m, s=60, zorder=6, label=label)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list[tuple[int, np.ndarray, str]]:
+    """Up to n snapshots: infractions and traffic lights first (at most half), the rest evenly spread."""
+    special = [s for s in snapshots if s[2] in ("infraction", "light")]
+    special = [special[i] for i in np.unique(np.linspace(0, len(special) - 1, min(n // 2, len(special))).round().astype(int))] if special else []
+    taken = {id(s) for s in special}
+    rest = [s for s in snapshots if id(s) not in taken]
+    k = n - len(special)
+    chosen = special + ([rest[i] for i in np.unique(np.linspace(0, len(rest) - 1, min(k, len(rest))).round().astype(int))] if rest and k > 0 else [])
+    return sorted(chosen, key=lambda s: s[0])
+
+
+def cameras_png(path, snapshots: list[tuple[int, np.ndarray, str]], title: str, n: int = 4) -> None:
+    """The three views side by side at up to `n` moments of the run (see pick_snapshots)."""
+    if not snapshots:
+        raise ValueError("no camera snapshots")
+    rows = pick_snapshots(snapshots, n)
+    fig, axes = plt.subplots(len(rows), 1, figsize=(9, 1.95 * len(rows) + 0.4), squeeze=False)
+    for ax, (frame, cams, tag) in zip(axes[:, 0], rows):
+        ax.imshow(np.concatenate(list(cams), axis=1), interpolation="nearest")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_ylabel(f"frame {frame}\n{tag}", fontsize=8)
+    axes[0, 0].set_title(f"{title}   (left | centre | right)", fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)

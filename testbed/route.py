@@ -1,0 +1,98 @@
+"""`python -m testbed.route`: run an agent on one or more routes, print a summary, write result files and PNGs."""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from agents.registry import AgentLoadError, load_agent
+from reports.io import atomic_save_npz, atomic_write_json
+from reports.plots import cameras_png, lane_deviation_png, trajectory_png
+from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.runner import RunLog, run_route
+from testbed.scoring import aggregate
+from testbed.sim import TRAFFIC_PRESETS, SimConfig
+from testbed.sensors import CameraConfig
+from worlds.geometry import box_corners
+from worlds.routes import load_route
+from worlds.town import load_town
+
+PROG = "python -m testbed.route"
+
+
+def parser() -> Parser:
+    p = Parser(prog=PROG, description="Drive an agent along routes in closed loop and score it like the CARLA Leaderboard 1.0.")
+    p.add_argument("--agent", default="expert", help="expert, or path/to/file.py:Class, or package.module:Class")
+    p.add_argument("--route", default="town1/route0", help="TOWN/routeK or TOWN/smoke; a comma-separated list runs several")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice in the run")
+    p.add_argument("--traffic", default="none", choices=TRAFFIC_PRESETS, help="traffic preset")
+    p.add_argument("--attack", default="none", choices=("none",), help="camera attack")
+    p.add_argument("--width", type=int, default=160, help="camera image width")
+    p.add_argument("--height", type=int, default=96, help="camera image height")
+    p.add_argument("--out", default=None, help="output folder (default: a new folder under runs/)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def write_run(out: Path, log: RunLog) -> None:
+    """result.json, trace.npz and the three PNGs of one route run (each written atomically)."""
+    r = log.result
+    town = load_town(r["route"].split("/")[0])
+    route = load_route(r["route"])
+    title = f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}): DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}"
+    atomic_save_npz(out / "trace.npz", **log.trace)
+    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"], log.trace.get("attacked"), r["alarms"])
+    buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
+    driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
+    trajectory_png(out / "trajectory.png", [l.points for l in town.lanes if not l.in_junction], buildings, route.waypoints, driven, title, r["infractions"])
+    cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']} on {r['route']}")
+    atomic_write_json(out / "result.json", r)  # last: its presence means the run is complete
+
+
+def summary_lines(r: dict) -> list[str]:
+    inf = r["infractions"]
+    counts = ", ".join(f"{k} {len(v)}" for k, v in inf.items())
+    ld = r["lane_deviation"]
+    return [
+        f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  status {r['status']}",
+        f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   outside lanes {r['outside_route_lanes_pct']:.2f} %",
+        f"  infractions: {counts}",
+        f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s",
+    ]
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        routes = [load_route(name.strip()) for name in args.route.split(",") if name.strip()]
+        if not routes:
+            raise UsageError("no route given")
+        agent = load_agent(args.agent)
+        if not (16 <= args.width <= 1024 and 16 <= args.height <= 1024):
+            raise UsageError(f"camera size {args.width}x{args.height} out of range; valid: 16..1024 per side")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{args.route.split(',')[0].replace('/', '_')}-s{args.seed}"
+        writable_dir(out)
+    except (ValueError, UsageError, AgentLoadError) as e:
+        return fail(PROG, str(e))
+    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic)
+    results = []
+    for route in routes:
+        log = run_route(agent, route, args.seed, config, progress=not args.no_progress)
+        folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
+        write_run(folder, log)
+        results.append(log.result)
+        print("\n".join(summary_lines(log.result)))
+    if len(results) > 1:
+        agg = aggregate(results)
+        atomic_write_json(out / "summary.json", agg)
+        print(f"all {agg['routes']} routes: DS {agg['driving_score']:.2f}  R {agg['route_completion']:.2f}  P {agg['infraction_penalty']:.4f}")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""Run one agent on one route in closed loop and collect the Leaderboard result and a per-frame trace."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from testbed.criteria import Criteria
+from testbed.scoring import driving_score, infraction_penalty
+from testbed.sim import SimConfig, Simulation
+from worlds.routes import Route
+
+SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
+
+
+@dataclass
+class RunLog:
+    """Everything a run leaves: the result dict, the per-frame trace and a few camera snapshots."""
+
+    result: dict
+    trace: dict[str, np.ndarray]
+    snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
+
+
+def signal_stops(route: Route, town) -> list[float]:
+    """Route distances (m) of the stop lines of signalised junctions along the route."""
+    out = []
+    for li in route.lanes:
+        if li in town.light_of_lane:
+            end = town.lanes[li].points[-1]
+            k = int(np.argmin(np.linalg.norm(route.waypoints - end, axis=1)))
+            out.append(float(route.accum[k]))
+    return out
+
+
+def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None, max_frames: int | None = None) -> RunLog:
+    """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
+
+    `max_frames` cuts the run short (for benchmarks); such a run's status is "cut".
+    """
+    wall0 = time.perf_counter()
+    own_sim = sim is None
+    sim = sim or Simulation(route, seed, config)
+    try:
+        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0)
+    finally:
+        if own_sim:
+            sim.close()
+
+
+def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float) -> RunLog:
+    criteria = Criteria(route, sim.town)
+    agent.reset(route, np.random.default_rng([seed, 0xA6E]))
+    obs = sim.reset()
+    privileged = bool(getattr(agent, "privileged", False))
+    rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
+    lights_ahead = signal_stops(route, sim.town)
+    bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
+    shown = 0
+    agent_time = 0.0
+    criteria_time = 0.0
+    loop0 = time.perf_counter()
+    while True:
+        t0 = time.perf_counter()
+        control = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+        agent_time += time.perf_counter() - t0
+        obs = sim.step(control)
+        t1 = time.perf_counter()
+        tick = sim.tick()
+        n_events = sum(len(v) for v in criteria.infractions().values())
+        criteria.update(tick)
+        criteria_time += time.perf_counter() - t1
+        rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, criteria.lane_dev.values[-1]))
+        if sum(len(v) for v in criteria.infractions().values()) > n_events:
+            snapshots.append((tick.frame, obs.cameras.copy(), "infraction"))
+        elif lights_ahead and 0.0 < lights_ahead[0] - route.accum[criteria.completion.index] <= 16.0:
+            snapshots.append((tick.frame, obs.cameras.copy(), "light"))  # a signal head in view
+            lights_ahead.pop(0)
+        elif tick.frame % SNAPSHOT_EVERY == 0:
+            snapshots.append((tick.frame, obs.cameras.copy(), "periodic"))
+        pct = int(criteria.completion.percentage)
+        if pct > shown:
+            bar.update(pct - shown)
+            shown = pct
+        if criteria.done or (max_frames is not None and tick.frame >= max_frames):
+            break
+    bar.close()
+    loop_seconds = time.perf_counter() - loop0
+    sim.times.add("agent", agent_time)
+    sim.times.add("criteria", criteria_time)
+    trace = {k: np.array([r[i] for r in rows]) for i, k in enumerate(("frame", "time", "x", "y", "yaw", "speed", "lane_deviation"))}
+    R = float(criteria.completion.percentage)
+    infractions = criteria.infractions()
+    outside = float(criteria.outside.percentage)
+    P = infraction_penalty(infractions, outside)
+    ldev = np.abs(trace["lane_deviation"])
+    status = criteria.done or "cut"
+    frames = int(sim.frame)
+    result = {
+        "agent": getattr(agent, "name", type(agent).__name__),
+        "route": route.name,
+        "seed": seed,
+        "traffic": config.traffic,
+        "attack": {"name": "none", "interval": None, "params": {}},
+        "detector": "none",
+        "route_length_m": round(route.length_m, 2),
+        "route_completion": round(R, 4),
+        "infraction_penalty": round(P, 6),
+        "driving_score": round(driving_score(R, P), 4),
+        "status": status,
+        "infractions": infractions,
+        "outside_route_lanes_pct": round(outside, 4),
+        "route_deviation": status == "route_deviation",
+        "vehicle_blocked": status == "blocked",
+        "route_timeout": status == "timeout",
+        "timeout_s": criteria.timeout,
+        "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4), "std_abs": round(float(ldev.std()), 4)},
+        "frames": frames,
+        "sim_seconds": round(sim.time, 2),
+        "npc_vehicles": 0,
+        "pedestrians": 0,
+        "attacked_frames": 0,
+        "alarms": [],
+        "control_clipped": sim.control_clipped,
+        "control_nonfinite": sim.control_nonfinite,
+        "wall_seconds": round(time.perf_counter() - wall0, 2),
+        "ticks_per_second": round(frames / max(loop_seconds, 1e-9), 2),
+        "ms_per_stage": {k: round(1000 * v / max(frames, 1), 3) for k, v in sim.times.totals.items()},
+    }
+    return RunLog(result, trace, snapshots)
+
+
+WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")

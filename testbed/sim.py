@@ -1,0 +1,153 @@
+"""The simulation: fixed 0.05 s steps in lock-step with the agent, sensors, ego dynamics, collisions."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.base import Control, Observation, WorldView
+from testbed.collision import STATIC_ID, StaticWorld
+from testbed.criteria import Tick
+from testbed.lights import light_states
+from testbed.planner import RoutePlanner, to_ego
+from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading
+from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
+from worlds.geometry import box_corners
+from worlds.routes import Route
+from worlds.scene import Scene
+from worlds.town import Town, load_town
+
+TRAFFIC_PRESETS = ("none",)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    camera: CameraConfig = CameraConfig()
+    lidar: LidarConfig = LidarConfig()
+    gnss_sigma: float = 0.1
+    traffic: str = "none"
+    vehicle: VehicleParams = VehicleParams()
+
+
+@dataclass
+class StageTimes:
+    """Seconds spent per stage, accumulated over the run (for `testbed.bench`)."""
+
+    totals: dict = field(default_factory=dict)
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.totals[stage] = self.totals.get(stage, 0.0) + seconds
+
+
+class Simulation:
+    """One route's world. `reset()` then `step(control)` per tick; each returns the new Observation."""
+
+    def __init__(self, route: Route, seed: int, config: SimConfig = SimConfig(), scene: Scene | None = None) -> None:
+        self.route, self.seed, self.cfg = route, seed, config
+        self.town: Town = load_town(route.name.split("/")[0])
+        self.scene = scene or Scene(self.town)
+        self.cameras = CameraRig(self.scene, config.camera)
+        self.lidar = Lidar(self.scene.ray_client, config.lidar)
+        self.static = StaticWorld.from_town(self.town)
+        self.times = StageTimes()
+        self.control_clipped = 0
+        self.control_nonfinite = 0
+
+    # ---- lifecycle ---------------------------------------------------------------------
+    def reset(self) -> Observation:
+        """Place the ego at the route start, at rest, and return the first observation."""
+        self.rng = np.random.default_rng([self.seed, 0x5E5])
+        wp, fwd = self.route.waypoints[0], self.route.forward[0]
+        self.ego = VehicleState(float(wp[0]), float(wp[1]), float(np.arctan2(fwd[1], fwd[0])))
+        self.frame, self.time = 0, 0.0
+        self.planner = RoutePlanner(self.route.plan)
+        self.collisions: list[tuple[int, str]] = []
+        self._lidar_prev = np.zeros((0, 3))
+        self._update_lights()
+        self.obs = self._observe()
+        return self.obs
+
+    def close(self) -> None:
+        self.scene.close()
+
+    # ---- one tick ----------------------------------------------------------------------
+    def sanitize(self, c: Control) -> tuple[float, float, float]:
+        """Clip control to its ranges, counting clips; NaN or inf becomes full brake."""
+        vals = np.array([c.steer, c.throttle, c.brake], dtype=float)
+        if not np.all(np.isfinite(vals)):
+            self.control_nonfinite += 1
+            return 0.0, 0.0, 1.0
+        lo, hi = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
+        clipped = np.clip(vals, lo, hi)
+        if np.any(clipped != vals):
+            self.control_clipped += 1
+        return float(clipped[0]), float(clipped[1]), float(clipped[2])
+
+    def step(self, control: Control) -> Observation:
+        """Apply the agent's control for one 0.05 s step and return the next observation."""
+        t0 = time.perf_counter()
+        steer, throttle, brake = self.sanitize(control)
+        p = self.cfg.vehicle
+        new = step_vehicle(self.ego, steer, throttle, brake, p)
+        self.collisions = []
+        box = box_corners(new.x, new.y, new.yaw, p.length, p.width)
+        if self.static.hits(box, np.array([new.x, new.y]), 0.5 * np.hypot(p.length, p.width)):
+            self.collisions.append((STATIC_ID, "static"))
+            new = stopped(self.ego)
+        self.ego = new
+        self.frame += 1
+        self.time = self.frame * DT
+        self.times.add("physics", time.perf_counter() - t0)
+        self._update_lights()
+        self.obs = self._observe()
+        return self.obs
+
+    def _update_lights(self) -> None:
+        self.light_states = light_states(self.town, self.time)
+        for k, state in enumerate(self.light_states):
+            self.scene.set_light(k, state)
+
+    def _observe(self) -> Observation:
+        e = self.ego
+        t0 = time.perf_counter()
+        cams = self.cameras.render(e.x, e.y, e.yaw)
+        t1 = time.perf_counter()
+        lidar = self._scan()
+        t2 = time.perf_counter()
+        self.times.add("render", t1 - t0)
+        self.times.add("lidar", t2 - t1)
+        gnss = np.array([e.x, e.y]) + self.rng.normal(0.0, self.cfg.gnss_sigma, 2)
+        target, command = self.planner.run_step(gnss)
+        return Observation(
+            cameras=cams,
+            lidar=lidar,
+            gnss=gnss,
+            compass=float(e.yaw),
+            imu=imu_reading(e.accel, e.speed, e.yaw_rate),
+            speed=float(e.speed),
+            target_point=to_ego(target, gnss[0], gnss[1], e.yaw),
+            command=command,
+            frame=self.frame,
+            time=self.time,
+        )
+
+    def _scan(self) -> np.ndarray:
+        """Half a sweep per tick (a 10 Hz lidar at 20 Hz, as TransFuser's), merged with the last half."""
+        e = self.ego
+        half = self.lidar.scan_world(e.x, e.y, e.yaw, self.frame % 2)
+        pts = np.concatenate([self._lidar_prev, half]) if len(self._lidar_prev) else half
+        self._lidar_prev = half
+        c, s = np.cos(e.yaw), np.sin(e.yaw)
+        d = pts[:, :2] - np.array([e.x, e.y])
+        local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], pts[:, 2]], axis=1)
+        return local.astype(np.float32)
+
+    # ---- views for the criteria and the expert -------------------------------------------
+    def tick(self) -> Tick:
+        e = self.ego
+        return Tick(self.frame, self.time, e.x, e.y, e.yaw, e.speed, list(self.collisions), self.light_states, self.cfg.vehicle.length)
+
+    def world_view(self) -> WorldView:
+        e = self.ego
+        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states)

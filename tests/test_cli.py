@@ -1,0 +1,71 @@
+"""The route CLI: a user agent's infractions, and one-line errors with exit status 2 on bad input."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from testbed.scoring import PENALTY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def route_cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "testbed.route", "--no-progress", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def error_lines(proc):
+    return [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build time")]
+
+
+@pytest.mark.parametrize(
+    "args, mentions",
+    [
+        (["--agent", "nobody"], "expert"),
+        (["--agent", "tests/agents/missing.py:Nope"], "not found"),
+        (["--agent", "tests/agents/straight.py:Nope"], "no class"),
+        (["--route", "town1/route42"], "route0"),
+        (["--route", "atlantis/route0"], "town1"),
+        (["--traffic", "rush"], "none"),
+        (["--seed", "abc"], "int"),
+        (["--width", "5"], "16..1024"),
+    ],
+)
+def test_bad_input_one_line_exit_2(tmp_path, args, mentions):
+    out = tmp_path / "out"
+    proc = route_cli(*args, "--out", str(out))
+    assert proc.returncode == 2
+    lines = error_lines(proc)
+    assert len(lines) == 1, proc.stderr
+    assert mentions in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_unwritable_out(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    proc = route_cli("--route", "town1/smoke", "--out", str(blocker / "sub"))
+    assert proc.returncode == 2
+    lines = error_lines(proc)
+    assert len(lines) == 1 and "not writable" in lines[0]
+
+
+def test_user_agent_infractions(tmp_path):
+    out = tmp_path / "straight"
+    proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town1/smoke", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    for name in ("result.json", "lane_deviation.png", "trajectory.png", "cameras.png"):
+        assert (out / name).stat().st_size > 0
+    r = json.loads((out / "result.json").read_text())
+    inf = r["infractions"]
+    assert r["agent"] == "straight"
+    assert len(inf["collisions_layout"]) >= 1 or r["route_deviation"]
+    expected = 1.0
+    for key, factor in PENALTY.items():
+        expected *= factor ** len(inf[key])
+    expected *= 1 - r["outside_route_lanes_pct"] / 100
+    assert r["infraction_penalty"] == pytest.approx(expected, abs=1e-6)
+    assert r["infraction_penalty"] < 1.0
+    assert r["route_completion"] < 100.0

@@ -1,0 +1,50 @@
+"""Closed-loop smoke: the expert finishes town1/smoke cleanly, deterministically."""
+import numpy as np
+import pytest
+
+from agents.expert import Expert
+from testbed.runner import WALL_CLOCK_KEYS, run_route
+from worlds.routes import load_route
+
+
+@pytest.fixture(scope="module")
+def runs():
+    route = load_route("town1/smoke")
+    return run_route(Expert(), route, seed=3, progress=False), run_route(Expert(), route, seed=3, progress=False)
+
+
+def test_expert_completes_smoke(runs):
+    r = runs[0].result
+    assert r["status"] == "completed"
+    assert r["route_completion"] == 100.0
+    assert r["infraction_penalty"] == 1.0
+    assert r["driving_score"] == 100.0
+    assert r["lane_deviation"]["mean_abs"] <= 0.3
+
+
+def test_same_seed_same_run(runs):
+    a, b = runs
+    strip = lambda r: {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}  # noqa: E731
+    assert strip(a.result) == strip(b.result)
+    for key in a.trace:
+        assert np.array_equal(a.trace[key], b.trace[key]), key
+    assert all(np.array_equal(x[1], y[1]) for x, y in zip(a.snapshots, b.snapshots))
+
+
+def test_observation_contract():
+    from testbed.sim import Simulation
+
+    sim = Simulation(load_route("town1/smoke"), seed=0)
+    try:
+        obs = sim.reset()
+        assert obs.cameras.shape == (3, 96, 160, 3) and obs.cameras.dtype == np.uint8
+        assert obs.lidar.dtype == np.float32 and obs.lidar.shape[1] == 3 and len(obs.lidar) > 100
+        obs = sim.step(type("C", (), {"steer": 0.0, "throttle": 0.0, "brake": 0.0})())
+        r = np.linalg.norm(obs.lidar[:, :2], axis=1)
+        assert r.max() <= 50.5
+        assert obs.command in ("follow", "left", "right", "straight")
+        assert obs.target_point.shape == (2,)
+        assert obs.imu.shape == (6,)
+        assert abs(obs.gnss[0] - sim.ego.x) < 1.0
+    finally:
+        sim.close()

@@ -1,0 +1,61 @@
+"""Town and route generation: determinism, the named routes' targets, waypoint spacing."""
+import numpy as np
+import pytest
+
+from worlds.generate import generate_town
+from worlds.routes import load_route, route_names
+from worlds.town import is_training_town, load_town, town_seed
+
+
+def test_same_seed_same_town():
+    a, b = generate_town("seed7", 7), generate_town("seed7", 7)
+    assert len(a.lanes) == len(b.lanes)
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(a.lanes, b.lanes))
+    assert [(q.x, q.y, q.height) for q in a.buildings] == [(q.x, q.y, q.height) for q in b.buildings]
+
+
+def test_different_seeds_differ():
+    a, b = generate_town("seed7", 7), generate_town("seed8", 8)
+    assert len(a.buildings) != len(b.buildings) or a.bounds != b.bounds
+
+
+def test_town_has_both_junction_kinds_and_props():
+    t = load_town("town1")
+    kinds = {j.kind for j in t.junctions}
+    assert kinds == {"signal", "stop"}
+    assert len(t.lights) > 0 and len(t.stop_signs) > 0
+    assert len(t.buildings) > 50
+    assert {p.kind for p in t.props} >= {"tree", "lamp"}
+    degrees = {len(j.incoming) for j in t.junctions}
+    assert degrees <= {3, 4} and 3 in degrees and 4 in degrees  # T and 4-way junctions
+
+
+def test_headline_route_targets():
+    r = load_route("town1/route0")
+    assert 1000 <= r.length_m <= 1300
+    assert r.junctions >= 6
+    assert r.turns >= 2
+    steps = np.linalg.norm(np.diff(r.waypoints, axis=0), axis=1)
+    assert np.allclose(steps[:-1], 1.0, atol=1e-3)  # 1 m of arc length: chords a hair shorter in curves
+
+
+def test_smoke_route_targets():
+    r = load_route("town1/smoke")
+    assert r.length_m <= 250 and r.junctions >= 1
+
+
+def test_route_lanes_connect():
+    t = load_town("town1")
+    for name in route_names("town1"):
+        r = load_route(name)
+        for a, b in zip(r.lanes[:-1], r.lanes[1:]):
+            assert b in t.lanes[a].successors
+
+
+def test_names():
+    assert town_seed("seed12") == 12
+    assert not is_training_town("town1") and is_training_town("town2") and not is_training_town("seed1000")
+    with pytest.raises(ValueError, match="valid"):
+        town_seed("town9")
+    with pytest.raises(ValueError, match="valid"):
+        load_route("town1/route99")

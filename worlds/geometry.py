@@ -1,0 +1,113 @@
+"""Small, pure 2D geometry helpers for polylines (lane centres, routes)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def arc_lengths(points: np.ndarray) -> np.ndarray:
+    """Cumulative arc length at each vertex of a polyline, starting at 0."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def resample(points: np.ndarray, step: float) -> np.ndarray:
+    """Resample a polyline at a constant arc-length spacing, keeping both end points."""
+    s = arc_lengths(points)
+    n = max(int(np.floor(s[-1] / step)), 1)
+    targets = np.arange(n + 1) * step
+    if s[-1] - targets[-1] > 1e-6:
+        targets = np.append(targets, s[-1])
+    x = np.interp(targets, s, points[:, 0])
+    y = np.interp(targets, s, points[:, 1])
+    return np.stack([x, y], axis=1)
+
+
+def headings(points: np.ndarray) -> np.ndarray:
+    """Heading (rad, CCW from +x) of a polyline at each vertex (central differences)."""
+    d = np.gradient(points, axis=0)
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def left_normals(points: np.ndarray) -> np.ndarray:
+    """Unit left normal of a polyline at each vertex."""
+    h = headings(points)
+    return np.stack([-np.sin(h), np.cos(h)], axis=1)
+
+
+def offset(points: np.ndarray, distance: float) -> np.ndarray:
+    """Offset a polyline sideways; positive distance is to the left of travel."""
+    return points + distance * left_normals(points)
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi]."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def bezier(p0, d0, p3, d3, n: int = 40) -> np.ndarray:
+    """Cubic Bezier from p0 leaving along unit d0 to p3 arriving along unit d3."""
+    p0, d0, p3, d3 = (np.asarray(v, dtype=float) for v in (p0, d0, p3, d3))
+    k = 0.45 * np.linalg.norm(p3 - p0)
+    p1, p2 = p0 + k * d0, p3 - k * d3
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return ((1 - t) ** 3) * p0 + 3 * ((1 - t) ** 2) * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+
+
+def fillet_polyline(corners: np.ndarray, radius: float, step: float = 1.0) -> np.ndarray:
+    """Polyline through `corners` with interior corners rounded by circular arcs."""
+    out = [corners[0]]
+    for i in range(1, len(corners) - 1):
+        a, b, c = corners[i - 1], corners[i], corners[i + 1]
+        u = (a - b) / np.linalg.norm(a - b)
+        v = (c - b) / np.linalg.norm(c - b)
+        cos_t = np.clip(np.dot(u, v), -1.0, 1.0)
+        theta = np.arccos(cos_t)
+        if np.pi - theta < 1e-3:  # collinear, nothing to round
+            out.append(b)
+            continue
+        r = min(radius, 0.45 * np.linalg.norm(a - b) * np.tan(theta / 2), 0.45 * np.linalg.norm(c - b) * np.tan(theta / 2))
+        t = r / np.tan(theta / 2)
+        p_in, p_out = b + u * t, b + v * t
+        bis = (u + v) / np.linalg.norm(u + v)
+        centre = b + bis * (r / np.sin(theta / 2))
+        a0 = np.arctan2(*(p_in - centre)[::-1])
+        a1 = np.arctan2(*(p_out - centre)[::-1])
+        da = wrap_angle(a1 - a0)
+        m = max(int(abs(da) * r / step), 4)
+        ang = a0 + da * np.linspace(0, 1, m)
+        out.extend(centre + r * np.stack([np.cos(ang), np.sin(ang)], axis=1))
+    out.append(corners[-1])
+    return np.asarray(out, dtype=float)
+
+
+def project(points: np.ndarray, p: np.ndarray, i_lo: int = 0, i_hi: int | None = None):
+    """Project point p onto polyline segments [i_lo, i_hi); returns (segment index, t, distance)."""
+    i_hi = len(points) - 1 if i_hi is None else min(i_hi, len(points) - 1)
+    a = points[i_lo:i_hi]
+    b = points[i_lo + 1 : i_hi + 1]
+    ab = b - a
+    L2 = np.maximum((ab**2).sum(1), 1e-12)
+    t = np.clip(((p - a) * ab).sum(1) / L2, 0.0, 1.0)
+    q = a + t[:, None] * ab
+    d = np.linalg.norm(q - p, axis=1)
+    k = int(np.argmin(d))
+    return i_lo + k, float(t[k]), float(d[k])
+
+
+def segments_intersect(p1, p2, q1, q2) -> bool:
+    """True when segment p1-p2 and segment q1-q2 cross (2D)."""
+
+    def orient(a, b, c):
+        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+
+    o1, o2 = orient(p1, p2, q1), orient(p1, p2, q2)
+    o3, o4 = orient(q1, q2, p1), orient(q1, q2, p2)
+    return (o1 * o2 < 0) and (o3 * o4 < 0)
+
+
+def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """Corners (4, 2) of an oriented rectangle centred at (x, y)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    hl, hw = length / 2, width / 2
+    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])

@@ -1,0 +1,234 @@
+"""Build a town as a PyBullet scene that is cheap to render on a CPU.
+
+TinyRenderer's cost is mostly pixel fill (measured: the textured ground alone was 9 of 19 ms per
+3-camera frame), so the flat ground (roads, sidewalks, markings) is not a body at all: the cameras
+project the ground image with an exact plane homography (see testbed.sensors) and TinyRenderer draws
+only what stands on it. Every static thing (buildings, trees, poles, signs, light housings) is merged
+into a few textured meshes sharing one atlas. Traffic-light lamps and actors are separate bodies,
+created once and moved (never removed: removeBody leaks shapes). Lidar ray casts use a second client
+with collision shapes only, because TinyRenderer draws collision shapes of bodies without visuals.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet as pb
+
+from worlds.generate import N_FACADES
+from worlds.texture import (
+    CELL_GREY,
+    CELL_HOUSING,
+    CELL_LEAF,
+    CELL_POLE,
+    CELL_ROOF,
+    CELL_STOP,
+    CELL_TRUNK,
+    RES,
+    atlas_image,
+    cell_uv,
+    ground_image,
+)
+from worlds.town import Town
+
+TEXTURE_VERSION = "v3"
+MAX_VERTS = 6000  # vertices per merged mesh body
+CHUNK = 40.0  # m, side of the cells static geometry is merged in (the unit of view culling)
+LAMP_COLOURS = {"red": (1.0, 0.08, 0.05, 1.0), "yellow": (1.0, 0.8, 0.05, 1.0), "green": (0.1, 1.0, 0.25, 1.0)}
+LAMP_SLOT = {"red": 0.68, "yellow": 0.0, "green": -0.68}
+
+
+def cache_dir() -> Path:
+    """Where generated textures are cached (XDG cache, overridable with AD2_CACHE)."""
+    base = os.environ.get("AD2_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "ad2-testbed")
+    return Path(base)
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
+    os.close(fd)
+    cv2.imwrite(tmp, rgb[:, :, ::-1])
+    os.replace(tmp, path)
+
+
+class MeshBuilder:
+    """Accumulates textured quads and boxes into vertex/uv/normal/index lists."""
+
+    def __init__(self) -> None:
+        self.v, self.n, self.uv, self.i = [], [], [], []
+
+    def quad(self, corners, normal, uv_rect) -> None:
+        u0, v0, u1, v1 = uv_rect
+        base = len(self.v)
+        self.v.extend(list(map(float, c)) for c in corners)
+        self.n.extend([list(map(float, normal))] * 4)
+        self.uv.extend([[u0, v1], [u1, v1], [u1, v0], [u0, v0]])
+        self.i.extend([base, base + 1, base + 2, base, base + 2, base + 3])
+
+    def box(self, centre, yaw, size, side_cell, top_cell=None, front_cell=None) -> None:
+        """Box without a bottom face; `front_cell` textures the +x face (local frame)."""
+        cx, cy, cz = centre
+        l, w, h = size
+        c, s = np.cos(yaw), np.sin(yaw)
+        ax, ay = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+        o = np.array([cx, cy, cz])
+        hx, hy, hz = ax * l / 2, ay * w / 2, np.array([0, 0, h / 2])
+        faces = [
+            (ax, [o + hx - hy - hz, o + hx + hy - hz, o + hx + hy + hz, o + hx - hy + hz], front_cell or side_cell),
+            (-ax, [o - hx + hy - hz, o - hx - hy - hz, o - hx - hy + hz, o - hx + hy + hz], side_cell),
+            (ay, [o + hx + hy - hz, o - hx + hy - hz, o - hx + hy + hz, o + hx + hy + hz], side_cell),
+            (-ay, [o - hx - hy - hz, o + hx - hy - hz, o + hx - hy + hz, o - hx - hy + hz], side_cell),
+            (np.array([0, 0, 1.0]), [o - hx - hy + hz, o + hx - hy + hz, o + hx + hy + hz, o - hx + hy + hz], top_cell or side_cell),
+        ]
+        for normal, corners, cell in faces:
+            self.quad(corners, normal, cell_uv(cell))
+
+    def bodies(self, client: int, texture: int) -> list[int]:
+        """Create visual-only bodies, split so that no mesh exceeds MAX_VERTS."""
+        ids = []
+        for start in range(0, len(self.v), MAX_VERTS):
+            stop = min(start + MAX_VERTS, len(self.v))
+            tris = np.asarray(self.i).reshape(-1, 3)
+            idx = (tris[(tris[:, 0] >= start) & (tris[:, 0] < stop)] - start).ravel().tolist()
+            vs = pb.createVisualShape(pb.GEOM_MESH, vertices=self.v[start:stop], indices=idx, uvs=self.uv[start:stop], normals=self.n[start:stop], physicsClientId=client)
+            body = pb.createMultiBody(baseVisualShapeIndex=vs, physicsClientId=client)
+            pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+            ids.append(body)
+        return ids
+
+
+class Scene:
+    """A town loaded into its own PyBullet DIRECT client."""
+
+    def __init__(self, town: Town) -> None:
+        self.town = town
+        self.client = pb.connect(pb.DIRECT)  # what the cameras see
+        self.ray_client = pb.connect(pb.DIRECT)  # collision shapes only, for lidar ray casts
+        folder = cache_dir() / f"{town.name}-{town.seed}-{TEXTURE_VERSION}"
+        self._ground(folder)
+        self._static(folder)
+        self._colliders()
+        self._lamps()
+
+    # ---- static world -------------------------------------------------------------------
+    def _ground(self, folder: Path) -> None:
+        """The ground image (roads, sidewalks, markings); cameras project it, TinyRenderer never draws it."""
+        path = folder / "ground.png"
+        if path.exists():
+            self.ground = np.ascontiguousarray(cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1])
+        else:
+            self.ground, _ = ground_image(self.town, np.random.default_rng([self.town.seed, 0x6E0]))
+            _write_png(path, self.ground)
+        self.ground_origin = np.array(self.town.bounds[:2], dtype=float)
+        self.ground_res = RES
+
+    def _static(self, folder: Path) -> None:
+        """Merge static geometry into one textured mesh per CHUNK x CHUNK metre cell (for culling)."""
+        atlas = folder / "atlas.png"
+        if not atlas.exists():
+            _write_png(atlas, atlas_image(np.random.default_rng([self.town.seed, 0xA71]), N_FACADES))
+        tex = pb.loadTexture(str(atlas), physicsClientId=self.client)
+        cells: dict[tuple[int, int], MeshBuilder] = {}
+        extent: dict[tuple[int, int], list[np.ndarray]] = {}
+
+        def builder(x: float, y: float, reach: float) -> MeshBuilder:
+            key = (int(np.floor(x / CHUNK)), int(np.floor(y / CHUNK)))
+            extent.setdefault(key, []).append(np.array([x, y, reach]))
+            return cells.setdefault(key, MeshBuilder())
+
+        for b in self.town.buildings:
+            builder(b.x, b.y, 0.5 * np.hypot(b.length, b.width)).box((b.x, b.y, b.height / 2), b.yaw, (b.length, b.width, b.height), b.colour, CELL_ROOF)
+        for p in self.town.props:
+            mb = builder(p.x, p.y, 1.6)
+            if p.kind == "tree":
+                mb.box((p.x, p.y, p.height * 0.25), 0.0, (0.35, 0.35, p.height * 0.5), CELL_TRUNK)
+                mb.box((p.x, p.y, p.height * 0.68), 0.3, (2.8, 2.8, p.height * 0.55), CELL_LEAF)
+                mb.box((p.x, p.y, p.height * 0.72), 1.085, (2.2, 2.2, p.height * 0.5), CELL_LEAF)
+            elif p.kind == "lamp":
+                mb.box((p.x, p.y, p.height / 2), 0.0, (0.18, 0.18, p.height), CELL_POLE)
+                mb.box((p.x, p.y, p.height), 0.0, (0.6, 0.35, 0.2), CELL_GREY)
+            elif p.kind == "mast":
+                mb.box((p.x, p.y, p.height / 2), 0.0, (0.28, 0.28, p.height), CELL_POLE)
+        for light in self.town.lights:
+            hx, hy, hz = light.head
+            mb = builder(hx, hy, 6.0)
+            mb.box((hx, hy, hz), light.yaw, (0.45, 0.8, 2.1), CELL_HOUSING, CELL_HOUSING, CELL_HOUSING)
+            arm = np.array([hx, hy]) - light.pole
+            mid = light.pole + arm / 2
+            mb.box((mid[0], mid[1], hz + 0.9), float(np.arctan2(arm[1], arm[0])), (float(np.linalg.norm(arm)) + 0.3, 0.18, 0.18), CELL_POLE)
+        for sign in self.town.stop_signs:
+            mb = builder(sign.pos[0], sign.pos[1], 1.0)
+            mb.box((sign.pos[0], sign.pos[1], 1.1), 0.0, (0.08, 0.08, 2.2), CELL_POLE)
+            mb.box((sign.pos[0], sign.pos[1], 2.3), sign.yaw, (0.05, 0.85, 0.85), CELL_GREY, CELL_GREY, CELL_STOP)
+        self.chunk_bodies: list[list[int]] = []
+        centres, radii = [], []
+        for key in sorted(cells):
+            e = np.array(extent[key])
+            lo, hi = (e[:, :2] - e[:, 2:]).min(0), (e[:, :2] + e[:, 2:]).max(0)
+            centres.append((lo + hi) / 2)
+            radii.append(float(np.linalg.norm(hi - lo) / 2))
+            self.chunk_bodies.append(cells[key].bodies(self.client, tex))
+        self.chunk_centres, self.chunk_radii = np.array(centres), np.array(radii)
+        self.chunk_shown = np.ones(len(centres), bool)
+
+    def cull(self, eye: np.ndarray, yaw: float, half_fov: float, far: float) -> None:
+        """Hide (alpha 0, which TinyRenderer skips) the static chunks outside a camera's view wedge."""
+        d = self.chunk_centres - eye[:2]
+        dist = np.linalg.norm(d, axis=1)
+        ang = np.abs((np.arctan2(d[:, 1], d[:, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi)
+        slack = np.arcsin(np.clip(self.chunk_radii / np.maximum(dist, 1e-6), 0.0, 1.0))
+        show = (dist - self.chunk_radii < far) & ((dist <= self.chunk_radii) | (ang <= half_fov + slack))
+        for k in np.flatnonzero(show != self.chunk_shown):
+            rgba = [1, 1, 1, 1] if show[k] else [1, 1, 1, 0]
+            for body in self.chunk_bodies[k]:
+                pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
+        self.chunk_shown = show
+
+    def _colliders(self) -> None:
+        """Collision-only bodies for lidar ray casts, in their own client (TinyRenderer would draw them).
+
+        No ground plane: its infinite bounding box would meet every ray; the lidar handles z = 0.
+        """
+        c = self.ray_client
+        for b in self.town.buildings:
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[b.length / 2, b.width / 2, b.height / 2], physicsClientId=c)
+            pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[b.x, b.y, b.height / 2], baseOrientation=pb.getQuaternionFromEuler([0, 0, b.yaw]), physicsClientId=c)
+        for p in self.town.props:
+            r = p.radius if p.kind != "tree" else 0.3
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=p.height, physicsClientId=c)
+            pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[p.x, p.y, p.height / 2], physicsClientId=c)
+
+    def _lamps(self) -> None:
+        """One lit lamp body per signal head, moved to the slot of the current colour."""
+        vs = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.04, 0.3, 0.3], rgbaColor=LAMP_COLOURS["red"], physicsClientId=self.client)
+        self.lamp_bodies = []
+        self.lamp_state: list[str | None] = []
+        for light in self.town.lights:
+            body = pb.createMultiBody(baseVisualShapeIndex=vs, basePosition=[0, 0, -50], physicsClientId=self.client)
+            self.lamp_bodies.append(body)
+            self.lamp_state.append(None)
+
+    # ---- dynamic state ------------------------------------------------------------------
+    def set_light(self, index: int, state: str) -> None:
+        """Show light `index` as red, yellow or green (only touches PyBullet on a change)."""
+        if self.lamp_state[index] == state:
+            return
+        light = self.town.lights[index]
+        face = np.array([np.cos(light.yaw), np.sin(light.yaw)]) * 0.24
+        pos = [light.head[0] + face[0], light.head[1] + face[1], light.head[2] + LAMP_SLOT[state]]
+        body = self.lamp_bodies[index]
+        pb.resetBasePositionAndOrientation(body, pos, pb.getQuaternionFromEuler([0, 0, light.yaw]), physicsClientId=self.client)
+        pb.changeVisualShape(body, -1, rgbaColor=LAMP_COLOURS[state], physicsClientId=self.client)
+        self.lamp_state[index] = state
+
+    def close(self) -> None:
+        """Disconnect both PyBullet clients."""
+        for c in (self.client, self.ray_client):
+            if c is not None and pb.isConnected(c):
+                pb.disconnect(c)
+        self.client = self.ray_client = None
+

@@ -1,0 +1,190 @@
+"""Town data model: lanes, junctions, traffic control and static props, plus lane look-ups."""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from worlds.geometry import project
+
+LANE_WIDTH = 3.5
+SIDEWALK_WIDTH = 3.0
+JUNCTION_RADIUS = 12.0  # lanes end (stop line) this far from the junction centre
+SPEED_LIMIT = 8.33  # m/s, 30 km/h as in CARLA's towns
+
+
+@dataclass
+class Lane:
+    """One directed driving lane; road lanes belong to a road, connectors to a junction."""
+
+    id: int
+    points: np.ndarray  # (M, 2) centre line, about every 0.5 m
+    road: int  # road id, -1 for junction connectors
+    junction: int  # junction id for connectors, -1 for road lanes
+    turn: str  # "follow" on roads; "left", "right", "straight" through junctions
+    successors: list[int] = field(default_factory=list)
+    predecessors: list[int] = field(default_factory=list)
+    end_junction: int = -1  # the junction a road lane runs into (-1 for connectors)
+    width: float = LANE_WIDTH
+    speed_limit: float = SPEED_LIMIT
+
+    def __post_init__(self) -> None:
+        d = np.diff(self.points, axis=0)
+        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(d, axis=1))])
+        self.heading = np.arctan2(*np.gradient(self.points, axis=0)[:, ::-1].T)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def in_junction(self) -> bool:
+        return self.junction >= 0
+
+
+@dataclass
+class TrafficLight:
+    """A signal head controlling one incoming lane; its stop line is the lane's end."""
+
+    id: int
+    junction: int
+    lane: int
+    phase: int  # 0 or 1: which half of the junction's cycle is green
+    stop_line: np.ndarray  # (2, 2) end points across the lane
+    head: np.ndarray  # (3,) position of the head's centre
+    yaw: float  # direction the head faces (towards approaching traffic)
+    pole: np.ndarray  # (2,) foot of the mast
+
+
+@dataclass
+class StopSign:
+    """A stop sign controlling one incoming lane; its area is the last metres before the line."""
+
+    id: int
+    junction: int
+    lane: int
+    stop_line: np.ndarray  # (2, 2)
+    pos: np.ndarray  # (2,) sign post
+    yaw: float
+
+
+@dataclass
+class Junction:
+    id: int
+    pos: np.ndarray
+    kind: str  # "signal" or "stop"
+    incoming: list[int] = field(default_factory=list)
+    outgoing: list[int] = field(default_factory=list)
+    offset: float = 0.0  # signal cycle offset, seconds
+
+
+@dataclass
+class Building:
+    x: float
+    y: float
+    yaw: float
+    length: float  # along yaw
+    width: float
+    height: float
+    colour: int  # facade index in the atlas
+
+
+@dataclass
+class Prop:
+    """A round static obstacle: tree, street lamp, traffic-light mast or sign post."""
+
+    kind: str
+    x: float
+    y: float
+    radius: float
+    height: float
+
+
+@dataclass
+class Road:
+    id: int
+    centre: np.ndarray  # (M, 2) centre line between the two directions, junction to junction
+    junctions: tuple[int, int]
+    lanes: tuple[int, int]  # (forward lane id, backward lane id)
+
+
+@dataclass
+class Town:
+    name: str
+    seed: int
+    lanes: list[Lane]
+    roads: list[Road]
+    junctions: list[Junction]
+    lights: list[TrafficLight]
+    stop_signs: list[StopSign]
+    buildings: list[Building]
+    props: list[Prop]
+    bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax
+
+    def __post_init__(self) -> None:
+        pts, owner, idx = [], [], []
+        for lane in self.lanes:
+            pts.append(lane.points)
+            owner.append(np.full(len(lane.points), lane.id))
+            idx.append(np.arange(len(lane.points)))
+        self._pts = np.concatenate(pts)
+        self._owner = np.concatenate(owner)
+        self._idx = np.concatenate(idx)
+        self._tree = cKDTree(self._pts)
+        self.light_of_lane = {l.lane: l for l in self.lights}
+        self.sign_of_lane = {s.lane: s for s in self.stop_signs}
+
+    def nearest_lane(self, p, heading: float | None = None, k: int = 8) -> tuple[int, float, float]:
+        """Nearest driving lane to point p: (lane id, distance to its centre, lane heading there).
+
+        With `heading`, ties between overlapping junction connectors go to the best-aligned one.
+        """
+        p = np.asarray(p, dtype=float)
+        _, ii = self._tree.query(p, k=k)
+        best = None
+        for i in np.atleast_1d(ii):
+            lane = self.lanes[self._owner[i]]
+            j = self._idx[i]
+            seg, t, d = project(lane.points, p, max(j - 1, 0), j + 1)
+            h = lane.heading[seg] if t < 0.5 else lane.heading[min(seg + 1, len(lane.points) - 1)]
+            key = d
+            if heading is not None:
+                key = d + 0.5 * abs(((heading - h) + np.pi) % (2 * np.pi) - np.pi)
+            if best is None or key < best[0]:
+                best = (key, lane.id, d, float(h))
+        return best[1], best[2], best[3]
+
+    def distance_to_lanes(self, p) -> float:
+        """Distance from p to the closest driving-lane centre line."""
+        return self.nearest_lane(p)[1]
+
+
+# Named towns map to generator seeds. town1 and seeds >= 1000 are held out for evaluation.
+NAMED_TOWNS = {"town1": 100001, "town2": 100002, "town3": 100003}
+TRAINING_TOWNS = ("town2", "town3")
+
+
+def town_seed(name: str) -> int:
+    """Generator seed of a named town (`town1`, `town2`, `town3` or `seedN`)."""
+    if name in NAMED_TOWNS:
+        return NAMED_TOWNS[name]
+    m = re.fullmatch(r"seed(\d+)", name)
+    if m:
+        return int(m.group(1))
+    raise ValueError(f"unknown town {name!r}; valid: {', '.join(NAMED_TOWNS)}, seedN (N a non-negative integer)")
+
+
+def is_training_town(name: str) -> bool:
+    """Training data may come from town2, town3 and seedN with N < 1000 only."""
+    return name in TRAINING_TOWNS or (name.startswith("seed") and town_seed(name) < 1000)
+
+
+@lru_cache(maxsize=8)
+def load_town(name: str) -> Town:
+    """Generate (and cache in memory) the named town."""
+    from worlds.generate import generate_town
+
+    return generate_town(name, town_seed(name))
