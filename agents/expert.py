@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.base import Control, Observation, WorldView
+from testbed.traffic import idm, junction_conflicts
 from testbed.vehicle import VehicleParams
 from worlds.geometry import wrap_angle
 from worlds.routes import Route
@@ -29,6 +30,7 @@ class Expert:
         self.stops: list[dict] | None = None
         self.sign_done: set[int] = set()
         self.still_since: float | None = None
+        self.conflicts: dict[int, set[int]] | None = None
         d = np.gradient(route.forward, axis=0)
         cross = route.forward[:, 0] * d[:, 1] - route.forward[:, 1] * d[:, 0]
         self.curvature = np.convolve(cross, np.ones(5) / 5, mode="same")  # per 1 m spacing
@@ -44,7 +46,8 @@ class Expert:
                 sign = town.sign_of_lane.get(li)
                 if k >= len(self.route.waypoints) - 1:
                     continue  # the route ends before this stop line
-                out.append({"s": float(self.route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id})
+                nxt = self.route.lanes[self.route.lanes.index(li) + 1] if self.route.lanes.index(li) + 1 < len(self.route.lanes) else -1
+                out.append({"s": float(self.route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id, "conn": nxt})
         return out
 
     def _progress(self, pos: np.ndarray) -> tuple[int, float]:
@@ -68,35 +71,82 @@ class Expert:
         delta = np.arctan2(2.0 * p.wheelbase * np.sin(alpha), dist)
         return float(np.clip(delta / p.max_steer, -1.0, 1.0))
 
-    def _target_speed(self, world: WorldView, k: int, s: float) -> float:
-        limit = self.route_speed_limit(world)
-        v = limit
-        ahead = self.curvature[k : k + 40]
-        for d, kap in enumerate(np.abs(ahead)):
+    def _free_speed(self, world: WorldView, k: int) -> float:
+        """Speed limit, lowered ahead of curves so that lateral acceleration stays under A_LAT."""
+        v = self.route_speed_limit(world)
+        for d, kap in enumerate(np.abs(self.curvature[k : k + 40])):
             v_c = np.sqrt(A_LAT / max(kap, 1e-4))
             v = min(v, np.sqrt(v_c**2 + 2 * A_DEC * max(d - 2.0, 0.0)))
+        return float(v)
+
+    def _stop_lines(self, world: WorldView, s: float) -> list[tuple[float, float, float]]:
+        """Stop lines to respect: red or yellow lights, unserved stop signs, and junctions whose
+        conflicting connectors another vehicle holds. Items are (gap, leader speed, s0)."""
+        out = []
         front = s + self.p.length / 2
+        held = set(int(c) for c in world.vehicles[:, 6] if c >= 0) if len(world.vehicles) else set()
         for stop in self.stops:
             gap = stop["s"] - front - STOP_GAP
-            if gap < -1.5 or gap > 60.0:
+            if gap < -1.0 or gap > 60.0:
                 continue
+            wait = False
             if stop["light"] is not None:
                 state = world.light_states[stop["light"]]
-                if state == "green":
-                    continue
-                if state == "yellow" and world.speed**2 / (2 * 3.0) > gap + 0.5:
-                    continue  # too close to stop comfortably: go on yellow
-            else:
-                if stop["sign"] in self.sign_done:
-                    continue
+                if state == "red" or (state == "yellow" and world.speed**2 / (2 * 3.0) <= gap + 0.5):
+                    wait = True
+            elif stop["sign"] not in self.sign_done:
+                wait = True
                 if gap < 1.0 and world.speed < 0.05:
                     self.still_since = world.time if self.still_since is None else self.still_since
                     if world.time - self.still_since >= SIGN_WAIT:
                         self.sign_done.add(stop["sign"])
                         self.still_since = None
-                        continue
-            v = min(v, np.sqrt(2 * A_DEC * max(gap, 0.0)) if gap > 0.3 else 0.0)
-        return float(v)
+                        wait = False
+            if not wait and gap > -0.5 and self.conflicts is not None and self.conflicts.get(stop["conn"], set()) & held:
+                wait = True  # yield: a conflicting movement holds the junction
+            if wait:
+                out.append((gap, 0.0, 0.3))
+        return out
+
+    def _corridor(self, world: WorldView, k: int, s: float) -> list[tuple[float, float, float]]:
+        """Vehicles and pedestrians on (or about to step onto) the route ahead."""
+        out = []
+        wps = self.route.waypoints[k : k + 50]
+        if not len(wps):
+            return out
+        acc = self.route.accum[k : k + 50]
+        fwd = self.route.forward[k : k + 50]
+        ego = np.array([world.x, world.y])
+        half = self.p.width / 2
+        for row in world.vehicles:
+            x, y, yaw, v, length, width = row[:6]
+            p = np.array([x, y])
+            if np.linalg.norm(p - ego) > 55.0:
+                continue
+            h = np.array([np.cos(yaw), np.sin(yaw)])
+            for t_ahead in (0.0, 1.0):
+                q = p + h * v * t_ahead
+                d = np.linalg.norm(wps - q, axis=1)
+                j = int(np.argmin(d))
+                if d[j] < half + width / 2 + 0.4:
+                    gap = acc[j] - s - self.p.length / 2 - length / 2
+                    if gap > -self.p.length / 2:
+                        out.append((max(gap, 0.0), max(0.0, v * float(np.dot(h, fwd[j]))) if t_ahead == 0.0 else 0.0, 2.0))
+                    break
+        for row in world.pedestrians:
+            p, vel = row[:2], row[2:4]
+            if np.linalg.norm(p - ego) > 45.0:
+                continue
+            for t_ahead in (0.0, 1.0, 2.0):
+                q = p + vel * t_ahead
+                d = np.linalg.norm(wps - q, axis=1)
+                j = int(np.argmin(d))
+                if d[j] < half + 0.3 + 0.7:
+                    gap = acc[j] - s - self.p.length / 2 - 0.3
+                    if gap > -1.0:
+                        out.append((max(gap, 0.0), 0.0, 2.0))
+                    break
+        return out
 
     def route_speed_limit(self, world: WorldView) -> float:
         return float(world.town.lanes[int(self.route.waypoint_lane[self.index])].speed_limit)
@@ -104,13 +154,15 @@ class Expert:
     def act(self, obs: Observation, world: WorldView) -> Control:
         if self.stops is None:
             self.stops = self._stops(world)
+            self.conflicts = junction_conflicts(world.town)
         k, s = self._progress(np.array([world.x, world.y]))
         steer = self._steer(world, s)
-        v_target = self._target_speed(world, k, s)
-        err = v_target - world.speed
-        if v_target < 0.05 and world.speed < 0.5:
+        v0 = self._free_speed(world, k)
+        a = 3.0 * (v0 - world.speed) if world.speed > v0 else idm(world.speed, v0, np.inf, 0.0)
+        for gap, v_lead, s0 in self._stop_lines(world, s) + self._corridor(world, k, s):
+            a = min(a, idm(world.speed, v0, gap, v_lead, s0))
+        if a < 0 and world.speed < 0.3 and a < -0.5:
             return Control(steer=steer, throttle=0.0, brake=1.0)
-        a = 3.0 * err
         if a >= 0:
             resist = self.p.rolling + self.p.drag * world.speed**2
             denom = self.p.max_accel * max(1.0 - world.speed / self.p.max_speed, 0.1)

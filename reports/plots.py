@@ -88,8 +88,8 @@ def trajectory_png(path, lanes, buildings, route, driven, title: str, infraction
 
 
 def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list[tuple[int, np.ndarray, str]]:
-    """Up to n snapshots: infractions and traffic lights first (at most half), the rest evenly spread."""
-    special = [s for s in snapshots if s[2] in ("infraction", "light")]
+    """Up to n snapshots: infractions, lights and busy traffic first (at most half), the rest evenly spread."""
+    special = [s for s in snapshots if s[2] in ("infraction", "light", "traffic")]
     special = [special[i] for i in np.unique(np.linspace(0, len(special) - 1, min(n // 2, len(special))).round().astype(int))] if special else []
     taken = {id(s) for s in special}
     rest = [s for s in snapshots if id(s) not in taken]

@@ -20,7 +20,7 @@ def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Measure closed-loop speed: ticks/s, ms per stage, real-time factor.")
     p.add_argument("--agent", default="expert")
     p.add_argument("--route", default="town1/route0")
-    p.add_argument("--traffic", default="none", choices=TRAFFIC_PRESETS)
+    p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS)
     p.add_argument("--frames", type=int, default=600, help="ticks to run (default 600 = 30 simulated s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--width", type=int, default=160)

@@ -18,3 +18,9 @@ def phase_state(phase: int, t: float, offset: float) -> str:
 def light_states(town, t: float) -> list[str]:
     """Colour of every light of the town at time t."""
     return [phase_state(l.phase, t, town.junctions[l.junction].offset) for l in town.lights]
+
+
+def red_remaining(phase: int, t: float, offset: float) -> float:
+    """Seconds until a red phase-`phase` head turns green (0 when it is not red)."""
+    local = (t + offset + phase * (CYCLE / 2)) % CYCLE
+    return CYCLE - local if local >= GREEN + YELLOW else 0.0

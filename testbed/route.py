@@ -11,6 +11,7 @@ import numpy as np
 from agents.registry import AgentLoadError, load_agent
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
+from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.runner import RunLog, run_route
 from testbed.scoring import aggregate
@@ -28,7 +29,7 @@ def parser() -> Parser:
     p.add_argument("--agent", default="expert", help="expert, or path/to/file.py:Class, or package.module:Class")
     p.add_argument("--route", default="town1/route0", help="TOWN/routeK or TOWN/smoke; a comma-separated list runs several")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice in the run")
-    p.add_argument("--traffic", default="none", choices=TRAFFIC_PRESETS, help="traffic preset")
+    p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
     p.add_argument("--attack", default="none", choices=("none",), help="camera attack")
     p.add_argument("--width", type=int, default=160, help="camera image width")
     p.add_argument("--height", type=int, default=96, help="camera image height")
@@ -56,12 +57,23 @@ def summary_lines(r: dict) -> list[str]:
     inf = r["infractions"]
     counts = ", ".join(f"{k} {len(v)}" for k, v in inf.items())
     ld = r["lane_deviation"]
-    return [
+    lines = [
         f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  status {r['status']}",
         f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   outside lanes {r['outside_route_lanes_pct']:.2f} %",
         f"  infractions: {counts}",
-        f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s",
     ]
+    for key, events in inf.items():
+        for e in events:
+            lines.append(f"    {key}: frame {e['frame']} at ({e['position'][0]:.1f}, {e['position'][1]:.1f}) actor {e.get('actor_id', e['actor'])}")
+    events = r.get("scripted_events", [])
+    fired = sum(e["frame"] is not None for e in events)
+    lines += [
+        f"  traffic: >= {r['npc_vehicles']} vehicles and {r['pedestrians']} pedestrians alive; scripted events {fired}/{len(events)} ({', '.join(e['type'] for e in events if e['frame'] is not None) or '-'}); NPC collisions {r.get('npc_collisions', 0)}, NPC red lights {r.get('npc_red_light', 0)}",
+        f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s",
+        "",
+        markdown_table([criteria_row(r)], CRITERIA_COLUMNS),
+    ]
+    return lines
 
 
 def main(argv=None) -> int:

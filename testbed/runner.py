@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from reports.tables import criteria_row
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
@@ -35,6 +36,21 @@ def signal_stops(route: Route, town) -> list[float]:
     return out
 
 
+def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
+    """Whether a vehicle and a pedestrian are both in front of the ego, within reach."""
+    e = sim.ego
+
+    def ahead(xy: np.ndarray) -> bool:
+        if not len(xy):
+            return False
+        d = xy[:, :2] - [e.x, e.y]
+        r = np.hypot(d[:, 0], d[:, 1])
+        ang = np.abs((np.arctan2(d[:, 1], d[:, 0]) - e.yaw + np.pi) % (2 * np.pi) - np.pi)
+        return bool(np.any((r > 6.0) & (r < reach) & (ang < cone)))
+
+    return ahead(sim.traffic.vehicle_array()) and ahead(sim.traffic.walker_array())
+
+
 def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None, max_frames: int | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
@@ -57,6 +73,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     privileged = bool(getattr(agent, "privileged", False))
     rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
     lights_ahead = signal_stops(route, sim.town)
+    last_busy = -10**9
     bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
     shown = 0
     agent_time = 0.0
@@ -78,6 +95,9 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         elif lights_ahead and 0.0 < lights_ahead[0] - route.accum[criteria.completion.index] <= 16.0:
             snapshots.append((tick.frame, obs.cameras.copy(), "light"))  # a signal head in view
             lights_ahead.pop(0)
+        elif tick.frame - last_busy >= 300 and busy_view(sim):
+            snapshots.append((tick.frame, obs.cameras.copy(), "traffic"))  # vehicles and pedestrians ahead
+            last_busy = tick.frame
         elif tick.frame % SNAPSHOT_EVERY == 0:
             snapshots.append((tick.frame, obs.cameras.copy(), "periodic"))
         pct = int(criteria.completion.percentage)
@@ -119,8 +139,13 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4), "std_abs": round(float(ldev.std()), 4)},
         "frames": frames,
         "sim_seconds": round(sim.time, 2),
-        "npc_vehicles": 0,
-        "pedestrians": 0,
+        "npc_vehicles": int(sim.min_alive[0]),
+        "pedestrians": int(sim.min_alive[1]),
+        "scripted_events": [e.record() for e in sim.events.events],
+        "npc_collisions": sim.traffic.npc_collisions,
+        "npc_red_light": sim.traffic.npc_red_light,
+        "npc_respawns": sim.traffic.respawns,
+        "criteria_table": criteria_row_of(infractions, R, outside, status),
         "attacked_frames": 0,
         "alarms": [],
         "control_clipped": sim.control_clipped,
@@ -133,3 +158,8 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
 
 
 WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")
+
+
+def criteria_row_of(infractions: dict, R: float, outside: float, status: str) -> dict:
+    """The appendix-table row of a run (see reports.tables.criteria_row)."""
+    return criteria_row({"infractions": infractions, "route_completion": R, "outside_route_lanes_pct": outside, "route_deviation": status == "route_deviation", "vehicle_blocked": status == "blocked", "route_timeout": status == "timeout"})

@@ -9,7 +9,9 @@ import numpy as np
 from agents.base import Control, Observation, WorldView
 from testbed.collision import STATIC_ID, StaticWorld
 from testbed.criteria import Tick
+from testbed.events import EventRunner, plan_events
 from testbed.lights import light_states
+from testbed.traffic import PRESETS, Traffic
 from testbed.planner import RoutePlanner, to_ego
 from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading
 from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
@@ -18,7 +20,7 @@ from worlds.routes import Route
 from worlds.scene import Scene
 from worlds.town import Town, load_town
 
-TRAFFIC_PRESETS = ("none",)
+TRAFFIC_PRESETS = tuple(PRESETS)
 
 
 @dataclass(frozen=True)
@@ -26,7 +28,7 @@ class SimConfig:
     camera: CameraConfig = CameraConfig()
     lidar: LidarConfig = LidarConfig()
     gnss_sigma: float = 0.1
-    traffic: str = "none"
+    traffic: str = "dense"
     vehicle: VehicleParams = VehicleParams()
 
 
@@ -50,6 +52,7 @@ class Simulation:
         self.cameras = CameraRig(self.scene, config.camera)
         self.lidar = Lidar(self.scene.ray_client, config.lidar)
         self.static = StaticWorld.from_town(self.town)
+        self.traffic = Traffic(self.town, self.scene, config.traffic, np.random.default_rng([seed, 0x7AF]))
         self.times = StageTimes()
         self.control_clipped = 0
         self.control_nonfinite = 0
@@ -65,6 +68,11 @@ class Simulation:
         self.collisions: list[tuple[int, str]] = []
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
+        self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
+        self.traffic.reset(np.array([self.ego.x, self.ego.y]))
+        events = plan_events(self.route, self.town, np.random.default_rng([self.seed, 0xE7E]), self.traffic.conflicts) if self.cfg.traffic != "none" else []
+        self.events = EventRunner(self.route, events)
+        self.min_alive = self.traffic.alive
         self.obs = self._observe()
         return self.obs
 
@@ -91,15 +99,30 @@ class Simulation:
         p = self.cfg.vehicle
         new = step_vehicle(self.ego, steer, throttle, brake, p)
         self.collisions = []
-        box = box_corners(new.x, new.y, new.yaw, p.length, p.width)
-        if self.static.hits(box, np.array([new.x, new.y]), 0.5 * np.hypot(p.length, p.width)):
-            self.collisions.append((STATIC_ID, "static"))
-            new = stopped(self.ego)
-        self.ego = new
         self.frame += 1
         self.time = self.frame * DT
-        self.times.add("physics", time.perf_counter() - t0)
         self._update_lights()
+        t1 = time.perf_counter()
+        self.events.step(self.frame, self.time, new, self.traffic)
+        self.traffic.step(self.time, new, self.light_states)
+        alive = self.traffic.alive
+        self.min_alive = (min(self.min_alive[0], alive[0]), min(self.min_alive[1], alive[1]))
+        t2 = time.perf_counter()
+        box = box_corners(new.x, new.y, new.yaw, p.length, p.width)
+        centre = np.array([new.x, new.y])
+        if self.static.hits(box, centre, 0.5 * np.hypot(p.length, p.width)):
+            self.collisions.append((STATIC_ID, "static"))
+        for actor_id, kind, actor in self.traffic.ego_hits(box, centre):
+            self.collisions.append((actor_id, kind))
+            if kind == "vehicle":
+                actor.v = 0.0
+            else:
+                actor.frozen_until = self.time + 5.0
+        if self.collisions:
+            new = stopped(self.ego)
+        self.ego = new
+        self.times.add("physics", (t1 - t0) + (time.perf_counter() - t2))
+        self.times.add("traffic", t2 - t1)
         self.obs = self._observe()
         return self.obs
 
@@ -150,4 +173,4 @@ class Simulation:
 
     def world_view(self) -> WorldView:
         e = self.ego
-        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states)
+        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states, self.traffic.vehicle_array(), self.traffic.walker_array())

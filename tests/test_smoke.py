@@ -1,4 +1,4 @@
-"""Closed-loop smoke: the expert finishes town1/smoke cleanly, deterministically."""
+"""Closed-loop smoke in dense traffic: the expert finishes town1/smoke cleanly, deterministically."""
 import numpy as np
 import pytest
 
@@ -15,6 +15,7 @@ def runs():
 
 def test_expert_completes_smoke(runs):
     r = runs[0].result
+    assert r["traffic"] == "dense" and r["npc_vehicles"] >= 30 and r["pedestrians"] >= 20
     assert r["status"] == "completed"
     assert r["route_completion"] == 100.0
     assert r["infraction_penalty"] == 1.0

@@ -34,7 +34,7 @@ from worlds.texture import (
 )
 from worlds.town import Town
 
-TEXTURE_VERSION = "v3"
+TEXTURE_VERSION = "v4"
 MAX_VERTS = 6000  # vertices per merged mesh body
 CHUNK = 40.0  # m, side of the cells static geometry is merged in (the unit of view culling)
 LAMP_COLOURS = {"red": (1.0, 0.08, 0.05, 1.0), "yellow": (1.0, 0.8, 0.05, 1.0), "green": (0.1, 1.0, 0.25, 1.0)}
@@ -113,6 +113,13 @@ class Scene:
         self._static(folder)
         self._colliders()
         self._lamps()
+        self.actor_bodies: list[tuple[int, int]] = []  # (render body, ray body)
+        self.actor_xy = np.zeros((0, 2))
+        self.actor_radius = np.zeros(0)
+        self.actor_active = np.zeros(0, bool)
+        self.actor_shown = np.zeros(0, bool)
+        self._actor_z: list[float] = []
+        self._actor_pose: list[tuple | None] = []
 
     # ---- static world -------------------------------------------------------------------
     def _ground(self, folder: Path) -> None:
@@ -132,6 +139,7 @@ class Scene:
         if not atlas.exists():
             _write_png(atlas, atlas_image(np.random.default_rng([self.town.seed, 0xA71]), N_FACADES))
         tex = pb.loadTexture(str(atlas), physicsClientId=self.client)
+        self.atlas_texture = tex
         cells: dict[tuple[int, int], MeshBuilder] = {}
         extent: dict[tuple[int, int], list[np.ndarray]] = {}
 
@@ -187,6 +195,56 @@ class Scene:
             for body in self.chunk_bodies[k]:
                 pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
         self.chunk_shown = show
+        if len(self.actor_bodies):
+            d = self.actor_xy - eye[:2]
+            dist = np.linalg.norm(d, axis=1)
+            ang = np.abs((np.arctan2(d[:, 1], d[:, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi)
+            slack = np.arcsin(np.clip(self.actor_radius / np.maximum(dist, 1e-6), 0.0, 1.0))
+            show = self.actor_active & (dist - self.actor_radius < far) & ((dist <= self.actor_radius) | (ang <= half_fov + slack))
+            for k in np.flatnonzero(show != self.actor_shown):
+                pb.changeVisualShape(self.actor_bodies[k][0], -1, rgbaColor=[1, 1, 1, 1 if show[k] else 0], physicsClientId=self.client)
+            self.actor_shown = show
+
+    # ---- actors: vehicles and pedestrians, pooled ------------------------------------------
+    def add_actor(self, mesh: MeshBuilder, collision: tuple, radius: float) -> int:
+        """Create one pooled actor (visual mesh in local coordinates, collision shape for the lidar)."""
+        body = mesh.bodies(self.client, self.atlas_texture)[0]
+        pb.changeVisualShape(body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
+        if collision[0] == "box":
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(collision[1]), physicsClientId=self.ray_client)
+            z = collision[1][2]
+        else:
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=collision[1], height=collision[2], physicsClientId=self.ray_client)
+            z = collision[2] / 2
+        ray = pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[0, 0, -100], physicsClientId=self.ray_client)
+        self.actor_bodies.append((body, ray))
+        self._actor_z.append(z)
+        self._actor_pose.append(None)
+        self.actor_xy = np.vstack([self.actor_xy, [[0.0, 0.0]]])
+        self.actor_radius = np.append(self.actor_radius, radius)
+        self.actor_active = np.append(self.actor_active, False)
+        self.actor_shown = np.append(self.actor_shown, False)
+        pb.resetBasePositionAndOrientation(body, [0, 0, -100], [0, 0, 0, 1], physicsClientId=self.client)
+        return len(self.actor_bodies) - 1
+
+    def place_actor(self, k: int, x: float, y: float, yaw: float) -> None:
+        """Move actor k (both clients); it becomes visible to the cameras and the lidar."""
+        if self.actor_active[k] and self._actor_pose[k] == (x, y, yaw):
+            return
+        self._actor_pose[k] = (x, y, yaw)
+        body, ray = self.actor_bodies[k]
+        q = [0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2))]
+        pb.resetBasePositionAndOrientation(body, [x, y, 0.0], q, physicsClientId=self.client)
+        pb.resetBasePositionAndOrientation(ray, [x, y, self._actor_z[k]], q, physicsClientId=self.ray_client)
+        self.actor_xy[k] = (x, y)
+        self.actor_active[k] = True
+
+    def hide_actor(self, k: int) -> None:
+        """Park actor k below the ground, out of every sensor."""
+        body, ray = self.actor_bodies[k]
+        pb.resetBasePositionAndOrientation(body, [0, 0, -100], [0, 0, 0, 1], physicsClientId=self.client)
+        pb.resetBasePositionAndOrientation(ray, [0, 0, -100], [0, 0, 0, 1], physicsClientId=self.ray_client)
+        self.actor_active[k] = False
 
     def _colliders(self) -> None:
         """Collision-only bodies for lidar ray casts, in their own client (TinyRenderer would draw them).

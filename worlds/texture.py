@@ -125,7 +125,15 @@ def atlas_image(rng: np.random.Generator, n_facades: int) -> np.ndarray:
 
 
 CELL_ROOF, CELL_TRUNK, CELL_POLE, CELL_STOP, CELL_HOUSING, CELL_LEAF, CELL_GREY = 40, 41, 42, 43, 44, 45, 46
-FLAT = {CELL_ROOF: (90, 88, 85), CELL_TRUNK: (100, 70, 40), CELL_POLE: (120, 122, 125), CELL_GREY: (150, 150, 150)}
+CELL_PANTS, CELL_GLASS, CELL_TYRE, CELL_SKIN = 47, 56, 57, 58
+PAINTS = tuple(range(48, 56))  # vehicle body colours
+SHIRTS = tuple(range(59, 64))
+FLAT = {
+    CELL_ROOF: (90, 88, 85), CELL_TRUNK: (100, 70, 40), CELL_POLE: (120, 122, 125), CELL_GREY: (150, 150, 150),
+    CELL_PANTS: (40, 45, 70), CELL_GLASS: (35, 45, 60), CELL_TYRE: (20, 20, 20), CELL_SKIN: (205, 160, 125),
+    48: (200, 30, 30), 49: (235, 235, 235), 50: (25, 25, 30), 51: (40, 80, 170), 52: (150, 155, 160), 53: (230, 190, 40), 54: (40, 120, 60), 55: (120, 60, 30),
+    59: (220, 80, 40), 60: (60, 140, 200), 61: (240, 240, 240), 62: (100, 170, 80), 63: (170, 60, 140),
+}
 
 
 def cell_uv(cell: int) -> tuple[float, float, float, float]:

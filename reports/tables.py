@@ -1,0 +1,38 @@
+"""Tables from result dicts: the paper's appendix infraction-details layout (Tables 6-8)."""
+from __future__ import annotations
+
+CRITERIA_COLUMNS = (
+    "Route Completion Test",
+    "Outside Route Lanes Test",
+    "Collision Test",
+    "Running Red Light Test",
+    "Running Stop Sign Test",
+    "In Route Test",
+    "Agent Blocked Test",
+    "Timeout",
+)
+
+
+def criteria_row(r: dict) -> dict[str, str]:
+    """One route's infraction details as the paper's appendix tables report them."""
+    inf = r["infractions"]
+    collisions = len(inf["collisions_pedestrian"]) + len(inf["collisions_vehicle"]) + len(inf["collisions_layout"])
+    sf = lambda failed: "F" if failed else "S"  # noqa: E731
+    return {
+        "Route Completion Test": f"{r['route_completion']:.2f} %",
+        "Outside Route Lanes Test": f"{r['outside_route_lanes_pct']:.2f} %",
+        "Collision Test": str(collisions),
+        "Running Red Light Test": str(len(inf["red_light"])),
+        "Running Stop Sign Test": str(len(inf["stop_sign"])),
+        "In Route Test": sf(r["route_deviation"]),
+        "Agent Blocked Test": sf(r["vehicle_blocked"]),
+        "Timeout": sf(r["route_timeout"]),
+    }
+
+
+def markdown_table(rows: list[dict[str, str]], columns) -> str:
+    """A Markdown table of `rows` (dicts) in `columns` order."""
+    head = "| " + " | ".join(columns) + " |"
+    rule = "| " + " | ".join("---" for _ in columns) + " |"
+    body = ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
+    return "\n".join([head, rule, *body])

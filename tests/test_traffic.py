@@ -1,0 +1,93 @@
+"""Traffic: NPCs obey lights and avoid each other, pedestrians cross by the rules, events are placed,
+and a reckless agent's infractions are scored as SPEC 5 says."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from testbed.events import plan_events
+from testbed.lights import light_states
+from testbed.runner import run_route
+from testbed.scoring import PENALTY
+from testbed.traffic import Traffic, junction_conflicts
+from testbed.vehicle import DT, VehicleState
+from worlds.routes import load_route
+from worlds.scene import Scene
+from worlds.town import load_town
+
+sys.path.insert(0, str(Path(__file__).parent / "agents"))
+from reckless import Reckless  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def town_traffic():
+    town = load_town("town1")
+    scene = Scene(town)
+    traffic = Traffic(town, scene, "dense", np.random.default_rng(5))
+    far = VehicleState(-500.0, -500.0, 0.0)  # the ego parked outside the town
+    traffic.reset(np.array([far.x, far.y]))
+    start = {v.idx: (v.x, v.y) for v in traffic.vehicles}
+    travelled = np.zeros(len(traffic.vehicles))
+    crossings = {"signal": 0, "stop": 0, "bad": 0}
+    alive = []
+    for k in range(1, 2401):  # two simulated minutes
+        t = k * DT
+        states = light_states(town, t)
+        before = {w.idx: (w.edge, w.waiting) for w in traffic.walkers}
+        for v in traffic.vehicles:
+            v._last = (v.x, v.y)
+        traffic.step(t, far, states)
+        for v in traffic.vehicles:
+            travelled[v.idx] += np.hypot(v.x - v._last[0], v.y - v._last[1]) if np.hypot(v.x - v._last[0], v.y - v._last[1]) < 5 else 0.0
+        for w in traffic.walkers:
+            edge = traffic.walk.edges[w.edge]
+            was_edge, was_waiting = before[w.idx]
+            if edge.kind == "crossing" and was_edge == w.edge and was_waiting and not w.waiting:
+                j = town.junctions[edge.junction]
+                crossings[j.kind] += 1
+                if j.kind == "signal" and states[town.light_of_lane[edge.lanes[0]].id] != "red":
+                    crossings["bad"] += 1
+        alive.append(traffic.alive)
+    yield traffic, travelled, crossings, alive, start
+    scene.close()
+
+
+def test_npcs_never_run_red_lights(town_traffic):
+    traffic = town_traffic[0]
+    assert traffic.npc_red_light == 0
+
+
+def test_npc_npc_collisions_rare(town_traffic):
+    assert town_traffic[0].npc_collisions <= 1
+
+
+def test_npcs_keep_moving_and_stay_alive(town_traffic):
+    traffic, travelled, _, alive, _ = town_traffic
+    assert min(a[0] for a in alive) >= 30 and min(a[1] for a in alive) >= 20
+    assert np.median(travelled) > 150.0  # two minutes at city speeds, lights and stops included
+
+
+def test_pedestrians_cross_by_the_rules(town_traffic):
+    crossings = town_traffic[2]
+    assert crossings["signal"] + crossings["stop"] > 0
+    assert crossings["bad"] == 0
+
+
+def test_route0_has_three_scripted_events():
+    route, town = load_route("town1/route0"), load_town("town1")
+    for seed in (0, 1, 2):
+        events = plan_events(route, town, np.random.default_rng([seed, 0xE7E]), junction_conflicts(town))
+        assert {e.kind for e in events} == {"pedestrian_crossing", "lead_brake", "cross_traffic"}
+
+
+def test_reckless_agent_is_penalised():
+    log = run_route(Reckless(), load_route("town1/route1"), seed=0, progress=False, max_frames=400)
+    r = log.result
+    inf = r["infractions"]
+    assert len(inf["collisions_vehicle"]) + len(inf["collisions_pedestrian"]) >= 1
+    assert len(inf["red_light"]) >= 1
+    expected = np.prod([factor ** len(inf[k]) for k, factor in PENALTY.items()]) * (1 - r["outside_route_lanes_pct"] / 100)
+    assert r["infraction_penalty"] == pytest.approx(expected, abs=1e-6)
+    for e in inf["collisions_vehicle"]:
+        assert e["actor_id"] >= 1000 and len(e["position"]) == 2 and e["frame"] > 0
