@@ -84,6 +84,9 @@ class Vehicle:
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
+    _path_key: tuple | None = None
+    _path_pts: np.ndarray | None = None
+    _path_dist: np.ndarray | None = None
 
     @property
     def actor_id(self) -> int:
@@ -255,18 +258,22 @@ class Traffic:
         return covered, approaching
 
     def _path_samples(self, v: Vehicle):
-        """Points (1 m apart) along the vehicle's path ahead and their path distances."""
-        pts, dist = [], []
-        base = -v.s
-        for lane_id in [v.lane] + v.path:
-            s_l = self._ss[lane_id] + base
-            keep = (s_l > 0) & (s_l < LOOKAHEAD)
-            pts.append(self._pts[lane_id][keep])
-            dist.append(s_l[keep])
-            base += self.town.lanes[lane_id].length
-            if base > LOOKAHEAD:
-                break
-        return np.concatenate(pts), np.concatenate(dist)
+        """Points (1 m apart) along the vehicle's path ahead and their path distances.
+
+        The concatenated lanes are cached per vehicle until its lane or path changes."""
+        key = (v.lane, tuple(v.path))
+        if v._path_key != key:
+            pts, dist, base = [], [], 0.0
+            for lane_id in [v.lane] + v.path:
+                pts.append(self._pts[lane_id])
+                dist.append(self._ss[lane_id] + base)
+                base += self.town.lanes[lane_id].length
+                if base > LOOKAHEAD + self.town.lanes[v.lane].length:
+                    break
+            v._path_key, v._path_pts, v._path_dist = key, np.concatenate(pts), np.concatenate(dist)
+        d = v._path_dist - v.s
+        keep = (d > 0) & (d < LOOKAHEAD)
+        return v._path_pts[keep], d[keep]
 
     def step(self, time: float, ego, light_states: list[str]) -> None:
         """Advance every NPC vehicle and pedestrian by one 0.05 s tick."""

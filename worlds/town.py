@@ -35,10 +35,7 @@ class Lane:
         d = np.diff(self.points, axis=0)
         self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(d, axis=1))])
         self.heading = np.arctan2(*np.gradient(self.points, axis=0)[:, ::-1].T)
-
-    @property
-    def length(self) -> float:
-        return float(self.s[-1])
+        self.length = float(self.s[-1])
 
     @property
     def in_junction(self) -> bool:
