@@ -31,6 +31,7 @@ class Expert:
         self.sign_done: set[int] = set()
         self.still_since: float | None = None
         self.conflicts: dict[int, set[int]] | None = None
+        self.last_s = 0.0
         d = np.gradient(route.forward, axis=0)
         cross = route.forward[:, 0] * d[:, 1] - route.forward[:, 1] * d[:, 0]
         self.curvature = np.convolve(cross, np.ones(5) / 5, mode="same")  # per 1 m spacing
@@ -148,6 +149,20 @@ class Expert:
                     break
         return out
 
+    def rule_state(self, world: WorldView) -> tuple[int, int]:
+        """(red or yellow light ahead within 30 m, unserved stop sign ahead within 20 m): labels for `safety`."""
+        red = stop = 0
+        if self.stops is None:
+            return red, stop
+        front = self.last_s + self.p.length / 2
+        for st in self.stops:
+            gap = st["s"] - front
+            if st["light"] is not None and -0.5 < gap < 30.0 and world.light_states[st["light"]] != "green":
+                red = 1
+            if st["sign"] is not None and st["sign"] not in self.sign_done and -0.5 < gap < 20.0:
+                stop = 1
+        return red, stop
+
     def route_speed_limit(self, world: WorldView) -> float:
         return float(world.town.lanes[int(self.route.waypoint_lane[self.index])].speed_limit)
 
@@ -156,6 +171,7 @@ class Expert:
             self.stops = self._stops(world)
             self.conflicts = junction_conflicts(world.town)
         k, s = self._progress(np.array([world.x, world.y]))
+        self.last_s = s
         steer = self._steer(world, s)
         v0 = self._free_speed(world, k)
         a = 3.0 * (v0 - world.speed) if world.speed > v0 else idm(world.speed, v0, np.inf, 0.0)

@@ -34,11 +34,11 @@ from worlds.texture import (
 )
 from worlds.town import Town
 
-TEXTURE_VERSION = "v4"
+TEXTURE_VERSION = "v5"
 MAX_VERTS = 6000  # vertices per merged mesh body
 CHUNK = 40.0  # m, side of the cells static geometry is merged in (the unit of view culling)
 LAMP_COLOURS = {"red": (1.0, 0.08, 0.05, 1.0), "yellow": (1.0, 0.8, 0.05, 1.0), "green": (0.1, 1.0, 0.25, 1.0)}
-LAMP_SLOT = {"red": 0.68, "yellow": 0.0, "green": -0.68}
+LAMP_SLOT = {"red": 0.82, "yellow": 0.0, "green": -0.82}
 
 
 def cache_dir() -> Path:
@@ -164,10 +164,10 @@ class Scene:
         for light in self.town.lights:
             hx, hy, hz = light.head
             mb = builder(hx, hy, 6.0)
-            mb.box((hx, hy, hz), light.yaw, (0.45, 0.8, 2.1), CELL_HOUSING, CELL_HOUSING, CELL_HOUSING)
+            mb.box((hx, hy, hz), light.yaw, (0.45, 1.0, 2.6), CELL_HOUSING, CELL_HOUSING, CELL_HOUSING)
             arm = np.array([hx, hy]) - light.pole
             mid = light.pole + arm / 2
-            mb.box((mid[0], mid[1], hz + 0.9), float(np.arctan2(arm[1], arm[0])), (float(np.linalg.norm(arm)) + 0.3, 0.18, 0.18), CELL_POLE)
+            mb.box((mid[0], mid[1], hz + 1.15), float(np.arctan2(arm[1], arm[0])), (float(np.linalg.norm(arm)) + 0.3, 0.18, 0.18), CELL_POLE)
         for sign in self.town.stop_signs:
             mb = builder(sign.pos[0], sign.pos[1], 1.0)
             mb.box((sign.pos[0], sign.pos[1], 1.1), 0.0, (0.08, 0.08, 2.2), CELL_POLE)
@@ -262,7 +262,7 @@ class Scene:
 
     def _lamps(self) -> None:
         """One lit lamp body per signal head, moved to the slot of the current colour."""
-        vs = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.04, 0.3, 0.3], rgbaColor=LAMP_COLOURS["red"], physicsClientId=self.client)
+        vs = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.04, 0.38, 0.38], rgbaColor=LAMP_COLOURS["red"], physicsClientId=self.client)
         self.lamp_bodies = []
         self.lamp_state: list[str | None] = []
         for light in self.town.lights:

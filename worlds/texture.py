@@ -117,7 +117,7 @@ def atlas_image(rng: np.random.Generator, n_facades: int) -> np.ndarray:
     r, c = divmod(CELL_HOUSING, 8)
     img[r * cell : (r + 1) * cell, c * cell : (c + 1) * cell] = (25, 25, 25)
     for k in range(3):
-        cv2.circle(img, (c * cell + 32, r * cell + 11 + 21 * k), 8, (55, 55, 50), -1)
+        cv2.circle(img, (c * cell + 32, r * cell + 11 + 21 * k), 9, (55, 55, 50), -1)
     leaf = (rng.normal(0, 14, (cell, cell, 3)) + np.array((50, 110, 45))).clip(0, 255).astype(np.uint8)
     r, c = divmod(CELL_LEAF, 8)
     img[r * cell : (r + 1) * cell, c * cell : (c + 1) * cell] = leaf

@@ -1,0 +1,182 @@
+"""`python -m agents.collect`: record the expert's demonstrations in training towns (never town1).
+
+Each episode drives the expert along one training route in dense traffic and saves one compressed
+shard: the learned agents' inputs (cameras at 48x80, lidar BEV, measurements) at 10 Hz, and the
+labels (future waypoints 0.5-2 s ahead in the ego frame, the traffic-rule state, an object
+density grid). Short steering-noise bursts push the car off the lane centre so the expert's
+corrections are recorded; frames whose label window overlaps a burst are marked invalid. Shards
+are written atomically and finished ones are skipped, so a killed run resumes where it stopped.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from agents.base import Control
+from agents.expert import Expert
+from agents.inputs import camera_input, lidar_bev, measurements
+from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.criteria import Criteria
+from testbed.sim import SimConfig, Simulation
+from worlds.routes import N_ROUTES, load_route
+from worlds.town import is_training_town
+
+PROG = "python -m agents.collect"
+RECORD_EVERY = 2  # ticks: 10 Hz
+HORIZON = (10, 20, 30, 40)  # ticks ahead of the waypoint labels: 0.5, 1.0, 1.5, 2.0 s
+DENSITY = 20  # cells (1 m) of the object density grid: x 0..20 m ahead, y -10..10 m
+MAX_SIM_SECONDS = 420.0
+DEFAULT_TOWNS = ("town2", "town3", "seed1", "seed2", "seed3", "seed4")
+
+
+def density_grid(world) -> np.ndarray:
+    """(3, 20, 20) float16: occupancy, vx, vy (ego frame) of vehicles and pedestrians ahead."""
+    g = np.zeros((3, DENSITY, DENSITY), np.float32)
+    c, s = np.cos(world.yaw), np.sin(world.yaw)
+    rot = np.array([[c, s], [-s, c]])
+    items = []
+    for x, y, yaw, v, length, width, _ in world.vehicles:
+        u = np.array([np.cos(yaw), np.sin(yaw)])
+        n = np.array([-u[1], u[0]])
+        for a in np.linspace(-length / 2, length / 2, 4):
+            for b in np.linspace(-width / 2, width / 2, 3):
+                items.append((np.array([x, y]) + a * u + b * n, v * u))
+    for x, y, vx, vy in world.pedestrians:
+        items.append((np.array([x, y]), np.array([vx, vy])))
+    for p, vel in items:
+        q = rot @ (p - [world.x, world.y])
+        i, j = int(np.floor(q[0])), int(np.floor(q[1] + DENSITY / 2))
+        if 0 <= i < DENSITY and 0 <= j < DENSITY:
+            g[:, i, j] = (1.0, *(rot @ vel))
+    return g.astype(np.float16)
+
+
+def run_episode(town: str, k: int, seed: int, noise: float, path: str) -> dict:
+    """Drive one episode and write its shard; returns a summary."""
+    t0 = time.perf_counter()
+    route = load_route(f"{town}/route{k}")
+    sim = Simulation(route, seed, SimConfig(traffic="dense"))
+    expert = Expert()
+    rng = np.random.default_rng([seed, 0xC011])
+    expert.reset(route, rng)
+    criteria = Criteria(route, sim.town)
+    obs = sim.reset()
+    poses, noisy = [], []
+    rec = {k_: [] for k_ in ("cameras", "bev", "meas", "rule", "density", "control", "frame")}
+    burst_left, burst = 0, 0.0
+    try:
+        while True:
+            world = sim.world_view()
+            ctrl = expert.act(obs, world)
+            poses.append((world.x, world.y, world.yaw))
+            if obs.frame % RECORD_EVERY == 0:
+                rec["cameras"].append(camera_input(obs.cameras))
+                rec["bev"].append(lidar_bev(obs.lidar))
+                rec["meas"].append(measurements(obs))
+                rec["rule"].append(expert.rule_state(world))
+                rec["density"].append(density_grid(world))
+                rec["control"].append((ctrl.steer, ctrl.throttle, ctrl.brake))
+                rec["frame"].append(obs.frame)
+            if burst_left == 0 and noise > 0 and world.speed > 2.0 and rng.random() < 0.006:
+                burst_left = int(rng.integers(10, 21))
+                burst = float(rng.choice([-1, 1]) * rng.uniform(0.5, 1.0) * noise)
+            if burst_left > 0:
+                ctrl = Control(float(np.clip(ctrl.steer + burst, -1, 1)), ctrl.throttle, ctrl.brake)
+                burst_left -= 1
+            noisy.append(burst_left > 0)
+            obs = sim.step(ctrl)
+            criteria.update(sim.tick())
+            if criteria.done or sim.time >= MAX_SIM_SECONDS:
+                break
+    finally:
+        sim.close()
+    poses, noisy = np.array(poses), np.array(noisy)
+    frames = np.array(rec["frame"])
+    n = len(poses)
+    wps = np.zeros((len(frames), len(HORIZON), 2), np.float32)
+    valid = np.ones(len(frames), bool)
+    for r, f in enumerate(frames):
+        x, y, yaw = poses[f]
+        c, s = np.cos(yaw), np.sin(yaw)
+        for h, dt in enumerate(HORIZON):
+            fx, fy, _ = poses[min(f + dt, n - 1)]
+            wps[r, h] = (c * (fx - x) + s * (fy - y), -s * (fx - x) + c * (fy - y))
+        valid[r] = f + HORIZON[-1] < n and not noisy[f : f + HORIZON[-1] + 1].any()
+    data = {
+        "cameras": np.stack(rec["cameras"]),
+        "bev": np.stack(rec["bev"]),
+        "meas": np.stack(rec["meas"]),
+        "rule": np.array(rec["rule"], np.uint8),
+        "density": np.stack(rec["density"]),
+        "control": np.array(rec["control"], np.float32),
+        "waypoints": wps,
+        "valid": valid,
+        "frame": frames,
+    }
+    tmp = f"{path}.tmp.npz"
+    np.savez_compressed(tmp, **data)
+    os.replace(tmp, path)
+    return {"shard": os.path.basename(path), "samples": int(len(frames)), "valid": int(valid.sum()), "status": criteria.done or "max_time",
+            "route_completion": round(criteria.completion.percentage, 1), "infractions": int(sum(len(v) for v in criteria.infractions().values())),
+            "wall_seconds": round(time.perf_counter() - t0, 1)}
+
+
+def episodes(towns: list[str], count: int) -> list[tuple[str, int, int]]:
+    """Deterministic episode list cycling over towns, then routes; the seed is the episode index."""
+    return [(towns[i % len(towns)], (i // len(towns)) % N_ROUTES, i) for i in range(count)]
+
+
+def main(argv=None) -> int:
+    p = Parser(prog=PROG, description="Record expert demonstrations in training towns (resumable).")
+    p.add_argument("--out", default="data/demos", help="shard folder (default data/demos)")
+    p.add_argument("--towns", default=",".join(DEFAULT_TOWNS), help="comma-separated training towns (town2, town3, seedN with N < 1000)")
+    p.add_argument("--episodes", type=int, default=24, help="number of episodes (one route each)")
+    p.add_argument("--noise", type=float, default=0.3, help="steering-noise burst amplitude (0 disables)")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes")
+    args = p.parse_args(argv)
+    try:
+        towns = [t.strip() for t in args.towns.split(",") if t.strip()]
+        for t in towns:
+            if not is_training_town(t):
+                raise UsageError(f"town {t!r} is not a training town; valid: town2, town3, seedN with N < 1000")
+        if args.episodes < 1 or args.workers < 1 or not 0 <= args.noise <= 1:
+            raise UsageError("--episodes and --workers must be >= 1 and --noise in [0, 1]")
+        out = writable_dir(Path(args.out))
+    except (UsageError, ValueError) as e:
+        return fail(PROG, str(e))
+    todo = []
+    for i, (town, k, seed) in enumerate(episodes(towns, args.episodes)):
+        path = out / f"ep{i:04d}_{town}_route{k}.npz"
+        if not path.exists():
+            todo.append((town, k, seed, args.noise, str(path)))
+    print(f"{args.episodes - len(todo)} of {args.episodes} episodes already recorded in {out}; recording {len(todo)}")
+    t0 = time.perf_counter()
+    log = out / "episodes.jsonl"
+    with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="episodes", unit="ep") as bar:
+        futures = [pool.submit(run_episode, *job) for job in todo]
+        for fut in as_completed(futures):
+            info = fut.result()
+            with open(log, "a") as f:
+                f.write(json.dumps(info) + "\n")
+            bar.set_postfix(samples=info["samples"], status=info["status"])
+            bar.update(1)
+    shards = sorted(out.glob("ep*.npz"))
+    total = valid = 0
+    for s in shards:
+        with np.load(s) as z:
+            total += len(z["frame"])
+            valid += int(z["valid"].sum())
+    size = sum(s.stat().st_size for s in shards) / 1e6
+    print(f"{len(shards)} shards, {total} samples ({valid} with valid labels), {size:.0f} MB; this run took {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
