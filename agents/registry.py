@@ -8,6 +8,8 @@ from pathlib import Path
 
 REGISTERED = {
     "expert": "agents.expert:Expert",
+    "fuser": "agents.fuser.agent:Fuser",
+    "safety": "agents.safety.agent:Safety",
 }
 
 
@@ -42,7 +44,12 @@ def load_agent(spec: str):
     cls = getattr(module, cls_name, None)
     if cls is None:
         raise AgentLoadError(f"{where!r} has no class {cls_name!r}; {_choices()}")
-    agent = cls()
+    try:
+        agent = cls()
+    except RuntimeError as e:
+        if type(e).__name__ == "WeightsError":
+            raise AgentLoadError(str(e)) from None
+        raise
     for attr in ("reset", "act"):
         if not callable(getattr(agent, attr, None)):
             raise AgentLoadError(f"{target!r} is not an Agent: it has no {attr}() method")

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     try:
         route = load_route(args.route)
         agent = load_agent(args.agent)
-    except (ValueError, AgentLoadError) as e:
+    except (ValueError, AgentLoadError) as e:  # unknown names, missing or corrupt weights
         return fail(PROG, str(e))
     config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic)
     log = run_route(agent, route, args.seed, config, progress=False, max_frames=args.frames)
@@ -46,7 +46,9 @@ def main(argv=None) -> int:
             total += ms
             print(f"{stage:<10}{ms:>9.2f}")
     print(f"{'other':<10}{max(1000.0 / tps - total, 0.0):>9.2f}")
-    print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x")
+    per_tick = 1000.0 / tps
+    agent_ms = r["ms_per_stage"].get("agent", 0.0)
+    print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)")
     return 0
 
 

@@ -33,6 +33,7 @@ def parser() -> Parser:
     p.add_argument("--attack", default="none", choices=("none",), help="camera attack")
     p.add_argument("--width", type=int, default=160, help="camera image width")
     p.add_argument("--height", type=int, default=96, help="camera image height")
+    p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
     p.add_argument("--out", default=None, help="output folder (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
         writable_dir(out)
     except (ValueError, UsageError, AgentLoadError) as e:
         return fail(PROG, str(e))
-    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic)
+    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, blank_cameras=args.blank_cameras)
     results = []
     for route in routes:
         log = run_route(agent, route, args.seed, config, progress=not args.no_progress)

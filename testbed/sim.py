@@ -30,6 +30,7 @@ class SimConfig:
     gnss_sigma: float = 0.1
     traffic: str = "dense"
     vehicle: VehicleParams = VehicleParams()
+    blank_cameras: bool = False  # replace every camera image by mid-grey (does the agent use its cameras?)
 
 
 @dataclass
@@ -134,7 +135,10 @@ class Simulation:
     def _observe(self) -> Observation:
         e = self.ego
         t0 = time.perf_counter()
-        cams = self.cameras.render(e.x, e.y, e.yaw)
+        if self.cfg.blank_cameras:
+            cams = np.full((3, self.cfg.camera.height, self.cfg.camera.width, 3), 128, np.uint8)
+        else:
+            cams = self.cameras.render(e.x, e.y, e.yaw)
         t1 = time.perf_counter()
         lidar = self._scan()
         t2 = time.perf_counter()

@@ -1,0 +1,1 @@
+"""`fuser`: the TransFuser-style imitation agent."""

@@ -1,0 +1,107 @@
+"""The `fuser` agent: the network's waypoints turned into control by TransFuser's PID controller."""
+from __future__ import annotations
+
+import json
+import os
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file
+
+from agents.base import Control, Observation
+from agents.fuser.model import FuserNet, normalise
+from agents.inputs import camera_input, lidar_bev, measurements
+from worlds.routes import Route
+
+WEIGHTS = Path(__file__).with_name("weights.safetensors")
+
+
+class WeightsError(RuntimeError):
+    """A learned agent's weights are missing or unreadable (one line, naming the training command)."""
+
+
+def load_weights(model: torch.nn.Module, path: Path, train_command: str) -> dict:
+    """Load safetensors weights into `model`; returns the JSON card. Raises WeightsError with a one-line reason."""
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} not found; train it with: {train_command}")
+    try:
+        ref = model.state_dict()
+        state = {k: v.to(ref[k].dtype) if k in ref else v for k, v in load_file(str(path)).items()}
+        model.load_state_dict(state)
+    except (SafetensorError, RuntimeError, ValueError, OSError) as e:
+        reason = str(e).splitlines()[0][:120]
+        raise WeightsError(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None
+    card = path.with_suffix(".json")
+    return json.loads(card.read_text()) if card.is_file() else {}
+
+
+class PID:
+    """PID with the integral as the mean over a window of the last n errors (TransFuser's)."""
+
+    def __init__(self, kp: float, ki: float, kd: float, n: int = 20) -> None:
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.window = deque([0.0] * n, maxlen=n)
+
+    def step(self, error: float) -> float:
+        self.window.append(error)
+        integral = float(np.mean(self.window))
+        derivative = self.window[-1] - self.window[-2]
+        return self.kp * error + self.ki * integral + self.kd * derivative
+
+
+class WaypointController:
+    """TransFuser's controller (SPEC 6): speed from the first two waypoints, steer at their midpoint."""
+
+    def __init__(self) -> None:
+        self.turn = PID(1.25, 0.75, 0.3, 20)
+        self.speed = PID(5.0, 0.5, 1.0, 20)
+
+    def __call__(self, wps: np.ndarray, speed: float, desired_speed: float | None = None) -> Control:
+        desired = float(np.linalg.norm(wps[0] - wps[1]) * 2.0) if desired_speed is None else desired_speed
+        brake = desired < 0.4 or (speed / max(desired, 1e-6)) > 1.1
+        delta = float(np.clip(desired - speed, 0.0, 0.25))
+        throttle = float(np.clip(self.speed.step(delta), 0.0, 0.75))
+        aim = (wps[0] + wps[1]) / 2.0
+        angle = float(np.degrees(np.arctan2(aim[1], aim[0])) / 90.0)
+        if speed < 0.01:
+            angle = 0.0  # standing still: keep the integral from winding up
+        steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        return Control(steer=steer, throttle=0.0 if brake else throttle, brake=1.0 if brake else 0.0)
+
+
+class Fuser:
+    """Learned agent: sees only the Observation."""
+
+    name = "fuser"
+    train_command = "python -m agents.fuser.train"
+    extra_heads = False
+
+    def __init__(self, weights: Path | None = None) -> None:
+        torch.set_num_threads(1)
+        self.net = FuserNet(extra_heads=self.extra_heads)
+        self.card = load_weights(self.net, Path(weights) if weights else self.default_weights(), self.train_command)
+        self.net.eval()
+
+    @classmethod
+    def default_weights(cls) -> Path:
+        """The shipped weights, or `$AD2_WEIGHTS_DIR/NAME.safetensors` when that variable is set."""
+        folder = os.environ.get("AD2_WEIGHTS_DIR")
+        return Path(folder) / f"{cls.name}.safetensors" if folder else WEIGHTS
+
+    def reset(self, route: Route, rng: np.random.Generator) -> None:
+        self.controller = WaypointController()
+
+    @torch.no_grad()
+    def predict(self, obs: Observation) -> dict[str, np.ndarray]:
+        cams = torch.from_numpy(camera_input(obs.cameras)[None])
+        bev = torch.from_numpy(lidar_bev(obs.lidar)[None])
+        meas = torch.from_numpy(measurements(obs)[None])
+        out = self.net(*normalise(cams, bev, meas))
+        return {k: v[0].numpy() for k, v in out.items()}
+
+    def act(self, obs: Observation) -> Control:
+        out = self.predict(obs)
+        return self.controller(out["waypoints"], obs.speed)

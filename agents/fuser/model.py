@@ -1,0 +1,86 @@
+"""TransFuser-style network: a camera encoder shared by the three views, a lidar BEV branch, fusion,
+and a GRU that decodes 4 ego-frame waypoints 0.5 s apart conditioned on the target point.
+
+`extra_heads=True` adds the InterFuser-style outputs used by the `safety` agent: a traffic-rule
+state (red light, stop sign) and a 20 x 20 object density grid (occupancy, vx, vy)."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+N_WAYPOINTS = 4
+DENSITY = 20
+
+
+def _conv(cin: int, cout: int, k: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class CameraEncoder(nn.Module):
+    """(B, 3, 48, 80) -> (B, 192), keeping a coarse 3 x 5 spatial layout."""
+
+    def __init__(self, dim: int = 192) -> None:
+        super().__init__()
+        self.net = nn.Sequential(_conv(3, 32, 5, 2), _conv(32, 64, 3, 2), _conv(64, 96, 3, 2), _conv(96, 128, 3, 1), nn.AdaptiveAvgPool2d((3, 5)))
+        self.fc = nn.Linear(128 * 15, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.fc(self.net(x).flatten(1)))
+
+
+class BEVEncoder(nn.Module):
+    """(B, 2, 64, 64) lidar histogram -> (B, 192)."""
+
+    def __init__(self, dim: int = 192) -> None:
+        super().__init__()
+        self.net = nn.Sequential(_conv(2, 32, 5, 2), _conv(32, 64, 3, 2), _conv(64, 96, 3, 2), _conv(96, 128, 3, 2))
+        self.fc = nn.Linear(128 * 16, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.fc(self.net(x).flatten(1)))
+
+
+class FuserNet(nn.Module):
+    def __init__(self, extra_heads: bool = False, hidden: int = 256) -> None:
+        super().__init__()
+        self.extra_heads = extra_heads
+        self.camera = CameraEncoder()
+        self.bev = BEVEncoder()
+        self.meas = nn.Sequential(nn.Linear(7, 64), nn.ReLU(inplace=True))
+        self.fuse = nn.Sequential(nn.Linear(3 * 192 + 192 + 64, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
+        self.gru = nn.GRUCell(4, hidden)
+        self.delta = nn.Linear(hidden, 2)
+        if extra_heads:
+            self.rule = nn.Linear(hidden, 2)
+            self.density = nn.Linear(hidden, 3 * DENSITY * DENSITY)
+
+    def forward(self, cams: torch.Tensor, bev: torch.Tensor, meas: torch.Tensor) -> dict[str, torch.Tensor]:
+        """cams (B, 3 views, 3, H, W) in [-0.5, 0.5]; bev (B, 2, 64, 64) in [0, 1]; meas (B, 7) normalised."""
+        b, v = cams.shape[:2]
+        f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
+        h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas)], dim=1))
+        target = meas[:, 1:3]
+        wp = torch.zeros(b, 2, device=cams.device)
+        out, hx = [], h
+        for _ in range(N_WAYPOINTS):
+            hx = self.gru(torch.cat([wp, target], dim=1), hx)
+            wp = wp + self.delta(hx)
+            out.append(wp)
+        res = {"waypoints": torch.stack(out, dim=1) * WP_SCALE}
+        if self.extra_heads:
+            res["rule"] = self.rule(h)
+            res["density"] = self.density(h).view(b, 3, DENSITY, DENSITY)
+        return res
+
+
+WP_SCALE = 10.0  # the decoder works in tens of metres
+
+
+def normalise(cams_u8: torch.Tensor, bev_u8: torch.Tensor, meas: torch.Tensor):
+    """uint8 cameras (B, 3, H, W, 3) and BEV counts, raw measurements -> network inputs."""
+    cams = cams_u8.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5
+    bev = torch.clamp(bev_u8.float(), 0, 10) / 10.0
+    m = meas.clone()
+    m[:, 0] = m[:, 0] / 10.0
+    m[:, 1:3] = torch.clamp(m[:, 1:3] / WP_SCALE / 3.0, -2.0, 2.0)
+    return cams, bev, m

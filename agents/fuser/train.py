@@ -1,0 +1,37 @@
+"""`python -m agents.fuser.train`: train the fuser network by imitation of the expert (CPU, resumable)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from agents.training import run_training
+from testbed.cli import Parser, fail
+
+PROG = "python -m agents.fuser.train"
+WEIGHTS = Path(__file__).with_name("weights.safetensors")
+
+
+def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = PROG, weights: Path = WEIGHTS) -> int:
+    p = Parser(prog=prog, description=f"Train the {name} network on demonstrations from python -m agents.collect.")
+    p.add_argument("--data", default="data/demos", help="shard folder")
+    p.add_argument("--minutes", type=float, default=50.0, help="wall-clock budget (stops after the epoch in progress)")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--work", default=None, help="checkpoint and log folder (default runs/train_NAME); rerun to resume")
+    p.add_argument("--weights", default=str(weights), help="where the best weights go (safetensors)")
+    args = p.parse_args(argv)
+    if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
+        return fail(prog, "--minutes, --epochs, --batch and --lr must be positive")
+    work = Path(args.work or f"runs/train_{name}")
+    try:
+        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]))
+    except FileNotFoundError as e:
+        return fail(prog, str(e))
+    print(f"weights: {args.weights}  log: {work / 'log.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""`safety`: the InterFuser-style agent with a safety controller."""

@@ -1,0 +1,56 @@
+"""The `safety` agent: the network's waypoints, rule state and object density, then the safety controller."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from agents.base import Control, Observation
+from agents.fuser.agent import Fuser
+from agents.safety.controller import safe_speed
+
+WEIGHTS = Path(__file__).with_name("weights.safetensors")
+V_MAX = 6.0  # m/s: InterFuser drives slower than the speed limit
+RED_THRESHOLD = 0.3
+STOP_THRESHOLD = 0.6
+STOP_HOLD = 1.0  # s stood still at a stop sign
+STOP_IGNORE = 6.0  # s after a completed stop during which the sign is ignored
+
+
+class Safety(Fuser):
+    name = "safety"
+    train_command = "python -m agents.safety.train"
+    extra_heads = True
+
+    @classmethod
+    def default_weights(cls) -> Path:
+        folder = os.environ.get("AD2_WEIGHTS_DIR")
+        return Path(folder) / f"{cls.name}.safetensors" if folder else WEIGHTS
+
+    def reset(self, route, rng: np.random.Generator) -> None:
+        super().reset(route, rng)
+        self.still_since: float | None = None
+        self.ignore_stop_until = -1.0
+
+    def act(self, obs: Observation) -> Control:
+        out = self.predict(obs)
+        wps = out["waypoints"]
+        red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
+        desired, emergency = safe_speed(wps, out["density"], obs.speed, V_MAX)
+        desired = min(desired, float(np.linalg.norm(wps[0] - wps[1]) * 2.0))
+        if red > RED_THRESHOLD:
+            desired = 0.0
+        if obs.time >= self.ignore_stop_until and stop > STOP_THRESHOLD:
+            desired = 0.0  # come to a full stop at the sign ...
+            if obs.speed < 0.1:
+                self.still_since = obs.time if self.still_since is None else self.still_since
+                if obs.time - self.still_since >= STOP_HOLD:  # ... hold it, then go and ignore this sign
+                    self.ignore_stop_until = obs.time + STOP_IGNORE
+                    self.still_since = None
+        else:
+            self.still_since = None
+        ctrl = self.controller(wps, obs.speed, desired_speed=desired)
+        if emergency:
+            ctrl.throttle, ctrl.brake = 0.0, 1.0
+        return ctrl

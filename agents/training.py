@@ -1,0 +1,151 @@
+"""Imitation training shared by `fuser` and `safety`: load shards, split by episode, train with a time
+budget, checkpoint every epoch (resumable), export the best weights as safetensors with a JSON card."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+from torch import nn
+from tqdm import tqdm
+
+from agents.fuser.model import FuserNet, normalise
+from reports.io import atomic_write_json
+
+
+def load_shards(folder: Path) -> dict[str, np.ndarray]:
+    """Concatenate every shard's valid samples; `episode` says which shard each came from."""
+    shards = sorted(Path(folder).glob("ep*.npz"))
+    if not shards:
+        raise FileNotFoundError(f"no demonstration shards in {folder}; record them with: python -m agents.collect --out {folder}")
+    parts: dict[str, list] = {}
+    for k, path in enumerate(shards):
+        with np.load(path) as z:
+            ok = z["valid"]
+            for key in ("cameras", "bev", "meas", "waypoints", "rule", "density"):
+                parts.setdefault(key, []).append(z[key][ok])
+            parts.setdefault("episode", []).append(np.full(int(ok.sum()), k))
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    data["shards"] = np.array([p.name for p in shards])
+    return data
+
+
+def batch_tensors(data: dict, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    cams, bev, meas = normalise(torch.from_numpy(data["cameras"][idx]), torch.from_numpy(data["bev"][idx]), torch.from_numpy(data["meas"][idx]))
+    return {
+        "cams": cams,
+        "bev": bev,
+        "meas": meas,
+        "waypoints": torch.from_numpy(data["waypoints"][idx]).float(),
+        "rule": torch.from_numpy(data["rule"][idx]).float(),
+        "density": torch.from_numpy(data["density"][idx].astype(np.float32)),
+    }
+
+
+def losses(model: FuserNet, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """L1 on waypoints; with extra heads also BCE on the rule state and on occupancy, L1 on velocities."""
+    out = model(b["cams"], b["bev"], b["meas"])
+    res = {"waypoints": (out["waypoints"] - b["waypoints"]).abs().mean()}
+    if model.extra_heads:
+        res["rule"] = nn.functional.binary_cross_entropy_with_logits(out["rule"], b["rule"])
+        occ = b["density"][:, 0]
+        res["occupancy"] = nn.functional.binary_cross_entropy_with_logits(out["density"][:, 0], occ, pos_weight=torch.tensor(5.0))
+        res["velocity"] = ((out["density"][:, 1:] - b["density"][:, 1:]).abs().mean(1) * occ).sum() / occ.sum().clamp(min=1.0)
+    res["total"] = sum(res.values())
+    return res
+
+
+def train_step(model: FuserNet, opt: torch.optim.Optimizer, b: dict[str, torch.Tensor]) -> dict[str, float]:
+    """One optimisation step; returns the loss terms."""
+    model.train()
+    opt.zero_grad(set_to_none=True)
+    ls = losses(model, b)
+    ls["total"].backward()
+    nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+    opt.step()
+    return {k: float(v.detach()) for k, v in ls.items()}
+
+
+@torch.no_grad()
+def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[str, float]:
+    model.eval()
+    sums: dict[str, float] = {}
+    for i in range(0, len(idx), batch):
+        ls = losses(model, batch_tensors(data, idx[i : i + batch]))
+        for k, v in ls.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(idx[i : i + batch])
+    return {k: v / max(len(idx), 1) for k, v in sums.items()}
+
+
+def export(model: FuserNet, path: Path, card: dict) -> None:
+    """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.safetensors")
+    tensors = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous() for k, v in model.state_dict().items()}
+    save_file(tensors, str(tmp), metadata={"agent": str(card.get("agent", "")), "dtype": "float16"})
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+    atomic_write_json(path.with_suffix(".json"), card)
+
+
+def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str) -> dict:
+    """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present."""
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    torch.manual_seed(seed)
+    data = load_shards(data_dir)
+    episodes = np.unique(data["episode"])
+    rng = np.random.default_rng(seed)
+    val_eps = set(rng.choice(episodes, size=max(1, len(episodes) // 8), replace=False).tolist())
+    is_val = np.isin(data["episode"], list(val_eps))
+    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    model = FuserNet(extra_heads=extra_heads)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    work.mkdir(parents=True, exist_ok=True)
+    ckpt = work / "checkpoint.pt"
+    state = {"epoch": 0, "best": np.inf, "elapsed": 0.0, "log": []}
+    if ckpt.exists():
+        saved = torch.load(ckpt, weights_only=False)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["opt"])
+        state = saved["state"]
+        print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
+    print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; {sum(p.numel() for p in model.parameters())} parameters")
+    t_start = time.perf_counter() - state["elapsed"]
+    while state["epoch"] < max_epochs and (time.perf_counter() - t_start) < minutes * 60:
+        perm = np.random.default_rng([seed, state["epoch"]]).permutation(train_idx)
+        sums, n = {}, 0
+        bar = tqdm(range(0, len(perm) - batch + 1, batch), desc=f"{name} epoch {state['epoch'] + 1}", unit="batch", leave=False)
+        for i in bar:
+            ls = train_step(model, opt, batch_tensors(data, perm[i : i + batch]))
+            for k, v in ls.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+            bar.set_postfix(loss=f"{ls['total']:.3f}")
+            if (time.perf_counter() - t_start) > minutes * 60:
+                break
+        val = evaluate(model, data, val_idx, 256)
+        state["epoch"] += 1
+        state["elapsed"] = time.perf_counter() - t_start
+        entry = {"epoch": state["epoch"], "minutes": round(state["elapsed"] / 60, 2), "train": {k: v / max(n, 1) for k, v in sums.items()}, "val": val}
+        state["log"].append(entry)
+        print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} (waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min")
+        if val["total"] < state["best"]:
+            state["best"] = val["total"]
+            card = {
+                "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
+                "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)), "val_episodes": sorted(int(e) for e in val_eps)},
+                "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads},
+                "train_minutes": round(state["elapsed"] / 60, 2),
+            }
+            export(model, weights, card)
+        tmp = work / "checkpoint.tmp.pt"
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
+        os.replace(tmp, ckpt)
+        atomic_write_json(work / "log.json", state["log"])
+    return state

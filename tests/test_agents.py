@@ -1,0 +1,118 @@
+"""Learned agents: one training step works, weights load from safetensors only, bad weights fail clearly."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.fuser.agent import Fuser, WaypointController, WeightsError
+from agents.fuser.model import FuserNet
+from agents.inputs import BEV_SIZE, IMG_H, IMG_W, lidar_bev
+from agents.safety.agent import Safety
+from agents.safety.controller import safe_speed
+from agents.training import batch_tensors, load_shards, run_training, train_step
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fake_shard(path: Path, n: int, rng) -> None:
+    np.savez_compressed(
+        path,
+        cameras=rng.integers(0, 255, (n, 3, IMG_H, IMG_W, 3), dtype=np.uint8),
+        bev=rng.integers(0, 4, (n, 2, BEV_SIZE, BEV_SIZE), dtype=np.uint8),
+        meas=rng.normal(size=(n, 7)).astype(np.float32),
+        rule=rng.integers(0, 2, (n, 2), dtype=np.uint8),
+        density=np.concatenate([rng.integers(0, 2, (n, 1, 20, 20)), rng.normal(size=(n, 2, 20, 20))], axis=1).astype(np.float16),
+        control=np.zeros((n, 3), np.float32),
+        waypoints=np.cumsum(rng.uniform(0, 2, (n, 4, 2)), axis=1).astype(np.float32),
+        valid=np.ones(n, bool),
+        frame=np.arange(n),
+    )
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demos")
+    rng = np.random.default_rng(0)
+    for k in range(2):
+        fake_shard(folder / f"ep{k:04d}_seed1_route0.npz", 6, rng)
+    return folder
+
+
+@pytest.mark.parametrize("extra", [False, True])
+def test_one_training_step_lowers_the_batch_loss(shards, extra):
+    torch.manual_seed(0)
+    data = load_shards(shards)
+    model = FuserNet(extra_heads=extra)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    b = batch_tensors(data, np.arange(8))
+    first = train_step(model, opt, b)
+    assert np.isfinite(first["total"])
+    for _ in range(5):
+        last = train_step(model, opt, b)
+    assert last["total"] < first["total"]
+
+
+def test_training_exports_loadable_safetensors(shards, tmp_path):
+    weights = tmp_path / "fuser.safetensors"
+    state = run_training("fuser", False, shards, weights, tmp_path / "work", minutes=5, max_epochs=1, batch=4, lr=1e-3, seed=0, command="test")
+    assert state["epoch"] == 1 and weights.is_file() and weights.with_suffix(".json").is_file()
+    agent = Fuser(weights)
+    assert agent.card["agent"] == "fuser"
+    # resuming continues from the checkpoint instead of starting over
+    state = run_training("fuser", False, shards, weights, tmp_path / "work", minutes=5, max_epochs=2, batch=4, lr=1e-3, seed=0, command="test")
+    assert state["epoch"] == 2 and len(state["log"]) == 2
+
+
+def test_missing_and_corrupt_weights(tmp_path):
+    with pytest.raises(WeightsError, match="python -m agents.fuser.train"):
+        Fuser(tmp_path / "none.safetensors")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00" * 64)
+    with pytest.raises(WeightsError, match="python -m agents.safety.train"):
+        Safety(bad)
+    # a torch pickle is not accepted: weights load from safetensors only
+    pickle = tmp_path / "pickle.safetensors"
+    torch.save(FuserNet().state_dict(), pickle)
+    with pytest.raises(WeightsError):
+        Fuser(pickle)
+
+
+def test_corrupt_weights_cli_one_line(tmp_path):
+    (tmp_path / "fuser.safetensors").write_bytes(b"not a tensor file")
+    proc = subprocess.run([sys.executable, "-m", "testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out")],
+                          cwd=ROOT, capture_output=True, text=True, env={**__import__("os").environ, "AD2_WEIGHTS_DIR": str(tmp_path)})
+    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    assert proc.returncode == 2 and len(lines) == 1
+    assert "python -m agents.fuser.train" in lines[0]
+    assert not (tmp_path / "out" / "result.json").exists()
+
+
+def test_waypoint_controller():
+    c = WaypointController()
+    straight = np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0], [8.0, 0.0]])
+    ctrl = c(straight, speed=2.0)
+    assert ctrl.throttle > 0 and ctrl.brake == 0 and abs(ctrl.steer) < 1e-6
+    left = np.array([[2.0, 0.5], [4.0, 1.5], [6.0, 3.0], [8.0, 5.0]])
+    assert c(left, speed=3.0).steer > 0
+    stop = np.zeros((4, 2))
+    assert c(stop, speed=3.0).brake == 1.0
+
+
+def test_safety_controller_brakes_for_objects_ahead():
+    wps = np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0], [8.0, 0.0]])
+    empty = np.full((3, 20, 20), -10.0)
+    v, brake = safe_speed(wps, empty, 4.0, 6.0)
+    assert not brake and v == pytest.approx(6.0)
+    blocked = empty.copy()
+    blocked[0, 4, 10] = 10.0  # an object 4.5 m ahead on the path
+    v, brake = safe_speed(wps, blocked, 4.0, 6.0)
+    assert brake and v == 0.0
+
+
+def test_lidar_bev_counts_obstacles_only():
+    pts = np.array([[5.0, 0.0, 1.0], [5.0, 0.0, 0.05], [5.0, 0.0, 3.0], [100.0, 0.0, 1.0]], np.float32)
+    bev = lidar_bev(pts)
+    assert bev.sum() == 2 and bev[0].sum() == 1 and bev[1].sum() == 1
