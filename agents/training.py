@@ -94,9 +94,9 @@ def export(model: FuserNet, path: Path, card: dict) -> None:
     atomic_write_json(path.with_suffix(".json"), card)
 
 
-def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str) -> dict:
+def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str, threads: int = 0) -> dict:
     """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present."""
-    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
     torch.manual_seed(seed)
     data = load_shards(data_dir)
     episodes = np.unique(data["episode"])

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.registry import AgentLoadError, load_agent
+from attacks import ATTACKS, make_attack
+from attacks.base import Schedule
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
@@ -30,7 +32,11 @@ def parser() -> Parser:
     p.add_argument("--route", default="town1/route0", help="TOWN/routeK or TOWN/smoke; a comma-separated list runs several")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice in the run")
     p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
-    p.add_argument("--attack", default="none", choices=("none",), help="camera attack")
+    p.add_argument("--attack", default="none", choices=ATTACKS, help="camera attack")
+    p.add_argument("--interval", type=int, default=1, help="attack every D-th frame (1 = continuous)")
+    p.add_argument("--attack-start", type=int, default=0, help="first attacked frame")
+    p.add_argument("--epsilon", type=int, default=8, choices=(4, 8), help="SNAL l-inf bound")
+    p.add_argument("--severity", default="high", choices=("low", "med", "high"), help="ESIA strips: 3 / 6 / 15")
     p.add_argument("--width", type=int, default=160, help="camera image width")
     p.add_argument("--height", type=int, default=96, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
@@ -44,7 +50,8 @@ def write_run(out: Path, log: RunLog) -> None:
     r = log.result
     town = load_town(r["route"].split("/")[0])
     route = load_route(r["route"])
-    title = f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}): DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}"
+    atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
+    title = f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}"
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"], log.trace.get("attacked"), r["alarms"])
     buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
@@ -59,7 +66,9 @@ def summary_lines(r: dict) -> list[str]:
     counts = ", ".join(f"{k} {len(v)}" for k, v in inf.items())
     ld = r["lane_deviation"]
     lines = [
-        f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  status {r['status']}",
+        f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  attack {r['attack']['name']}"
+        + (f" (every {r['attack']['interval']} from frame {r['attack']['start']}, {r['attacked_frames']} frames)" if r["attack"]["name"] != "none" else "")
+        + f"  status {r['status']}",
         f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   outside lanes {r['outside_route_lanes_pct']:.2f} %",
         f"  infractions: {counts}",
     ]
@@ -88,10 +97,12 @@ def main(argv=None) -> int:
             raise UsageError(f"camera size {args.width}x{args.height} out of range; valid: 16..1024 per side")
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{args.route.split(',')[0].replace('/', '_')}-s{args.seed}"
+        schedule = Schedule(args.interval, args.attack_start)
+        attack = make_attack(args.attack, epsilon=args.epsilon, severity=args.severity)
         writable_dir(out)
-    except (ValueError, UsageError, AgentLoadError) as e:
+    except (ValueError, UsageError, AgentLoadError, FileNotFoundError) as e:
         return fail(PROG, str(e))
-    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, blank_cameras=args.blank_cameras)
+    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, blank_cameras=args.blank_cameras, attack=attack, schedule=schedule)
     results = []
     for route in routes:
         log = run_route(agent, route, args.seed, config, progress=not args.no_progress)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from attacks import attack_params
 from reports.tables import criteria_row
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
@@ -111,6 +112,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     sim.times.add("agent", agent_time)
     sim.times.add("criteria", criteria_time)
     trace = {k: np.array([r[i] for r in rows]) for i, k in enumerate(("frame", "time", "x", "y", "yaw", "speed", "lane_deviation"))}
+    trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
     R = float(criteria.completion.percentage)
     infractions = criteria.infractions()
     outside = float(criteria.outside.percentage)
@@ -123,7 +125,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "route": route.name,
         "seed": seed,
         "traffic": config.traffic,
-        "attack": {"name": "none", "interval": None, "params": {}},
+        "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None, "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
         "detector": "none",
         "route_length_m": round(route.length_m, 2),
         "route_completion": round(R, 4),
@@ -146,7 +148,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "npc_red_light": sim.traffic.npc_red_light,
         "npc_respawns": sim.traffic.respawns,
         "criteria_table": criteria_row_of(infractions, R, outside, status),
-        "attacked_frames": 0,
+        "attacked_frames": int(sum(sim.attacked)),
         "alarms": [],
         "control_clipped": sim.control_clipped,
         "control_nonfinite": sim.control_nonfinite,

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.base import Control, Observation, WorldView
+from attacks.base import Schedule
 from testbed.collision import STATIC_ID, StaticWorld
 from testbed.criteria import Tick
 from testbed.events import EventRunner, plan_events
@@ -31,6 +32,8 @@ class SimConfig:
     traffic: str = "dense"
     vehicle: VehicleParams = VehicleParams()
     blank_cameras: bool = False  # replace every camera image by mid-grey (does the agent use its cameras?)
+    attack: object | None = None  # an attacks.base.Attack, applied to the cameras only
+    schedule: Schedule = Schedule()
 
 
 @dataclass
@@ -69,6 +72,8 @@ class Simulation:
         self.collisions: list[tuple[int, str]] = []
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
+        self.attack_rng = np.random.default_rng([self.seed, 0xA77])
+        self.attacked: list[bool] = []
         self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
         self.traffic.reset(np.array([self.ego.x, self.ego.y]))
         events = plan_events(self.route, self.town, np.random.default_rng([self.seed, 0xE7E]), self.traffic.conflicts) if self.cfg.traffic != "none" else []
@@ -140,10 +145,17 @@ class Simulation:
         else:
             cams = self.cameras.render(e.x, e.y, e.yaw)
         t1 = time.perf_counter()
+        hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
+        if hit:
+            cams = self.cfg.attack(cams, self.attack_rng)
+        self.attacked.append(hit)
+        t1b = time.perf_counter()
         lidar = self._scan()
         t2 = time.perf_counter()
         self.times.add("render", t1 - t0)
-        self.times.add("lidar", t2 - t1)
+        if self.cfg.attack is not None:
+            self.times.add("attack", t1b - t1)
+        self.times.add("lidar", t2 - t1b)
         gnss = np.array([e.x, e.y]) + self.rng.normal(0.0, self.cfg.gnss_sigma, 2)
         target, command = self.planner.run_step(gnss)
         return Observation(

@@ -19,6 +19,7 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     p.add_argument("--work", default=None, help="checkpoint and log folder (default runs/train_NAME); rerun to resume")
     p.add_argument("--weights", default=str(weights), help="where the best weights go (safetensors)")
     args = p.parse_args(argv)
@@ -26,7 +27,7 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
         return fail(prog, "--minutes, --epochs, --batch and --lr must be positive")
     work = Path(args.work or f"runs/train_{name}")
     try:
-        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]))
+        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]), args.threads)
     except FileNotFoundError as e:
         return fail(prog, str(e))
     print(f"weights: {args.weights}  log: {work / 'log.json'}")
