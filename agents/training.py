@@ -17,15 +17,29 @@ from agents.fuser.model import FuserNet, normalise
 from reports.io import atomic_write_json
 
 
+MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
+
+
+def standstill_run(speed: np.ndarray) -> np.ndarray:
+    """For each sample, how many consecutive samples (itself included) the ego has stood still."""
+    run = np.zeros(len(speed), np.int64)
+    for i, v in enumerate(speed):
+        run[i] = run[i - 1] + 1 if (v < 0.05 and i > 0) else int(v < 0.05)
+    return run
+
+
 def load_shards(folder: Path) -> dict[str, np.ndarray]:
-    """Concatenate every shard's valid samples; `episode` says which shard each came from."""
+    """Concatenate every shard's valid samples; `episode` says which shard each came from.
+
+    Samples after MAX_STANDSTILL of standing still are dropped too: the expert waits at most one
+    red phase plus a queue, so longer standstills are a blocked ego (e.g. after a noise-induced crash)."""
     shards = sorted(Path(folder).glob("ep*.npz"))
     if not shards:
         raise FileNotFoundError(f"no demonstration shards in {folder}; record them with: python -m agents.collect --out {folder}")
     parts: dict[str, list] = {}
     for k, path in enumerate(shards):
         with np.load(path) as z:
-            ok = z["valid"]
+            ok = z["valid"] & (standstill_run(z["meas"][:, 0]) <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "meas", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
             parts.setdefault("episode", []).append(np.full(int(ok.sum()), k))

@@ -5,6 +5,7 @@ import sys
 from dataclasses import replace
 
 from agents.registry import AgentLoadError, load_agent
+from attacks import ATTACKS, make_attack
 from testbed.cli import Parser, fail
 from testbed.runner import run_route
 from testbed.sensors import CameraConfig
@@ -23,6 +24,9 @@ def main(argv=None) -> int:
     p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS)
     p.add_argument("--frames", type=int, default=600, help="ticks to run (default 600 = 30 simulated s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--attack", default="none", choices=ATTACKS, help="attack every frame and time it")
+    p.add_argument("--epsilon", type=int, default=8, choices=(4, 8))
+    p.add_argument("--severity", default="high", choices=("low", "med", "high"))
     p.add_argument("--width", type=int, default=160)
     p.add_argument("--height", type=int, default=96)
     args = p.parse_args(argv)
@@ -31,13 +35,14 @@ def main(argv=None) -> int:
     try:
         route = load_route(args.route)
         agent = load_agent(args.agent)
-    except (ValueError, AgentLoadError) as e:  # unknown names, missing or corrupt weights
+        attack = make_attack(args.attack, epsilon=args.epsilon, severity=args.severity)
+    except (ValueError, AgentLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
         return fail(PROG, str(e))
-    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic)
+    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, attack=attack)
     log = run_route(agent, route, args.seed, config, progress=False, max_frames=args.frames)
     r = log.result
     tps = r["ticks_per_second"]
-    print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  cameras 3 x {args.width}x{args.height}  frames {r['frames']}")
+    print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  cameras 3 x {args.width}x{args.height}  frames {r['frames']}")
     print(f"{'stage':<10}{'ms/tick':>9}")
     total = 0.0
     for stage in STAGES:

@@ -58,3 +58,68 @@ def test_same_seed_same_attack():
         a = attack(cams, np.random.default_rng(7))
         b = attack(cams, np.random.default_rng(7))
         assert np.array_equal(a, b)
+
+
+def fake_bank(rng, n=6):
+    bank = []
+    for k in range(n):
+        h, w = int(rng.integers(8, 30)), int(rng.integers(8, 30))
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        yy, xx = np.mgrid[0:h, 0:w]
+        mask = ((yy - h / 2) ** 2 / (h / 2) ** 2 + (xx - w / 2) ** 2 / (w / 2) ** 2) < 1
+        bank.append((rgb, mask, "vehicle"))
+    return bank
+
+
+@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("eps", [4, 8])
+def test_snal_stays_inside_the_epsilon_ball(seed, eps):
+    from attacks.snal import SNAL
+
+    rng = np.random.default_rng(seed)
+    cams = images(rng)
+    attack = SNAL(epsilon=eps, bank=fake_bank(rng))
+    out = attack(cams, np.random.default_rng(seed))
+    diff = np.abs(out.astype(int) - cams.astype(int))
+    assert diff.max() <= eps
+    assert diff.max() > 0  # ghosts were placed
+    # pixels outside the pasted ghosts revert to the original: most of the image is untouched
+    assert (diff.reshape(3, -1, 3).max(axis=2) == 0).mean() > 0.5
+
+
+def test_snal_extreme_images_still_bounded():
+    from attacks.snal import SNAL
+
+    rng = np.random.default_rng(0)
+    for value in (0, 255):
+        cams = np.full((3, 96, 160, 3), value, np.uint8)
+        out = SNAL(epsilon=8, bank=fake_bank(rng))(cams, rng)
+        assert np.abs(out.astype(int) - value).max() <= 8
+
+
+def test_attack_touches_cameras_only_in_closed_loop():
+    from agents.expert import Expert
+    from attacks.base import Schedule
+    from testbed.sim import SimConfig, Simulation
+    from worlds.routes import load_route
+
+    route = load_route("town1/smoke")
+    runs = []
+    for attack in (None, ESIA("high")):
+        sim = Simulation(route, seed=1, config=SimConfig(traffic="light", attack=attack, schedule=Schedule(2, 5)))
+        expert = Expert()
+        expert.reset(route, np.random.default_rng(0))
+        obs = sim.reset()
+        seen = []
+        for _ in range(60):
+            obs = sim.step(expert.act(obs, sim.world_view()))
+            seen.append(obs)
+        runs.append((seen, list(sim.attacked)))
+        sim.close()
+    (clean, _), (hit, flags) = runs
+    assert [f for f, a in enumerate(flags) if a] == list(range(5, 61, 2))
+    for a, b in zip(clean, hit):
+        for field in ("lidar", "gnss", "imu"):
+            assert getattr(a, field).tobytes() == getattr(b, field).tobytes()
+        assert a.speed == b.speed and a.compass == b.compass
+        assert np.array_equal(a.cameras, b.cameras) != flags[b.frame]

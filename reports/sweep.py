@@ -1,0 +1,131 @@
+"""The paper's robustness tables (Tables 2-4, appendix Tables 6-8) and Figure 4 from sweep results."""
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from reports.io import atomic_savefig, atomic_write_text  # noqa: E402
+from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table  # noqa: E402
+
+AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
+
+
+def config_key(r: dict) -> tuple:
+    a = r["attack"]
+    p = a.get("params", {})
+    return (r["agent"], a["name"], p.get("epsilon"), p.get("severity"), a.get("interval"))
+
+
+def _mean_std(values) -> str:
+    v = np.asarray(values, float)
+    return f"{v.mean():.2f}" if len(v) == 1 else f"{v.mean():.2f} ± {v.std():.2f}"
+
+
+def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
+    """One row per (agent, attack parameters, interval), means over seeds; the no-attack row first."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        if r["attack"]["name"] in ("none", attack):
+            groups.setdefault(config_key(r), []).append(r)
+    rows = []
+    order = lambda k: (k[0], k[1] != "none", str(k[2]), str(k[3]), k[4] or 0)  # noqa: E731
+    for key in sorted(groups, key=order):
+        rs = groups[key]
+        agent, name, eps, sev, d = key
+        rows.append({
+            "Agent": AGENT_NAMES.get(agent, agent),
+            "Attack": "none" if name == "none" else name,
+            "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "": (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
+            "Attack interval d": "-" if name == "none" else str(d),
+            "DS": _mean_std([r["driving_score"] for r in rs]),
+            "P": _mean_std([r["infraction_penalty"] for r in rs]),
+            "R": _mean_std([r["route_completion"] for r in rs]),
+            "|L_dev| mean ± std (m)": f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}",
+            "runs": str(len(rs)),
+        })
+    for row in rows:
+        row.pop("", None)
+    return rows
+
+
+def criteria_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
+    """Appendix layout: one row per run (seed) of the no-attack and `attack` configurations."""
+    rows = []
+    for r in sorted((r for r in results if r["attack"]["name"] in ("none", attack)), key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"])):
+        a = r["attack"]
+        p = a.get("params", {})
+        label = "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
+        rows.append({"Agent": AGENT_NAMES.get(r["agent"], r["agent"]), "Config": label, "Seed": str(r["seed"]), **criteria_row(r)})
+    return rows
+
+
+def _csv(rows: list[dict[str, str]]) -> str:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()
+
+
+TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("snal", summary_rows), "table4_esia": ("esia", summary_rows),
+          "table6_poltergeist_criteria": ("poltergeist", criteria_rows), "table7_snal_criteria": ("snal", criteria_rows), "table8_esia_criteria": ("esia", criteria_rows)}
+
+
+def write_tables(results: list[dict], out: Path) -> list[Path]:
+    """Markdown and CSV of the six tables; returns the Markdown paths."""
+    written = []
+    for name, (attack, fn) in TABLES.items():
+        rows = fn(results, attack)
+        if not rows:
+            continue
+        cols = list(rows[0])
+        atomic_write_text(out / f"{name}.md", markdown_table(rows, cols) + "\n")
+        atomic_write_text(out / f"{name}.csv", _csv(rows))
+        written.append(out / f"{name}.md")
+    return written
+
+
+FIGURE4 = (("none", None, None, None, "no attack"), ("poltergeist", None, None, 1, "Poltergeist d=1"), ("snal", 8, None, 1, "SNAL ε=8 d=1"), ("esia", None, "high", 1, "ESIA high d=1"))
+
+
+def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:
+    """Grid of signed L_dev curves: agents x {none, Poltergeist d=1, SNAL eps=8 d=1, ESIA high d=1}."""
+    agents = sorted({r["agent"] for r, _ in results_with_traces})
+    if not agents:
+        raise ValueError("no results for the figure")
+    fig, axes = plt.subplots(len(agents), len(FIGURE4), figsize=(4 * len(FIGURE4), 2.6 * len(agents)), squeeze=False, sharey=True)
+    for i, agent in enumerate(agents):
+        for j, (name, eps, sev, d, title) in enumerate(FIGURE4):
+            ax = axes[i, j]
+            match = [(r, t) for r, t in results_with_traces if config_key(r) == (agent, name, eps, sev, d)]
+            if match:
+                r, t = min(match, key=lambda m: m[0]["seed"])
+                if "attacked" in t and t["attacked"].any() and d and d > 1:
+                    ax.fill_between(t["frame"], -1e3, 1e3, where=t["attacked"], color="tab:red", alpha=0.08, lw=0)
+                ax.plot(t["frame"], t["lane_deviation"], lw=0.7, color="tab:blue" if name == "none" else "tab:red")
+                ax.text(0.02, 0.95, f"DS {r['driving_score']:.1f}  R {r['route_completion']:.0f}", transform=ax.transAxes, va="top", fontsize=8)
+            else:
+                ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
+            ax.axhline(0, color="k", lw=0.4)
+            ax.set_title(f"{AGENT_NAMES.get(agent, agent)}: {title}", fontsize=8)
+            ax.grid(alpha=0.3)
+            if i == len(agents) - 1:
+                ax.set_xlabel("frame")
+            if j == 0:
+                ax.set_ylabel("$L_{dev}$ (m)")
+    lim = 1.0
+    for r, t in results_with_traces:
+        if len(t["lane_deviation"]):
+            lim = max(lim, float(np.percentile(np.abs(t["lane_deviation"]), 99.5)) * 1.1)
+    axes[0, 0].set_ylim(-lim, lim)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)

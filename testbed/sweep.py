@@ -1,0 +1,130 @@
+"""`python -m testbed.sweep --preset paper`: the paper's attack grid for both learned agents, resumable.
+
+Each run writes its own folder (result.json last, so its presence means the run finished); a rerun
+skips finished runs and redoes broken ones. Runs go in parallel over local cores. At the end the
+paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus Figure 4.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from testbed.cli import Parser, UsageError, fail, writable_dir
+
+PROG = "python -m testbed.sweep"
+
+
+def paper_grid() -> list[dict]:
+    """The 19 attack configurations of SPEC 7 (no attack first)."""
+    grid = [{"attack": "none", "interval": 1}]
+    grid += [{"attack": "poltergeist", "interval": d} for d in (1, 4, 11)]
+    grid += [{"attack": "snal", "epsilon": e, "interval": d} for e in (4, 8) for d in (1, 4, 11)]
+    grid += [{"attack": "esia", "severity": s, "interval": d} for s in ("low", "med", "high") for d in (1, 4, 11)]
+    return grid
+
+
+def mini_grid() -> list[dict]:
+    """Two configurations, for tests and quick checks."""
+    return [{"attack": "none", "interval": 1}, {"attack": "esia", "severity": "high", "interval": 4}]
+
+
+PRESETS = {"paper": paper_grid, "mini": mini_grid}
+
+
+def run_name(agent: str, cfg: dict, seed: int) -> str:
+    parts = [agent, cfg["attack"]]
+    if "epsilon" in cfg:
+        parts.append(f"eps{cfg['epsilon']}")
+    if "severity" in cfg:
+        parts.append(cfg["severity"])
+    if cfg["attack"] != "none":
+        parts.append(f"d{cfg['interval']}")
+    return "_".join(parts) + f"_s{seed}"
+
+
+def run_one(agent_name: str, cfg: dict, seed: int, route_name: str, traffic: str, folder: str) -> str:
+    """One closed-loop run into `folder` (a worker process)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from agents.registry import load_agent
+    from attacks import make_attack
+    from attacks.base import Schedule
+    from testbed.route import write_run
+    from testbed.runner import run_route
+    from testbed.sim import SimConfig
+    from worlds.routes import load_route
+
+    attack = make_attack(cfg["attack"], epsilon=cfg.get("epsilon", 8), severity=cfg.get("severity", "high"))
+    config = SimConfig(traffic=traffic, attack=attack, schedule=Schedule(cfg["interval"], 0))
+    log = run_route(load_agent(agent_name), load_route(route_name), seed, config, progress=False)
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run(out, log)
+    return folder
+
+
+def main(argv=None) -> int:
+    p = Parser(prog=PROG, description="Run the paper's attack grid for the learned agents and write its tables and figure.")
+    p.add_argument("--preset", default="paper", choices=tuple(PRESETS))
+    p.add_argument("--agents", default="fuser,safety")
+    p.add_argument("--route", default="town1/route0")
+    p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
+    p.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
+    args = p.parse_args(argv)
+    try:
+        from agents.registry import AgentLoadError, load_agent
+        from worlds.routes import load_route
+
+        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+        for a in agents:
+            load_agent(a)  # fail fast on unknown agents or missing weights
+        load_route(args.route)
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        if not seeds or args.workers < 1:
+            raise UsageError("need at least one seed and one worker")
+        out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
+    except (ValueError, UsageError, AgentLoadError) as e:
+        return fail(PROG, str(e))
+    jobs = []
+    for agent in agents:
+        for cfg in PRESETS[args.preset]():
+            for seed in seeds:
+                jobs.append((agent, cfg, seed, str(out / run_name(agent, cfg, seed))))
+    todo = [j for j in jobs if not (Path(j[3]) / "result.json").exists()]
+    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} on {args.workers} workers")
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
+        futs = {pool.submit(run_one, a, c, s, args.route, args.traffic, f): f for a, c, s, f in todo}
+        for fut in as_completed(futs):
+            fut.result()
+            bar.update(1)
+    wall = time.perf_counter() - t0
+    results, with_traces = [], []
+    for *_, folder in jobs:
+        r = json.loads((Path(folder) / "result.json").read_text())
+        results.append(r)
+        with np.load(Path(folder) / "trace.npz") as z:
+            with_traces.append((r, {k: z[k] for k in z.files}))
+    from reports.sweep import figure4, write_tables
+
+    written = write_tables(results, out)
+    figure4(with_traces, out / "figure4_lane_deviation.png")
+    fresh = sum(r["sim_seconds"] for r, job in zip(results, jobs) if job in todo)
+    print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
+    for path in written:
+        print(f"wrote {path}")
+    print(f"wrote {out / 'figure4_lane_deviation.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
