@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from agents.base import Control
 from agents.expert import Expert
-from agents.inputs import camera_input, lidar_bev, measurements
+from agents.inputs import StillClock, camera_input, lidar_bev, measurements
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.criteria import Criteria
 from testbed.sim import SimConfig, Simulation
@@ -71,15 +71,17 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str) -> dict:
     poses, noisy = [], []
     rec = {k_: [] for k_ in ("cameras", "bev", "meas", "rule", "density", "control", "frame")}
     burst_left, burst = 0, 0.0
+    clock = StillClock()
     try:
         while True:
             world = sim.world_view()
             ctrl = expert.act(obs, world)
             poses.append((world.x, world.y, world.yaw))
+            still = clock(obs.speed, obs.time)
             if obs.frame % RECORD_EVERY == 0:
                 rec["cameras"].append(camera_input(obs.cameras))
                 rec["bev"].append(lidar_bev(obs.lidar))
-                rec["meas"].append(measurements(obs))
+                rec["meas"].append(measurements(obs, still))
                 rec["rule"].append(expert.rule_state(world))
                 rec["density"].append(density_grid(world))
                 rec["control"].append((ctrl.steer, ctrl.throttle, ctrl.brake))

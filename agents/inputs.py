@@ -33,8 +33,29 @@ def lidar_bev(points: np.ndarray) -> np.ndarray:
     return np.minimum(flat, 255).astype(np.uint8).reshape(2, BEV_SIZE, BEV_SIZE)
 
 
-def measurements(obs: Observation) -> np.ndarray:
-    """[speed, target x, target y, one-hot command (4)] as float32."""
+STILL_CAP = 5.0  # s
+
+
+def measurements(obs: Observation, still_seconds: float = 0.0) -> np.ndarray:
+    """[speed, target x, target y, one-hot command (4), seconds stood still (capped)] as float32.
+
+    The standstill time is the agent's own memory (from its speedometer): at a stop line it tells
+    "just arrived" from "waited long enough", which a single frame cannot."""
     cmd = np.zeros(len(COMMANDS), np.float32)
     cmd[COMMANDS.index(obs.command)] = 1.0
-    return np.concatenate([[obs.speed], obs.target_point, cmd]).astype(np.float32)
+    return np.concatenate([[obs.speed], obs.target_point, cmd, [min(still_seconds, STILL_CAP)]]).astype(np.float32)
+
+
+class StillClock:
+    """Counts how long the ego has stood still (speed < 0.05 m/s), from the speedometer alone."""
+
+    def __init__(self) -> None:
+        self.since: float | None = None
+
+    def __call__(self, speed: float, time: float) -> float:
+        if speed >= 0.05:
+            self.since = None
+            return 0.0
+        if self.since is None:
+            self.since = time
+        return time - self.since

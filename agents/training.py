@@ -13,7 +13,10 @@ from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
+from agents.collect import RECORD_EVERY
 from agents.fuser.model import FuserNet, normalise
+from agents.inputs import STILL_CAP
+from testbed.vehicle import DT
 from reports.io import atomic_write_json
 
 
@@ -39,9 +42,15 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
     parts: dict[str, list] = {}
     for k, path in enumerate(shards):
         with np.load(path) as z:
-            ok = z["valid"] & (standstill_run(z["meas"][:, 0]) <= MAX_STANDSTILL)
-            for key in ("cameras", "bev", "meas", "waypoints", "rule", "density"):
+            run = standstill_run(z["meas"][:, 0])
+            ok = z["valid"] & (run <= MAX_STANDSTILL)
+            for key in ("cameras", "bev", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
+            meas = z["meas"]
+            if meas.shape[1] == 7:  # shards from before the standstill input: derive it (10 Hz samples)
+                still = np.maximum(run - 1, 0) * RECORD_EVERY * DT
+                meas = np.concatenate([meas, np.minimum(still, STILL_CAP)[:, None].astype(np.float32)], axis=1)
+            parts.setdefault("meas", []).append(meas[ok])
             parts.setdefault("episode", []).append(np.full(int(ok.sum()), k))
     data = {k: np.concatenate(v) for k, v in parts.items()}
     data["shards"] = np.array([p.name for p in shards])

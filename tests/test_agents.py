@@ -22,7 +22,7 @@ def fake_shard(path: Path, n: int, rng) -> None:
         path,
         cameras=rng.integers(0, 255, (n, 3, IMG_H, IMG_W, 3), dtype=np.uint8),
         bev=rng.integers(0, 4, (n, 2, BEV_SIZE, BEV_SIZE), dtype=np.uint8),
-        meas=rng.normal(size=(n, 7)).astype(np.float32),
+        meas=rng.normal(size=(n, 8)).astype(np.float32),
         rule=rng.integers(0, 2, (n, 2), dtype=np.uint8),
         density=np.concatenate([rng.integers(0, 2, (n, 1, 20, 20)), rng.normal(size=(n, 2, 20, 20))], axis=1).astype(np.float16),
         control=np.zeros((n, 3), np.float32),

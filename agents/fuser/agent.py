@@ -13,7 +13,7 @@ from safetensors.torch import load_file
 
 from agents.base import Control, Observation
 from agents.fuser.model import FuserNet, normalise
-from agents.inputs import camera_input, lidar_bev, measurements
+from agents.inputs import StillClock, camera_input, lidar_bev, measurements
 from worlds.routes import Route
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
@@ -93,12 +93,13 @@ class Fuser:
 
     def reset(self, route: Route, rng: np.random.Generator) -> None:
         self.controller = WaypointController()
+        self.clock = StillClock()
 
     @torch.no_grad()
     def predict(self, obs: Observation) -> dict[str, np.ndarray]:
         cams = torch.from_numpy(camera_input(obs.cameras)[None])
         bev = torch.from_numpy(lidar_bev(obs.lidar)[None])
-        meas = torch.from_numpy(measurements(obs)[None])
+        meas = torch.from_numpy(measurements(obs, self.clock(obs.speed, obs.time))[None])
         out = self.net(*normalise(cams, bev, meas))
         return {k: v[0].numpy() for k, v in out.items()}
 

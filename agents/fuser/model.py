@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 N_WAYPOINTS = 4
+N_MEAS = 8  # speed, target point (2), command one-hot (4), seconds stood still
 DENSITY = 20
 
 
@@ -46,7 +47,7 @@ class FuserNet(nn.Module):
         self.extra_heads = extra_heads
         self.camera = CameraEncoder()
         self.bev = BEVEncoder()
-        self.meas = nn.Sequential(nn.Linear(7, 64), nn.ReLU(inplace=True))
+        self.meas = nn.Sequential(nn.Linear(N_MEAS, 64), nn.ReLU(inplace=True))
         self.fuse = nn.Sequential(nn.Linear(3 * 192 + 192 + 64, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
         self.gru = nn.GRUCell(4, hidden)
         self.delta = nn.Linear(hidden, 2)
@@ -55,7 +56,7 @@ class FuserNet(nn.Module):
             self.density = nn.Linear(hidden, 3 * DENSITY * DENSITY)
 
     def forward(self, cams: torch.Tensor, bev: torch.Tensor, meas: torch.Tensor) -> dict[str, torch.Tensor]:
-        """cams (B, 3 views, 3, H, W) in [-0.5, 0.5]; bev (B, 2, 64, 64) in [0, 1]; meas (B, 7) normalised."""
+        """cams (B, 3 views, 3, H, W) in [-0.5, 0.5]; bev (B, 2, 64, 64) in [0, 1]; meas (B, 8) normalised."""
         b, v = cams.shape[:2]
         f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
         h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas)], dim=1))
@@ -83,4 +84,5 @@ def normalise(cams_u8: torch.Tensor, bev_u8: torch.Tensor, meas: torch.Tensor):
     m = meas.clone()
     m[:, 0] = m[:, 0] / 10.0
     m[:, 1:3] = torch.clamp(m[:, 1:3] / WP_SCALE / 3.0, -2.0, 2.0)
+    m[:, 7] = m[:, 7] / 5.0
     return cams, bev, m
