@@ -17,6 +17,9 @@ from agents.inputs import StillClock, camera_input, lidar_bev, measurements
 from worlds.routes import Route
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
+STUCK_TICKS = 400  # 20 s stood still (longer than a red phase) ...
+CREEP_TICKS = 20  # ... then creep forward for 1 s, as TransFuser's agent does, if the lidar sees the way clear
+CREEP_THROTTLE = 0.5
 
 
 class WeightsError(RuntimeError):
@@ -94,6 +97,20 @@ class Fuser:
     def reset(self, route: Route, rng: np.random.Generator) -> None:
         self.controller = WaypointController()
         self.clock = StillClock()
+        self.stuck, self.creep_left = 0, 0
+
+    def creep(self, obs: Observation, ctrl: Control) -> Control:
+        """TransFuser's unstick rule: after STUCK_TICKS at a standstill, creep while the lidar box ahead is empty."""
+        self.stuck = self.stuck + 1 if obs.speed < 0.1 else 0
+        if self.stuck > STUCK_TICKS and self.creep_left == 0:
+            self.creep_left, self.stuck = CREEP_TICKS, 0
+        if self.creep_left > 0:
+            self.creep_left -= 1
+            p = obs.lidar
+            blocked = np.any((p[:, 0] > 2.5) & (p[:, 0] < 9.0) & (np.abs(p[:, 1]) < 1.6) & (p[:, 2] > 0.3) & (p[:, 2] < 2.5))
+            if not blocked:
+                return Control(steer=ctrl.steer, throttle=CREEP_THROTTLE, brake=0.0)
+        return ctrl
 
     @torch.no_grad()
     def predict(self, obs: Observation) -> dict[str, np.ndarray]:
@@ -105,4 +122,4 @@ class Fuser:
 
     def act(self, obs: Observation) -> Control:
         out = self.predict(obs)
-        return self.controller(out["waypoints"], obs.speed)
+        return self.creep(obs, self.controller(out["waypoints"], obs.speed))

@@ -53,4 +53,4 @@ class Safety(Fuser):
         ctrl = self.controller(wps, obs.speed, desired_speed=desired)
         if emergency:
             ctrl.throttle, ctrl.brake = 0.0, 1.0
-        return ctrl
+        return self.creep(obs, ctrl)
