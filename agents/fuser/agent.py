@@ -81,6 +81,7 @@ class Fuser:
     name = "fuser"
     train_command = "python -m agents.fuser.train"
     extra_heads = False
+    weights_file = WEIGHTS
 
     def __init__(self, weights: Path | None = None) -> None:
         torch.set_num_threads(1)
@@ -92,7 +93,7 @@ class Fuser:
     def default_weights(cls) -> Path:
         """The shipped weights, or `$AD2_WEIGHTS_DIR/NAME.safetensors` when that variable is set."""
         folder = os.environ.get("AD2_WEIGHTS_DIR")
-        return Path(folder) / f"{cls.name}.safetensors" if folder else WEIGHTS
+        return Path(folder) / f"{cls.name}.safetensors" if folder else cls.weights_file
 
     def reset(self, route: Route, rng: np.random.Generator) -> None:
         self.controller = WaypointController()

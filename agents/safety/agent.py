@@ -1,7 +1,6 @@
 """The `safety` agent: the network's waypoints, rule state and object density, then the safety controller."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +21,7 @@ class Safety(Fuser):
     name = "safety"
     train_command = "python -m agents.safety.train"
     extra_heads = True
-
-    @classmethod
-    def default_weights(cls) -> Path:
-        folder = os.environ.get("AD2_WEIGHTS_DIR")
-        return Path(folder) / f"{cls.name}.safetensors" if folder else WEIGHTS
+    weights_file = WEIGHTS
 
     def reset(self, route, rng: np.random.Generator) -> None:
         super().reset(route, rng)
