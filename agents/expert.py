@@ -7,7 +7,7 @@ from agents.base import Control, Observation, WorldView
 from testbed.traffic import idm, junction_conflicts
 from testbed.vehicle import VehicleParams
 from worlds.geometry import wrap_angle
-from worlds.routes import Route
+from worlds.routes import Route, route_stops
 
 A_LAT = 2.0  # m/s^2 allowed in curves
 A_DEC = 2.5  # m/s^2 planned deceleration
@@ -37,19 +37,8 @@ class Expert:
         self.curvature = np.convolve(cross, np.ones(5) / 5, mode="same")  # per 1 m spacing
 
     def _stops(self, world: WorldView) -> list[dict]:
-        """Stop lines along the route: its road lanes that end at a light or a stop sign."""
-        town, out = world.town, []
-        for li in self.route.lanes:
-            if li in town.light_of_lane or li in town.sign_of_lane:
-                end = town.lanes[li].points[-1]
-                k = int(np.argmin(np.linalg.norm(self.route.waypoints - end, axis=1)))
-                light = town.light_of_lane.get(li)
-                sign = town.sign_of_lane.get(li)
-                if k >= len(self.route.waypoints) - 1:
-                    continue  # the route ends before this stop line
-                nxt = self.route.lanes[self.route.lanes.index(li) + 1] if self.route.lanes.index(li) + 1 < len(self.route.lanes) else -1
-                out.append({"s": float(self.route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id, "conn": nxt})
-        return out
+        """Stop lines along the route (lights and signs), except one the route ends at."""
+        return [st for st in route_stops(self.route, world.town) if st["k"] < len(self.route.waypoints) - 1]
 
     def _progress(self, pos: np.ndarray) -> tuple[int, float]:
         wps = self.route.waypoints

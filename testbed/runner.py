@@ -12,7 +12,7 @@ from reports.tables import criteria_row
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
-from worlds.routes import Route
+from worlds.routes import Route, route_stops
 
 SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
 
@@ -24,17 +24,6 @@ class RunLog:
     result: dict
     trace: dict[str, np.ndarray]
     snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
-
-
-def signal_stops(route: Route, town) -> list[float]:
-    """Route distances (m) of the stop lines of signalised junctions along the route."""
-    out = []
-    for li in route.lanes:
-        if li in town.light_of_lane:
-            end = town.lanes[li].points[-1]
-            k = int(np.argmin(np.linalg.norm(route.waypoints - end, axis=1)))
-            out.append(float(route.accum[k]))
-    return out
 
 
 def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
@@ -73,7 +62,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     obs = sim.reset()
     privileged = bool(getattr(agent, "privileged", False))
     rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
-    lights_ahead = signal_stops(route, sim.town)
+    lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
     last_busy = -10**9
     bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
     shown = 0

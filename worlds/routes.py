@@ -109,6 +109,20 @@ def generate_route(town: Town, name: str, rng: np.random.Generator, length: tupl
     raise RuntimeError(f"no route meeting the targets in {town.name}")
 
 
+def route_stops(route: Route, town: Town) -> list[dict]:
+    """Stop lines along a route: each road lane of it that ends at a light or a stop sign, with the
+    route index and distance of the line, the light or sign id, and the connector taken next."""
+    out = []
+    for n, li in enumerate(route.lanes):
+        light, sign = town.light_of_lane.get(li), town.sign_of_lane.get(li)
+        if light is None and sign is None:
+            continue
+        k = int(np.argmin(np.linalg.norm(route.waypoints - town.lanes[li].points[-1], axis=1)))
+        out.append({"k": k, "s": float(route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id,
+                    "conn": route.lanes[n + 1] if n + 1 < len(route.lanes) else -1})
+    return out
+
+
 @lru_cache(maxsize=64)
 def load_route(name: str) -> Route:
     """Load a named route, `TOWN/routeK` (K < 10) or `TOWN/smoke`."""
