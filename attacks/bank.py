@@ -3,7 +3,8 @@
 The expert drives training routes in dense traffic; every few seconds the three cameras render
 with TinyRenderer's segmentation mask. Vehicles and pedestrians are their own bodies, so the mask
 cuts them out exactly. Lights and stop signs are merged into static meshes, so their crops are the
-static-mesh (and lamp) pixels inside the projection of their 3D box.
+static-mesh (and lamp) pixels inside the projection of their 3D box whose depth lies in the box's
+depth range (so the building behind a sign is not stolen with it).
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def _crop(rgb: np.ndarray, mask: np.ndarray):
 def steal(sim: Simulation, ghosts: dict[str, list]) -> None:
     """Cut every well-visible actor, light and sign out of the current three views."""
     e = sim.ego
-    images, seg = sim.cameras.render(e.x, e.y, e.yaw, segmentation=True)
+    images, seg, dist = sim.cameras.render(e.x, e.y, e.yaw, segmentation=True)
     cfg = sim.cfg.camera
     eye = np.array([e.x + cfg.forward * np.cos(e.yaw), e.y + cfg.forward * np.sin(e.yaw), cfg.mount_height])
     scene = sim.scene
@@ -89,8 +90,11 @@ def steal(sim: Simulation, ghosts: dict[str, list]) -> None:
             x1, y1 = np.ceil(uv.max(0)).astype(int)
             if x0 < 1 or y0 < 1 or x1 >= cfg.width - 1 or y1 >= cfg.height - 1:
                 continue
+            fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            z = (corners - eye) @ fwd
             box = np.zeros(seg[cam].shape, bool)
             box[y0:y1, x0:x1] = True
+            box &= (dist[cam] > z.min() - 0.3) & (dist[cam] < z.max() + 0.3)
             mask = box & (np.isin(seg[cam], list(static)) | (seg[cam] == lamp if lamp is not None else False))
             got = _crop(images[cam], mask)
             if got:

@@ -77,10 +77,12 @@ class CameraRig:
         return out
 
     def render(self, x: float, y: float, yaw: float, segmentation: bool = False):
-        """Images (3, H, W, 3) uint8 for the ego pose; with `segmentation`, also the (3, H, W) body-id masks."""
+        """Images (3, H, W, 3) uint8 for the ego pose; with `segmentation`, also the (3, H, W) body-id masks
+        and the (3, H, W) distance along the view axis in metres of TinyRenderer's pixels (inf elsewhere)."""
         cfg = self.cfg
         images = np.empty((3, cfg.height, cfg.width, 3), np.uint8)
         masks = np.empty((3, cfg.height, cfg.width), np.int32) if segmentation else None
+        dist = np.empty((3, cfg.height, cfg.width), np.float32) if segmentation else None
         eye = np.array([x + cfg.forward * np.cos(yaw), y + cfg.forward * np.sin(yaw), cfg.mount_height])
         flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
         for k, dyaw in enumerate(cfg.yaws_deg):
@@ -94,11 +96,13 @@ class CameraRig:
                 physicsClientId=self.client,
             )
             rgb = np.asarray(rgba, np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
-            empty = np.asarray(depth, np.float32).reshape(cfg.height, cfg.width) >= 0.99999
+            d = np.asarray(depth, np.float32).reshape(cfg.height, cfg.width)
+            empty = d >= 0.99999
             images[k] = np.where(empty[:, :, None], self._ground_view(eye, a), rgb)
             if segmentation:
                 masks[k] = np.asarray(seg, np.int32).reshape(cfg.height, cfg.width)
-        return (images, masks) if segmentation else images
+                dist[k] = np.where(empty, np.inf, cfg.far * cfg.near / (cfg.far - (cfg.far - cfg.near) * d))
+        return (images, masks, dist) if segmentation else images
 
 
 class Lidar:
