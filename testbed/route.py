@@ -28,7 +28,7 @@ PROG = "python -m testbed.route"
 
 def parser() -> Parser:
     p = Parser(prog=PROG, description="Drive an agent along routes in closed loop and score it like the CARLA Leaderboard 1.0.")
-    p.add_argument("--agent", default="expert", help="expert, or path/to/file.py:Class, or package.module:Class")
+    p.add_argument("--agent", default="expert", help="expert, fuser, safety, or path/to/file.py:Class, or package.module:Class")
     p.add_argument("--route", default="town1/route0", help="TOWN/routeK or TOWN/smoke; a comma-separated list runs several")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice in the run")
     p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
