@@ -12,7 +12,7 @@ from worlds.routes import Route, route_stops
 A_LAT = 2.0  # m/s^2 allowed in curves
 A_DEC = 2.5  # m/s^2 planned deceleration
 STOP_GAP = 1.0  # m between the front bumper and a stop line when stopped
-SIGN_WAIT = 1.0  # s stood still at a stop sign
+SIGN_WAIT = 2.5  # s stood still at a stop sign (long enough that departures are in the demonstrations)
 
 
 class Expert:

@@ -57,8 +57,31 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
     return data
 
 
-def batch_tensors(data: dict, idx: np.ndarray) -> dict[str, torch.Tensor]:
+DEPARTURE_WEIGHT = 4.0  # moving off from a standstill: rare in the data, and the cause of "stopped for ever"
+TURN_WEIGHT = 3.0  # turning at a junction: rare next to straight road, and where a wide line hits a building
+
+
+def sample_weights(data: dict) -> np.ndarray:
+    """Relative draw probability per sample: departures and turns are oversampled."""
+    speed, wps = data["meas"][:, 0], data["waypoints"]
+    departure = (speed < 0.5) & (np.linalg.norm(wps[:, -1], axis=1) > 1.0)
+    turn = np.abs(wps[:, -1, 1]) > 1.5
+    return np.where(departure, DEPARTURE_WEIGHT, 1.0) * np.where(turn, TURN_WEIGHT, 1.0)
+
+
+def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+    """Photometric jitter per sample and view (contrast 0.8-1.2, brightness +-0.06): against overfitting to one town's look."""
+    b, v = cams.shape[:2]
+    gain = torch.from_numpy(rng.uniform(0.8, 1.2, (b, v, 1, 1, 1)).astype(np.float32))
+    bias = torch.from_numpy(rng.uniform(-0.06, 0.06, (b, v, 1, 1, 1)).astype(np.float32))
+    return torch.clamp(cams * gain + bias, -0.5, 0.5)
+
+
+def batch_tensors(data: dict, idx: np.ndarray, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+    """Network inputs and labels for samples `idx`; with `rng`, the cameras are photometrically augmented."""
     cams, bev, meas = normalise(torch.from_numpy(data["cameras"][idx]), torch.from_numpy(data["bev"][idx]), torch.from_numpy(data["meas"][idx]))
+    if rng is not None:
+        cams = augment(cams, rng)
     return {
         "cams": cams,
         "bev": bev,
@@ -117,8 +140,10 @@ def export(model: FuserNet, path: Path, card: dict) -> None:
     atomic_write_json(path.with_suffix(".json"), card)
 
 
-def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str, threads: int = 0) -> dict:
-    """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present."""
+def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str, threads: int = 0, init: Path | None = None) -> dict:
+    """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present.
+
+    `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones."""
     torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
     torch.manual_seed(seed)
     data = load_shards(data_dir)
@@ -128,6 +153,11 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     is_val = np.isin(data["episode"], list(val_eps))
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     model = FuserNet(extra_heads=extra_heads)
+    init_card = None
+    if init is not None:
+        from agents.fuser.agent import load_weights
+
+        init_card = load_weights(model, Path(init), command)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"
@@ -140,12 +170,15 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
     print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; {sum(p.numel() for p in model.parameters())} parameters")
     t_start = time.perf_counter() - state["elapsed"]
+    weights_p = sample_weights(data)[train_idx]
+    weights_p /= weights_p.sum()
     while state["epoch"] < max_epochs and (time.perf_counter() - t_start) < minutes * 60:
-        perm = np.random.default_rng([seed, state["epoch"]]).permutation(train_idx)
+        epoch_rng = np.random.default_rng([seed, state["epoch"]])
+        perm = epoch_rng.choice(train_idx, size=len(train_idx), p=weights_p)
         sums, n = {}, 0
         bar = tqdm(range(0, len(perm) - batch + 1, batch), desc=f"{name} epoch {state['epoch'] + 1}", unit="batch", leave=False)
         for i in bar:
-            ls = train_step(model, opt, batch_tensors(data, perm[i : i + batch]))
+            ls = train_step(model, opt, batch_tensors(data, perm[i : i + batch], epoch_rng))
             for k, v in ls.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
@@ -163,8 +196,10 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
             card = {
                 "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
                 "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)), "val_episodes": sorted(int(e) for e in val_eps)},
-                "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads},
+                "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
+                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
+                "init": None if init is None else {"weights": str(init), "card": init_card},
             }
             export(model, weights, card)
         tmp = work / "checkpoint.tmp.pt"

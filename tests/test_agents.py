@@ -116,3 +116,15 @@ def test_lidar_bev_counts_obstacles_only():
     pts = np.array([[5.0, 0.0, 1.0], [5.0, 0.0, 0.05], [5.0, 0.0, 3.0], [100.0, 0.0, 1.0]], np.float32)
     bev = lidar_bev(pts)
     assert bev.sum() == 2 and bev[0].sum() == 1 and bev[1].sum() == 1
+
+
+def test_sample_weights_oversample_departures_and_turns():
+    from agents.training import DEPARTURE_WEIGHT, TURN_WEIGHT, sample_weights
+
+    wps = np.zeros((3, 4, 2), np.float32)
+    wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
+    wps[2, :, 1] = [0.2, 0.8, 1.6, 3.0]  # a turn
+    meas = np.zeros((3, 8), np.float32)
+    meas[:, 0] = [0.0, 5.0, 5.0]  # the first stands still and will move: a departure
+    w = sample_weights({"meas": meas, "waypoints": wps})
+    assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT]

@@ -10,6 +10,11 @@ from torch import nn
 
 N_WAYPOINTS = 4
 N_MEAS = 8  # speed, target point (2), command one-hot (4), seconds stood still
+# Inputs the network actually sees: target point, command and standstill time. Speed is masked out:
+# with it the network learned "standing still -> stay still" (the inertia problem of imitation
+# learning, Codevilla et al. 2019) and never left a stop line; without it it must judge from the
+# cameras and lidar whether the way is clear (the standstill time says whether a stop sign was served).
+MEAS_USED = torch.tensor([0.0, 1, 1, 1, 1, 1, 1, 1])
 DENSITY = 20
 
 
@@ -59,7 +64,7 @@ class FuserNet(nn.Module):
         """cams (B, 3 views, 3, H, W) in [-0.5, 0.5]; bev (B, 2, 64, 64) in [0, 1]; meas (B, 8) normalised."""
         b, v = cams.shape[:2]
         f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
-        h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas)], dim=1))
+        h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas * MEAS_USED.to(meas.device))], dim=1))
         target = meas[:, 1:3]
         wp = torch.zeros(b, 2, device=cams.device)
         out, hx = [], h

@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from agents.fuser.agent import WeightsError
 from agents.training import run_training
 from testbed.cli import Parser, fail
 
@@ -22,13 +23,14 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     p.add_argument("--work", default=None, help="checkpoint and log folder (default runs/train_NAME); rerun to resume")
     p.add_argument("--weights", default=str(weights), help="where the best weights go (safetensors)")
+    p.add_argument("--init", default=None, help="start from these safetensors weights (fine-tune) instead of random ones")
     args = p.parse_args(argv)
     if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
         return fail(prog, "--minutes, --epochs, --batch and --lr must be positive")
     work = Path(args.work or f"runs/train_{name}")
     try:
-        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]), args.threads)
-    except FileNotFoundError as e:
+        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None)
+    except (FileNotFoundError, WeightsError) as e:
         return fail(prog, str(e))
     print(f"weights: {args.weights}  log: {work / 'log.json'}")
     return 0

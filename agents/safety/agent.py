@@ -15,6 +15,7 @@ RED_THRESHOLD = 0.3
 STOP_THRESHOLD = 0.6
 STOP_HOLD = 1.0  # s stood still at a stop sign
 STOP_IGNORE = 6.0  # s after a completed stop during which the sign is ignored
+NEAR_SPEED = 1.0  # m/s: the waypoints slow to below this near the stop line
 
 
 class Safety(Fuser):
@@ -33,10 +34,15 @@ class Safety(Fuser):
         wps = out["waypoints"]
         red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
         desired, emergency = safe_speed(wps, out["density"], obs.speed, V_MAX)
-        desired = min(desired, float(np.linalg.norm(wps[0] - wps[1]) * 2.0))
-        if red > RED_THRESHOLD:
+        wp_speed = float(np.linalg.norm(wps[0] - wps[1]) * 2.0)
+        desired = min(desired, wp_speed)
+        # The rule head fires up to 30 m (light) / 20 m (sign) before the line, where InterFuser's fires
+        # at the line: it forces the stop once the waypoints themselves slow down for the line.
+        near = wp_speed < NEAR_SPEED
+        hold_red = red > RED_THRESHOLD and near
+        if hold_red:
             desired = 0.0
-        if obs.time >= self.ignore_stop_until and stop > STOP_THRESHOLD:
+        if obs.time >= self.ignore_stop_until and stop > STOP_THRESHOLD and near:
             desired = 0.0  # come to a full stop at the sign ...
             if obs.speed < 0.1:
                 self.still_since = obs.time if self.still_since is None else self.still_since
@@ -48,4 +54,7 @@ class Safety(Fuser):
         ctrl = self.controller(wps, obs.speed, desired_speed=desired)
         if emergency:
             ctrl.throttle, ctrl.brake = 0.0, 1.0
+        if hold_red:
+            self.stuck = 0  # never creep into a red light
+            return ctrl
         return self.creep(obs, ctrl)
