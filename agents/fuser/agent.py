@@ -55,6 +55,11 @@ class PID:
         return self.kp * error + self.ki * integral + self.kd * derivative
 
 
+def waypoint_speed(wps: np.ndarray) -> float:
+    """The speed the waypoints ask for: the distance between the first two (0.5 s apart) per second."""
+    return float(np.linalg.norm(wps[0] - wps[1]) * 2.0)
+
+
 class WaypointController:
     """TransFuser's controller (SPEC 6): speed from the first two waypoints, steer at their midpoint."""
 
@@ -63,7 +68,7 @@ class WaypointController:
         self.speed = PID(5.0, 0.5, 1.0, 20)
 
     def __call__(self, wps: np.ndarray, speed: float, desired_speed: float | None = None) -> Control:
-        desired = float(np.linalg.norm(wps[0] - wps[1]) * 2.0) if desired_speed is None else desired_speed
+        desired = waypoint_speed(wps) if desired_speed is None else desired_speed
         brake = desired < 0.4 or (speed / max(desired, 1e-6)) > 1.1
         delta = float(np.clip(desired - speed, 0.0, 0.25))
         throttle = float(np.clip(self.speed.step(delta), 0.0, 0.75))

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.base import Control, Observation
-from agents.fuser.agent import Fuser
+from agents.fuser.agent import Fuser, waypoint_speed
 from agents.safety.controller import safe_speed
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
@@ -34,7 +34,7 @@ class Safety(Fuser):
         wps = out["waypoints"]
         red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
         desired, emergency = safe_speed(wps, out["density"], obs.speed, V_MAX)
-        wp_speed = float(np.linalg.norm(wps[0] - wps[1]) * 2.0)
+        wp_speed = waypoint_speed(wps)
         desired = min(desired, wp_speed)
         # The rule head fires up to 30 m (light) / 20 m (sign) before the line, where InterFuser's fires
         # at the line: it forces the stop once the waypoints themselves slow down for the line.
