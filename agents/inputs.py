@@ -46,16 +46,41 @@ def measurements(obs: Observation, still_seconds: float = 0.0) -> np.ndarray:
     return np.concatenate([[obs.speed], obs.target_point, cmd, [min(still_seconds, STILL_CAP)]]).astype(np.float32)
 
 
+HOLD_M = 25.0  # m: how far the last standstill is remembered after moving off (a stop sign's reach)
+
+
 class StillClock:
-    """Counts how long the ego has stood still (speed < 0.05 m/s), from the speedometer alone."""
+    """The agent's memory of its last stop, from its speedometer alone.
+
+    While standing still (speed < 0.05 m/s): the seconds stood still. After moving off, that figure
+    is held for HOLD_M metres, then drops to 0. Held, it tells a served stop sign from a fresh one
+    even when the car stopped short of the line and must roll up to it (reset on moving, it made the
+    car stop-and-go every metre up to the line)."""
 
     def __init__(self) -> None:
         self.since: float | None = None
+        self.held = 0.0
+        self.driven = 0.0
+        self.last: tuple[float, float] | None = None
 
     def __call__(self, speed: float, time: float) -> float:
-        if speed >= 0.05:
+        if self.last is not None:
+            if time < self.last[1]:
+                raise ValueError("StillClock times must not go backwards")
+            self.driven += 0.5 * (speed + self.last[0]) * (time - self.last[1])
+        self.last = (speed, time)
+        if self.driven > HOLD_M:
+            self.held = 0.0
+        if speed < 0.05:
+            self.since = time if self.since is None else self.since
+            self.held = max(self.held, time - self.since)
+            self.driven = 0.0
+        else:
             self.since = None
-            return 0.0
-        if self.since is None:
-            self.since = time
-        return time - self.since
+        return self.held
+
+
+def still_memory(speed: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """StillClock replayed over a recorded speed sequence (for demonstrations recorded before it changed)."""
+    clock = StillClock()
+    return np.array([clock(float(v), float(t)) for v, t in zip(speed, time)], np.float32)

@@ -13,9 +13,8 @@ from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
-from agents.collect import RECORD_EVERY
 from agents.fuser.model import FuserNet, normalise
-from agents.inputs import STILL_CAP
+from agents.inputs import STILL_CAP, still_memory
 from testbed.vehicle import DT
 from reports.io import atomic_write_json
 
@@ -46,10 +45,10 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
             ok = z["valid"] & (run <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
-            meas = z["meas"]
-            if meas.shape[1] == 7:  # shards from before the standstill input: derive it (10 Hz samples)
-                still = np.maximum(run - 1, 0) * RECORD_EVERY * DT
-                meas = np.concatenate([meas, np.minimum(still, STILL_CAP)[:, None].astype(np.float32)], axis=1)
+            # the stop memory is always re-derived from the recorded speeds, so every shard carries the
+            # current StillClock's meaning whatever version of it recorded the shard
+            still = np.minimum(still_memory(z["meas"][:, 0], z["frame"] * DT), STILL_CAP)[:, None]
+            meas = np.concatenate([z["meas"][:, :7], still], axis=1)
             parts.setdefault("meas", []).append(meas[ok])
             parts.setdefault("episode", []).append(np.full(int(ok.sum()), k))
     data = {k: np.concatenate(v) for k, v in parts.items()}

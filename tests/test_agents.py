@@ -9,7 +9,7 @@ import torch
 
 from agents.fuser.agent import Fuser, WaypointController, WeightsError
 from agents.fuser.model import FuserNet
-from agents.inputs import BEV_SIZE, IMG_H, IMG_W, lidar_bev
+from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev, still_memory
 from agents.safety.agent import Safety
 from agents.safety.controller import safe_speed
 from agents.training import batch_tensors, load_shards, run_training, train_step
@@ -128,3 +128,17 @@ def test_sample_weights_oversample_departures_and_turns():
     meas[:, 0] = [0.0, 5.0, 5.0]  # the first stands still and will move: a departure
     w = sample_weights({"meas": meas, "waypoints": wps})
     assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT]
+
+
+def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
+    t = np.arange(0, 30, 0.1)
+    v = np.r_[np.full(30, 5.0), np.zeros(30), np.full(20, 0.5), np.zeros(10), np.full(210, 5.0)]
+    m = still_memory(v, t)
+    assert np.all(m[:30] == 0)  # never stopped yet
+    assert m[59] == pytest.approx(2.9)  # stood 3 s (first still sample counts 0)
+    assert np.all(m[60:90] == pytest.approx(2.9))  # rolled 1 m up and stopped 1 s: still the longer stop
+    after = np.flatnonzero(m[90:] == 0)[0] * 0.1  # seconds until forgotten at 5 m/s
+    assert after == pytest.approx(HOLD_M / 5.0, abs=0.15)
+    # from the speedometer alone: an agent's clock gives the same as the replay of its speeds
+    clock = StillClock()
+    assert np.array_equal(np.array([clock(float(a), float(b)) for a, b in zip(v, t)], np.float32), m)
