@@ -3,8 +3,8 @@
 Each episode drives the expert along one training route in dense traffic and saves one compressed
 shard: the learned agents' inputs (cameras at 48x80, lidar BEV, measurements) at 10 Hz, and the
 labels (future waypoints 0.5-2 s ahead in the ego frame, the traffic-rule state, an object
-density grid). Short steering-noise bursts push the car off the lane centre so the expert's
-corrections are recorded; frames whose label window overlaps a burst are marked invalid. Shards
+density grid), and the ego pose, so that other labels can be derived later without recollecting.
+Short steering-noise bursts push the car off the lane centre so the expert's corrections are recorded; frames whose label window overlaps a burst are marked invalid. Shards
 are written atomically and finished ones are skipped, so a killed run resumes where it stopped.
 """
 from __future__ import annotations
@@ -58,7 +58,7 @@ def density_grid(world) -> np.ndarray:
     return g.astype(np.float16)
 
 
-def run_episode(town: str, k: int, seed: int, noise: float, path: str) -> dict:
+def run_episode(town: str, k: int, seed: int, noise: float, path: str, max_seconds: float = MAX_SIM_SECONDS) -> dict:
     """Drive one episode and write its shard; returns a summary."""
     t0 = time.perf_counter()
     route = load_route(f"{town}/route{k}")
@@ -95,7 +95,7 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str) -> dict:
             noisy.append(burst_left > 0)
             obs = sim.step(ctrl)
             criteria.update(sim.tick())
-            if criteria.done or sim.time >= MAX_SIM_SECONDS:
+            if criteria.done or sim.time >= max_seconds:
                 break
     finally:
         sim.close()
@@ -121,6 +121,7 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str) -> dict:
         "waypoints": wps,
         "valid": valid,
         "frame": frames,
+        "pose": poses[frames].astype(np.float64),  # map-frame x, y, yaw: lets new labels (e.g. a route path) be derived offline
     }
     tmp = f"{path}.tmp.npz"
     np.savez_compressed(tmp, **data)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from agents.collect import run_episode
 from agents.fuser.agent import Fuser, WaypointController, WeightsError
 from agents.fuser.model import FuserNet
 from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev, still_memory
@@ -142,3 +143,18 @@ def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
     # from the speedometer alone: an agent's clock gives the same as the replay of its speeds
     clock = StillClock()
     assert np.array_equal(np.array([clock(float(a), float(b)) for a, b in zip(v, t)], np.float32), m)
+
+
+def test_collected_shard_labels_are_the_future_poses(tmp_path):
+    """A short recorded episode: 10 Hz samples, and each waypoint label is the later pose in the ego frame."""
+    path = tmp_path / "ep0000_town2_route0.npz"
+    info = run_episode("town2", 0, 0, 0.0, str(path), max_seconds=4.0)
+    z = np.load(path)
+    assert info["samples"] == len(z["frame"]) and np.all(np.diff(z["frame"]) == 2)
+    assert z["pose"].shape == (len(z["frame"]), 3) and z["meas"].shape[1] == 8
+    i = int(np.flatnonzero(z["valid"])[0])
+    j = i + 20 // 2  # the 1.0 s label (20 ticks) is 10 samples later
+    (x, y, yaw), (fx, fy, _) = z["pose"][i], z["pose"][j]
+    c, s = np.cos(yaw), np.sin(yaw)
+    assert np.allclose(z["waypoints"][i, 1], (c * (fx - x) + s * (fy - y), -s * (fx - x) + c * (fy - y)), atol=1e-4)
+    assert not z["valid"][-1]  # the last samples have no 2-s future
