@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
+from agents.labels import chain_poses, path_labels
 from testbed.vehicle import DT
 from reports.io import atomic_write_json
 
@@ -47,6 +48,9 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
                 parts.setdefault(key, []).append(z[key][ok])
             # the stop memory is always re-derived from the recorded speeds, so every shard carries the
             # current StillClock's meaning whatever version of it recorded the shard
+            path, path_ok = path_labels(chain_poses(z["waypoints"]), z["valid"])
+            parts.setdefault("path", []).append(path[ok])
+            parts.setdefault("path_valid", []).append(path_ok[ok])
             still = np.minimum(still_memory(z["meas"][:, 0], z["frame"] * DT), STILL_CAP)[:, None]
             meas = np.concatenate([z["meas"][:, :7], still], axis=1)
             parts.setdefault("meas", []).append(meas[ok])
@@ -86,15 +90,19 @@ def batch_tensors(data: dict, idx: np.ndarray, rng: np.random.Generator | None =
         "bev": bev,
         "meas": meas,
         "waypoints": torch.from_numpy(data["waypoints"][idx]).float(),
+        "path": torch.from_numpy(data["path"][idx]).float(),
+        "path_valid": torch.from_numpy(data["path_valid"][idx]).float(),
         "rule": torch.from_numpy(data["rule"][idx]).float(),
         "density": torch.from_numpy(data["density"][idx].astype(np.float32)),
     }
 
 
 def losses(model: FuserNet, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """L1 on waypoints; with extra heads also BCE on the rule state and on occupancy, L1 on velocities."""
+    """L1 on waypoints and on the path (where the drive ahead gives one); with extra heads also BCE on the rule state and on occupancy, L1 on velocities."""
     out = model(b["cams"], b["bev"], b["meas"])
     res = {"waypoints": (out["waypoints"] - b["waypoints"]).abs().mean()}
+    per_sample = (out["path"] - b["path"]).abs().mean(dim=(1, 2))
+    res["path"] = (per_sample * b["path_valid"]).sum() / b["path_valid"].sum().clamp(min=1.0)
     if model.extra_heads:
         res["rule"] = nn.functional.binary_cross_entropy_with_logits(out["rule"], b["rule"])
         occ = b["density"][:, 0]
@@ -156,7 +164,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     if init is not None:
         from agents.fuser.agent import load_weights
 
-        init_card = load_weights(model, Path(init), command)
+        init_card = load_weights(model, Path(init), command, new_heads=("path_",))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"

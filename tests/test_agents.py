@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from agents.collect import run_episode
-from agents.fuser.agent import Fuser, WaypointController, WeightsError
+from agents.fuser.agent import Fuser, WaypointController, WeightsError, path_aim
+from agents.labels import PATH_STEP, chain_poses, path_labels
 from agents.fuser.model import FuserNet
 from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev, still_memory
 from agents.safety.agent import Safety
@@ -158,3 +159,38 @@ def test_collected_shard_labels_are_the_future_poses(tmp_path):
     c, s = np.cos(yaw), np.sin(yaw)
     assert np.allclose(z["waypoints"][i, 1], (c * (fx - x) + s * (fy - y), -s * (fx - x) + c * (fy - y)), atol=1e-4)
     assert not z["valid"][-1]  # the last samples have no 2-s future
+    # the trajectory chained from the waypoint labels alone (old shards hold no pose) is the true one
+    chained = chain_poses(z["waypoints"])
+    for a in range(0, len(chained) - 20, 3):
+        b = a + 20
+        for poses in (chained, z["pose"]):
+            (x, y, yaw), (fx, fy, fyaw) = poses[a], poses[b]
+            c, s = np.cos(yaw), np.sin(yaw)
+            rel = (c * (fx - x) + s * (fy - y), -s * (fx - x) + c * (fy - y), fyaw - yaw)
+            if poses is chained:
+                want = rel
+            else:
+                assert np.allclose(rel, want, atol=1e-3)
+
+
+def test_path_labels_are_points_one_metre_apart_along_the_drive():
+    t = np.linspace(0, np.pi / 2, 200)  # a quarter circle of radius 20 m driven at constant speed
+    poses = np.stack([20 * np.sin(t), 20 - 20 * np.cos(t), t], 1)
+    path, ok = path_labels(poses, np.ones(len(poses), bool))
+    assert ok[0] and not ok[-1]  # the end of the drive has no 10 m ahead
+    steps = np.linalg.norm(np.diff(np.vstack([[0, 0], path[0]]), axis=0), axis=1)
+    assert np.allclose(steps, PATH_STEP, atol=0.02)
+    assert np.all(np.diff(path[0][:, 1]) > 0)  # curving left
+    ok_in = np.ones(len(poses), bool)
+    ok_in[30] = False  # a noise burst ahead spoils the path of the samples before it
+    assert not path_labels(poses, ok_in)[1][0]
+
+
+def test_controller_steers_at_the_path_when_given():
+    c = WaypointController()
+    wps = np.array([[0.5, 0.0], [1.0, 0.0], [1.5, 0.0], [2.0, 0.0]])  # slow, straight for now ...
+    path = np.stack([np.arange(1.0, 11.0), 0.08 * np.arange(1.0, 11.0) ** 2], 1)  # ... but the road bends left
+    assert abs(WaypointController()(wps, 1.0).steer) < 1e-6
+    assert c(wps, 1.0, path=path).steer > 0.05
+    assert np.linalg.norm(path_aim(path, 1.0)) == pytest.approx(3.0, abs=0.15)  # never closer than 3 m
+    assert np.linalg.norm(path_aim(path, 8.0)) == pytest.approx(6.0, abs=0.6)  # 0.75 s ahead at 8 m/s

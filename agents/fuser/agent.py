@@ -26,14 +26,20 @@ class WeightsError(RuntimeError):
     """A learned agent's weights are missing or unreadable (one line, naming the training command)."""
 
 
-def load_weights(model: torch.nn.Module, path: Path, train_command: str) -> dict:
-    """Load safetensors weights into `model`; returns the JSON card. Raises WeightsError with a one-line reason."""
+def load_weights(model: torch.nn.Module, path: Path, train_command: str, new_heads: tuple[str, ...] = ()) -> dict:
+    """Load safetensors weights into `model`; returns the JSON card. Raises WeightsError with a one-line reason.
+
+    Parameters whose names start with one of `new_heads` may be missing (fine-tuning a model that
+    gained a head); every other parameter must be there."""
     if not path.is_file():
         raise WeightsError(f"weights file {path} not found; train it with: {train_command}")
     try:
         ref = model.state_dict()
         state = {k: v.to(ref[k].dtype) if k in ref else v for k, v in load_file(str(path)).items()}
-        model.load_state_dict(state)
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        missing = [k for k in missing if not k.startswith(new_heads)] if new_heads else missing
+        if missing or unexpected:
+            raise RuntimeError(f"missing {missing[:3]} unexpected {unexpected[:3]}")
     except (SafetensorError, RuntimeError, ValueError, OSError) as e:
         reason = str(e).splitlines()[0][:120]
         raise WeightsError(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None
@@ -60,19 +66,31 @@ def waypoint_speed(wps: np.ndarray) -> float:
     return float(np.linalg.norm(wps[0] - wps[1]) * 2.0)
 
 
+AIM_TIME = 0.75  # s: TransFuser's aim, the midpoint of the 0.5 s and 1 s waypoints ...
+AIM_RANGE = (3.0, 8.0)  # ... taken on the path, at least 3 m ahead so a slow car still turns in
+
+
+def path_aim(path: np.ndarray, speed: float) -> np.ndarray:
+    """The point of the predicted path (points 1 m apart) AIM_TIME ahead at the current speed, within AIM_RANGE."""
+    d = float(np.clip(AIM_TIME * speed, *AIM_RANGE))
+    acc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], path]), axis=0), axis=1))]
+    return np.array([np.interp(d, acc, np.r_[0.0, path[:, 0]]), np.interp(d, acc, np.r_[0.0, path[:, 1]])])
+
+
 class WaypointController:
-    """TransFuser's controller (SPEC 6): speed from the first two waypoints, steer at their midpoint."""
+    """TransFuser's controller (SPEC 6): speed from the first two waypoints; steer at their midpoint,
+    or, given the predicted path, at the path point as far ahead (TransFuser++'s decoupling)."""
 
     def __init__(self) -> None:
         self.turn = PID(1.25, 0.75, 0.3, 20)
         self.speed = PID(5.0, 0.5, 1.0, 20)
 
-    def __call__(self, wps: np.ndarray, speed: float, desired_speed: float | None = None) -> Control:
+    def __call__(self, wps: np.ndarray, speed: float, desired_speed: float | None = None, path: np.ndarray | None = None) -> Control:
         desired = waypoint_speed(wps) if desired_speed is None else desired_speed
         brake = desired < 0.4 or (speed / max(desired, 1e-6)) > 1.1
         delta = float(np.clip(desired - speed, 0.0, 0.25))
         throttle = float(np.clip(self.speed.step(delta), 0.0, 0.75))
-        aim = (wps[0] + wps[1]) / 2.0
+        aim = (wps[0] + wps[1]) / 2.0 if path is None else path_aim(path, speed)
         angle = float(np.degrees(np.arctan2(aim[1], aim[0])) / 90.0)
         if speed < 0.01:
             angle = 0.0  # standing still: keep the integral from winding up
@@ -128,4 +146,4 @@ class Fuser:
 
     def act(self, obs: Observation) -> Control:
         out = self.predict(obs)
-        return self.creep(obs, self.controller(out["waypoints"], obs.speed))
+        return self.creep(obs, self.controller(out["waypoints"], obs.speed, path=out["path"]))

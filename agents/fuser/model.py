@@ -1,5 +1,6 @@
 """TransFuser-style network: a camera encoder shared by the three views, a lidar BEV branch, fusion,
-and a GRU that decodes 4 ego-frame waypoints 0.5 s apart conditioned on the target point.
+and a GRU that decodes 4 ego-frame waypoints 0.5 s apart conditioned on the target point; a second
+GRU decodes the path ahead, N_PATH points 1 m apart (TransFuser++'s speed-free steering target).
 
 `extra_heads=True` adds the InterFuser-style outputs used by the `safety` agent: a traffic-rule
 state (red light, stop sign) and a 20 x 20 object density grid (occupancy, vx, vy)."""
@@ -7,6 +8,8 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+
+from agents.labels import N_PATH
 
 N_WAYPOINTS = 4
 N_MEAS = 8  # speed, target point (2), command one-hot (4), seconds stood still
@@ -56,6 +59,8 @@ class FuserNet(nn.Module):
         self.fuse = nn.Sequential(nn.Linear(3 * 192 + 192 + 64, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
         self.gru = nn.GRUCell(4, hidden)
         self.delta = nn.Linear(hidden, 2)
+        self.path_gru = nn.GRUCell(4, hidden)
+        self.path_delta = nn.Linear(hidden, 2)
         if extra_heads:
             self.rule = nn.Linear(hidden, 2)
             self.density = nn.Linear(hidden, 3 * DENSITY * DENSITY)
@@ -66,17 +71,22 @@ class FuserNet(nn.Module):
         f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
         h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas * MEAS_USED.to(meas.device))], dim=1))
         target = meas[:, 1:3]
-        wp = torch.zeros(b, 2, device=cams.device)
-        out, hx = [], h
-        for _ in range(N_WAYPOINTS):
-            hx = self.gru(torch.cat([wp, target], dim=1), hx)
-            wp = wp + self.delta(hx)
-            out.append(wp)
-        res = {"waypoints": torch.stack(out, dim=1) * WP_SCALE}
+        res = {"waypoints": self._decode(self.gru, self.delta, h, target, N_WAYPOINTS), "path": self._decode(self.path_gru, self.path_delta, h, target, N_PATH)}
         if self.extra_heads:
             res["rule"] = self.rule(h)
             res["density"] = self.density(h).view(b, 3, DENSITY, DENSITY)
         return res
+
+    @staticmethod
+    def _decode(gru: nn.GRUCell, delta: nn.Linear, h: torch.Tensor, target: torch.Tensor, steps: int) -> torch.Tensor:
+        """Autoregressive points: each step adds an offset to the last, conditioned on the target point."""
+        wp = torch.zeros(h.shape[0], 2, device=h.device)
+        out, hx = [], h
+        for _ in range(steps):
+            hx = gru(torch.cat([wp, target], dim=1), hx)
+            wp = wp + delta(hx)
+            out.append(wp)
+        return torch.stack(out, dim=1) * WP_SCALE
 
 
 WP_SCALE = 10.0  # the decoder works in tens of metres

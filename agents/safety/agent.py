@@ -51,7 +51,7 @@ class Safety(Fuser):
                     self.still_since = None
         else:
             self.still_since = None
-        ctrl = self.controller(wps, obs.speed, desired_speed=desired)
+        ctrl = self.controller(wps, obs.speed, desired_speed=desired, path=out["path"])
         if emergency:
             ctrl.throttle, ctrl.brake = 0.0, 1.0
         if hold_red:
