@@ -4,7 +4,8 @@ Each episode drives the expert along one training route in dense traffic and sav
 shard: the learned agents' inputs (cameras at 48x80, lidar BEV, measurements) at 10 Hz, and the
 labels (future waypoints 0.5-2 s ahead in the ego frame, the traffic-rule state, an object
 density grid), and the ego pose, so that other labels can be derived later without recollecting.
-Short steering-noise bursts push the car off the lane centre so the expert's corrections are recorded; frames whose label window overlaps a burst are marked invalid. Shards
+Short steering-noise bursts push the car off the lane centre so the expert's corrections are
+recorded; frames whose label window overlaps a burst are marked invalid. Shards
 are written atomically and finished ones are skipped, so a killed run resumes where it stopped.
 """
 from __future__ import annotations
