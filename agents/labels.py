@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from testbed.planner import to_ego
+from worlds.geometry import arc_lengths, wrap_angle
+
 N_PATH = 10  # points
 PATH_STEP = 1.0  # m between them
 STEP = 5  # samples between successive 0.5 s waypoints (10 Hz samples)
@@ -40,7 +43,7 @@ def chain_poses(wps: np.ndarray) -> np.ndarray:
             if np.linalg.norm(d) > 0.01:
                 dyaw = 2.0 * float(np.arctan2(d[1], d[0]))  # a short arc: the chord is at half the turn
         c, s = np.cos(yaw), np.sin(yaw)
-        poses[i] = (x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], (yaw + dyaw + np.pi) % (2 * np.pi) - np.pi)
+        poses[i] = (x + c * d[0] - s * d[1], y + s * d[0] + c * d[1], float(wrap_angle(yaw + dyaw)))
     return poses
 
 
@@ -54,14 +57,11 @@ def path_labels(poses: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarr
     for i in range(n):
         idx = np.arange(i, n, STEP)
         xy = poses[idx, :2]
-        seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-        acc = np.r_[0.0, np.cumsum(seg)]
+        acc = arc_lengths(xy)
         reach = int(np.searchsorted(acc, want[-1]))
         if reach >= len(idx) or not ok[idx[: reach + 1]].all():
             continue
-        px, py = np.interp(want, acc, xy[:, 0]), np.interp(want, acc, xy[:, 1])
-        x, y, yaw = poses[i]
-        c, s = np.cos(yaw), np.sin(yaw)
-        path[i] = np.stack([c * (px - x) + s * (py - y), -s * (px - x) + c * (py - y)], 1)
+        ahead = np.stack([np.interp(want, acc, xy[:, 0]), np.interp(want, acc, xy[:, 1])], 1)
+        path[i] = to_ego(ahead, *poses[i])
         valid[i] = True
     return path, valid

@@ -13,6 +13,7 @@ from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
+from agents.fuser.agent import load_weights
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, path_labels
@@ -46,11 +47,11 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
             ok = z["valid"] & (run <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
-            # the stop memory is always re-derived from the recorded speeds, so every shard carries the
-            # current StillClock's meaning whatever version of it recorded the shard
             path, path_ok = path_labels(chain_poses(z["waypoints"]), z["valid"])
             parts.setdefault("path", []).append(path[ok])
             parts.setdefault("path_valid", []).append(path_ok[ok])
+            # the stop memory is always re-derived from the recorded speeds, so every shard carries the
+            # current StillClock's meaning whatever version of it recorded the shard
             still = np.minimum(still_memory(z["meas"][:, 0], z["frame"] * DT), STILL_CAP)[:, None]
             meas = np.concatenate([z["meas"][:, :7], still], axis=1)
             parts.setdefault("meas", []).append(meas[ok])
@@ -162,8 +163,6 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     model = FuserNet(extra_heads=extra_heads)
     init_card = None
     if init is not None:
-        from agents.fuser.agent import load_weights
-
         init_card = load_weights(model, Path(init), command, new_heads=("path_",))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     work.mkdir(parents=True, exist_ok=True)

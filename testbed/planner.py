@@ -32,7 +32,7 @@ class RoutePlanner:
 
 
 def to_ego(point: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
-    """Map-frame point into the ego frame (x forward, y left)."""
+    """Map-frame point(s) (..., 2) into the ego frame (x forward, y left)."""
     d = np.asarray(point, float) - np.array([x, y])
     c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)

@@ -14,6 +14,7 @@ from safetensors.torch import load_file
 from agents.base import Control, Observation
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
+from worlds.geometry import arc_lengths
 from worlds.routes import Route
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
@@ -73,8 +74,9 @@ AIM_RANGE = (3.0, 8.0)  # ... taken on the path, at least 3 m ahead so a slow ca
 def path_aim(path: np.ndarray, speed: float) -> np.ndarray:
     """The point of the predicted path (points 1 m apart) AIM_TIME ahead at the current speed, within AIM_RANGE."""
     d = float(np.clip(AIM_TIME * speed, *AIM_RANGE))
-    acc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], path]), axis=0), axis=1))]
-    return np.array([np.interp(d, acc, np.r_[0.0, path[:, 0]]), np.interp(d, acc, np.r_[0.0, path[:, 1]])])
+    line = np.vstack([[0.0, 0.0], path])  # from the ego
+    acc = arc_lengths(line)
+    return np.array([np.interp(d, acc, line[:, 0]), np.interp(d, acc, line[:, 1])])
 
 
 class WaypointController:
