@@ -59,6 +59,12 @@ def density_grid(world) -> np.ndarray:
     return g.astype(np.float16)
 
 
+def label_valid(frames: np.ndarray, noisy: np.ndarray) -> np.ndarray:
+    """Per sample: its waypoint labels exist (2 s of future recorded) and no tick they span is noisy."""
+    n = len(noisy)
+    return np.array([f + HORIZON[-1] < n and not noisy[f : f + HORIZON[-1] + 1].any() for f in frames], bool)
+
+
 def run_episode(town: str, k: int, seed: int, noise: float, path: str, max_seconds: float = MAX_SIM_SECONDS) -> dict:
     """Drive one episode and write its shard; returns a summary."""
     t0 = time.perf_counter()
@@ -104,14 +110,13 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str, max_secon
     frames = np.array(rec["frame"])
     n = len(poses)
     wps = np.zeros((len(frames), len(HORIZON), 2), np.float32)
-    valid = np.ones(len(frames), bool)
     for r, f in enumerate(frames):
         x, y, yaw = poses[f]
         c, s = np.cos(yaw), np.sin(yaw)
         for h, dt in enumerate(HORIZON):
             fx, fy, _ = poses[min(f + dt, n - 1)]
             wps[r, h] = (c * (fx - x) + s * (fy - y), -s * (fx - x) + c * (fy - y))
-        valid[r] = f + HORIZON[-1] < n and not noisy[f : f + HORIZON[-1] + 1].any()
+    valid = label_valid(frames, noisy)
     data = {
         "cameras": np.stack(rec["cameras"]),
         "bev": np.stack(rec["bev"]),

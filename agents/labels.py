@@ -47,9 +47,27 @@ def chain_poses(wps: np.ndarray) -> np.ndarray:
     return poses
 
 
+LABEL_SAMPLES = 20  # samples spanned by the 2-s waypoint labels (10 Hz)
+
+
+def clean_samples(valid: np.ndarray) -> np.ndarray:
+    """Samples driven without steering noise, recovered from the waypoint-label validity.
+
+    A noisy tick spoils the waypoint labels of every sample up to 2 s before it, so a sample is
+    noisy exactly when it and the LABEL_SAMPLES before it are all invalid; the last LABEL_SAMPLES
+    samples (no 2-s future, so their chained yaw is unknown) are not clean either. The path label
+    needs only the drive ahead to be noise-free, not the 2 s of waypoints behind each point: at a
+    stop line, a burst 2 s after moving off would otherwise void the path of the whole wait."""
+    n = len(valid)
+    run = np.zeros(n, np.int64)  # consecutive invalid samples ending here
+    for i in range(n):
+        run[i] = 0 if valid[i] else (run[i - 1] + 1 if i else 1)
+    return (run <= LABEL_SAMPLES) & (np.arange(n) < n - LABEL_SAMPLES)
+
+
 def path_labels(poses: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) poses (chains of STEP) and per-sample label validity -> (n, N_PATH, 2) path in each
-    sample's ego frame and (n,) whether the drive ahead reaches N_PATH m through valid samples only."""
+    """(n, 3) poses (chains of STEP) and per-sample cleanliness (`clean_samples`) -> (n, N_PATH, 2)
+    path in each sample's ego frame and (n,) whether the drive ahead reaches N_PATH m through clean samples only."""
     n = len(poses)
     path = np.zeros((n, N_PATH, 2), np.float32)
     valid = np.zeros(n, bool)

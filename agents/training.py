@@ -16,7 +16,7 @@ from tqdm import tqdm
 from agents.fuser.agent import load_weights
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
-from agents.labels import chain_poses, path_labels
+from agents.labels import chain_poses, clean_samples, path_labels
 from testbed.vehicle import DT
 from reports.io import atomic_write_json
 
@@ -47,7 +47,7 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
             ok = z["valid"] & (run <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
-            path, path_ok = path_labels(chain_poses(z["waypoints"]), z["valid"])
+            path, path_ok = path_labels(chain_poses(z["waypoints"]), clean_samples(z["valid"]))
             parts.setdefault("path", []).append(path[ok])
             parts.setdefault("path_valid", []).append(path_ok[ok])
             # the stop memory is always re-derived from the recorded speeds, so every shard carries the
@@ -63,13 +63,17 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
 
 DEPARTURE_WEIGHT = 4.0  # moving off from a standstill: rare in the data, and the cause of "stopped for ever"
 TURN_WEIGHT = 3.0  # turning at a junction: rare next to straight road, and where a wide line hits a building
+TURN_OFFSET = 2.0  # m: a sample turns when its path 10 m ahead is this far to the side
 
 
 def sample_weights(data: dict) -> np.ndarray:
-    """Relative draw probability per sample: departures and turns are oversampled."""
+    """Relative draw probability per sample: departures and turns are oversampled.
+
+    Turns are judged on the path (10 m ahead, whatever the speed), not on the 2-s waypoint: a car
+    waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends."""
     speed, wps = data["meas"][:, 0], data["waypoints"]
     departure = (speed < 0.5) & (np.linalg.norm(wps[:, -1], axis=1) > 1.0)
-    turn = np.abs(wps[:, -1, 1]) > 1.5
+    turn = data["path_valid"] & (np.abs(data["path"][:, -1, 1]) > TURN_OFFSET)
     return np.where(departure, DEPARTURE_WEIGHT, 1.0) * np.where(turn, TURN_WEIGHT, 1.0)
 
 
@@ -203,7 +207,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                 "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
                 "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)), "val_episodes": sorted(int(e) for e in val_eps)},
                 "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
-                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "augment": "contrast 0.8-1.2, brightness +-0.06"},
+                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card},
             }

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from agents.collect import run_episode
+from agents.collect import label_valid, run_episode
 from agents.fuser.agent import Fuser, WaypointController, WeightsError, path_aim
-from agents.labels import PATH_STEP, chain_poses, path_labels
+from agents.labels import PATH_STEP, chain_poses, clean_samples, path_labels
 from agents.fuser.model import FuserNet
 from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev, still_memory
 from agents.safety.agent import Safety
@@ -112,6 +112,13 @@ def test_safety_controller_brakes_for_objects_ahead():
     blocked[0, 4, 10] = 10.0  # an object 4.5 m ahead on the path
     v, brake = safe_speed(wps, blocked, 4.0, 6.0)
     assert brake and v == 0.0
+    # the box is swept along the path given: an object in a left bend is only in the way of a car taking it
+    s = np.arange(1.0, 11.0)
+    bend = np.stack([5 * np.sin(s / 5), 5 - 5 * np.cos(s / 5)], 1)  # radius 5 m
+    in_bend = empty.copy()
+    in_bend[0, 3, 10 + 1] = 10.0  # cell centre (3.5, 1.5): beside the straight road, on the bend
+    assert safe_speed(bend, in_bend, 4.0, 6.0)[1]
+    assert not safe_speed(np.stack([s, 0 * s], 1), in_bend, 4.0, 6.0)[1]
 
 
 def test_lidar_bev_counts_obstacles_only():
@@ -123,13 +130,18 @@ def test_lidar_bev_counts_obstacles_only():
 def test_sample_weights_oversample_departures_and_turns():
     from agents.training import DEPARTURE_WEIGHT, TURN_WEIGHT, sample_weights
 
-    wps = np.zeros((3, 4, 2), np.float32)
+    wps = np.zeros((4, 4, 2), np.float32)
     wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
-    wps[2, :, 1] = [0.2, 0.8, 1.6, 3.0]  # a turn
-    meas = np.zeros((3, 8), np.float32)
-    meas[:, 0] = [0.0, 5.0, 5.0]  # the first stands still and will move: a departure
-    w = sample_weights({"meas": meas, "waypoints": wps})
-    assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT]
+    path = np.zeros((4, 10, 2), np.float32)
+    path[:, :, 0] = np.arange(1.0, 11.0)
+    path[2:, :, 1] = 0.04 * np.arange(1.0, 11.0) ** 2  # the road ahead bends: 4 m to the side at 10 m
+    meas = np.zeros((4, 8), np.float32)
+    meas[:, 0] = [0.0, 5.0, 5.0, 0.0]  # the first and last stand still and will move: departures
+    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": np.array([True, True, True, True])})
+    # the last waits at a stop line before the turn: a departure into a turn counts both
+    assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT, DEPARTURE_WEIGHT * TURN_WEIGHT]
+    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": np.array([True, True, False, True])})
+    assert w[2] == 1.0  # no path label, no turn
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
@@ -184,6 +196,17 @@ def test_path_labels_are_points_one_metre_apart_along_the_drive():
     ok_in = np.ones(len(poses), bool)
     ok_in[30] = False  # a noise burst ahead spoils the path of the samples before it
     assert not path_labels(poses, ok_in)[1][0]
+
+
+def test_clean_samples_recover_the_noise_bursts_from_label_validity():
+    noisy = np.zeros(1001, bool)
+    noisy[300:315] = noisy[400:410] = noisy[700:720] = True  # three steering-noise bursts (ticks), > 2 s apart
+    frames = np.arange(0, 1001, 2)
+    truth = ~noisy[frames] & (frames + 40 < len(noisy))
+    assert np.array_equal(clean_samples(label_valid(frames, noisy)), truth)
+    noisy[340:345] = True  # a burst < 2 s after another: the gap between them cannot be told from noise
+    clean = clean_samples(label_valid(frames, noisy))
+    assert not (clean & noisy[frames]).any() and clean.sum() >= truth.sum() - 45
 
 
 def test_controller_steers_at_the_path_when_given():

@@ -33,7 +33,7 @@ class Safety(Fuser):
         out = self.predict(obs)
         wps = out["waypoints"]
         red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
-        desired, emergency = safe_speed(wps, out["density"], obs.speed, V_MAX)
+        desired, emergency = safe_speed(out["path"], out["density"], obs.speed, V_MAX)
         wp_speed = waypoint_speed(wps)
         desired = min(desired, wp_speed)
         # The rule head fires up to 30 m (light) / 20 m (sign) before the line, where InterFuser's fires

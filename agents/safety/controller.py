@@ -48,9 +48,10 @@ def free_distance(path: np.ndarray, heading: np.ndarray, pos: np.ndarray, vel: n
     return HORIZON
 
 
-def safe_speed(waypoints: np.ndarray, density: np.ndarray, speed: float, v_max: float) -> tuple[float, bool]:
-    """InterFuser's rule: (desired speed, emergency brake)."""
-    path, heading = densify(waypoints)
+def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, v_max: float) -> tuple[float, bool]:
+    """InterFuser's rule: (desired speed, emergency brake), sweeping the ego box along `route`
+    (ego-frame points ahead: the predicted path, which reaches 10 m however slow the car is)."""
+    path, heading = densify(route)
     pos, vel = objects(density)
     d = {t: free_distance(path, heading, pos, vel, t) for t in TIMES}
     d0 = d[0.0]
