@@ -50,6 +50,14 @@ def chain_poses(wps: np.ndarray) -> np.ndarray:
 LABEL_SAMPLES = 20  # samples spanned by the 2-s waypoint labels (10 Hz)
 
 
+def run_lengths(mask: np.ndarray) -> np.ndarray:
+    """For each sample, how many consecutive samples (itself included) `mask` has held."""
+    run = np.zeros(len(mask), np.int64)
+    for i, m in enumerate(mask):
+        run[i] = (run[i - 1] + 1 if i else 1) if m else 0
+    return run
+
+
 def clean_samples(valid: np.ndarray) -> np.ndarray:
     """Samples driven without steering noise, recovered from the waypoint-label validity.
 
@@ -59,10 +67,7 @@ def clean_samples(valid: np.ndarray) -> np.ndarray:
     needs only the drive ahead to be noise-free, not the 2 s of waypoints behind each point: at a
     stop line, a burst 2 s after moving off would otherwise void the path of the whole wait."""
     n = len(valid)
-    run = np.zeros(n, np.int64)  # consecutive invalid samples ending here
-    for i in range(n):
-        run[i] = 0 if valid[i] else (run[i - 1] + 1 if i else 1)
-    return (run <= LABEL_SAMPLES) & (np.arange(n) < n - LABEL_SAMPLES)
+    return (run_lengths(~valid) <= LABEL_SAMPLES) & (np.arange(n) < n - LABEL_SAMPLES)
 
 
 def path_labels(poses: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,20 +16,12 @@ from tqdm import tqdm
 from agents.fuser.agent import load_weights
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
-from agents.labels import chain_poses, clean_samples, path_labels
+from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
 from testbed.vehicle import DT
 from reports.io import atomic_write_json
 
 
 MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
-
-
-def standstill_run(speed: np.ndarray) -> np.ndarray:
-    """For each sample, how many consecutive samples (itself included) the ego has stood still."""
-    run = np.zeros(len(speed), np.int64)
-    for i, v in enumerate(speed):
-        run[i] = run[i - 1] + 1 if (v < 0.05 and i > 0) else int(v < 0.05)
-    return run
 
 
 def load_shards(folder: Path) -> dict[str, np.ndarray]:
@@ -43,7 +35,7 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
     parts: dict[str, list] = {}
     for k, path in enumerate(shards):
         with np.load(path) as z:
-            run = standstill_run(z["meas"][:, 0])
+            run = run_lengths(z["meas"][:, 0] < 0.05)  # samples stood still so far
             ok = z["valid"] & (run <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "waypoints", "rule", "density"):
                 parts.setdefault(key, []).append(z[key][ok])
