@@ -56,6 +56,8 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
 DEPARTURE_WEIGHT = 4.0  # moving off from a standstill: rare in the data, and the cause of "stopped for ever"
 TURN_WEIGHT = 3.0  # turning at a junction: rare next to straight road, and where a wide line hits a building
 TURN_OFFSET = 2.0  # m: a sample turns when its path 10 m ahead is this far to the side
+SHARP_WEIGHT = 3.0  # a sharp turn (mostly right turns, the tight ones) counts TURN_WEIGHT x SHARP_WEIGHT:
+SHARP_OFFSET = 4.0  # m to the side at 10 m; 2 % of the samples, where the fuser under-curved into buildings
 
 
 def sample_weights(data: dict) -> np.ndarray:
@@ -65,8 +67,9 @@ def sample_weights(data: dict) -> np.ndarray:
     waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends."""
     speed, wps = data["meas"][:, 0], data["waypoints"]
     departure = (speed < 0.5) & (np.linalg.norm(wps[:, -1], axis=1) > 1.0)
-    turn = data["path_valid"] & (np.abs(data["path"][:, -1, 1]) > TURN_OFFSET)
-    return np.where(departure, DEPARTURE_WEIGHT, 1.0) * np.where(turn, TURN_WEIGHT, 1.0)
+    side = np.where(data["path_valid"], np.abs(data["path"][:, -1, 1]), 0.0)
+    turn = np.where(side > SHARP_OFFSET, TURN_WEIGHT * SHARP_WEIGHT, np.where(side > TURN_OFFSET, TURN_WEIGHT, 1.0))
+    return np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
 
 
 def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
@@ -147,7 +150,8 @@ def export(model: FuserNet, path: Path, card: dict) -> None:
 def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str, threads: int = 0, init: Path | None = None) -> dict:
     """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present.
 
-    `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones."""
+    `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones;
+    safety may start from fuser weights, its extra heads then start random."""
     torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
     torch.manual_seed(seed)
     data = load_shards(data_dir)
@@ -159,7 +163,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     model = FuserNet(extra_heads=extra_heads)
     init_card = None
     if init is not None:
-        init_card = load_weights(model, Path(init), command, new_heads=("path_",))
+        # heads the init weights may lack: the path decoder (older weights), the safety heads (fuser weights)
+        init_card = load_weights(model, Path(init), command, new_heads=("path_", "rule.", "density."))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"
@@ -199,7 +204,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                 "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
                 "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)), "val_episodes": sorted(int(e) for e in val_eps)},
                 "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
-                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
+                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT, "sharp_offset_m": SHARP_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card},
             }

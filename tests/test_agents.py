@@ -128,20 +128,23 @@ def test_lidar_bev_counts_obstacles_only():
 
 
 def test_sample_weights_oversample_departures_and_turns():
-    from agents.training import DEPARTURE_WEIGHT, TURN_WEIGHT, sample_weights
+    from agents.training import DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
 
-    wps = np.zeros((4, 4, 2), np.float32)
+    wps = np.zeros((5, 4, 2), np.float32)
     wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
-    path = np.zeros((4, 10, 2), np.float32)
+    path = np.zeros((5, 10, 2), np.float32)
     path[:, :, 0] = np.arange(1.0, 11.0)
-    path[2:, :, 1] = 0.04 * np.arange(1.0, 11.0) ** 2  # the road ahead bends: 4 m to the side at 10 m
-    meas = np.zeros((4, 8), np.float32)
-    meas[:, 0] = [0.0, 5.0, 5.0, 0.0]  # the first and last stand still and will move: departures
-    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": np.array([True, True, True, True])})
-    # the last waits at a stop line before the turn: a departure into a turn counts both
-    assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT, DEPARTURE_WEIGHT * TURN_WEIGHT]
-    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": np.array([True, True, False, True])})
-    assert w[2] == 1.0  # no path label, no turn
+    path[2:4, :, 1] = 0.03 * np.arange(1.0, 11.0) ** 2  # the road ahead bends: 3 m to the side at 10 m
+    path[4, :, 1] = -0.06 * np.arange(1.0, 11.0) ** 2  # a tight right turn: 6 m to the right
+    meas = np.zeros((5, 8), np.float32)
+    meas[:, 0] = [0.0, 5.0, 5.0, 0.0, 5.0]  # the first and fourth stand still and will move: departures
+    valid = np.ones(5, bool)
+    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": valid})
+    # the fourth waits at a stop line before the turn: a departure into a turn counts both
+    assert w.tolist() == [DEPARTURE_WEIGHT, 1.0, TURN_WEIGHT, DEPARTURE_WEIGHT * TURN_WEIGHT, TURN_WEIGHT * SHARP_WEIGHT]
+    valid[[2, 4]] = False
+    w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": valid})
+    assert w[2] == 1.0 and w[4] == 1.0  # no path label, no turn
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
@@ -217,3 +220,32 @@ def test_controller_steers_at_the_path_when_given():
     assert c(wps, 1.0, path=path).steer > 0.05
     assert np.linalg.norm(path_aim(path, 1.0)) == pytest.approx(3.0, abs=0.15)  # never closer than 3 m
     assert np.linalg.norm(path_aim(path, 8.0)) == pytest.approx(6.0, abs=0.6)  # 0.75 s ahead at 8 m/s
+
+
+def _drive_right_turn(radius: float = 6.5, speed: float = 3.0) -> float:
+    """Closed loop: the controller follows a right-turn arc path from a lane, as the agent would; returns the worst distance off the arc."""
+    from testbed.vehicle import VehicleParams, VehicleState, step_vehicle
+
+    p, c = VehicleParams(), WaypointController()
+    centre = np.array([0.0, -radius])  # the arc starts at the origin heading +x and turns right
+    s = VehicleState(0.0, 0.0, 0.0, speed)
+    worst = 0.0
+    for _ in range(int(0.5 * np.pi * radius / speed / 0.05)):  # a quarter turn
+        ang = np.arctan2(s.y - centre[1], s.x - centre[0]) - np.arange(1.0, 11.0) / radius  # path ahead, 1 m apart
+        world = centre + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
+        d = world - [s.x, s.y]
+        path = np.stack([np.cos(s.yaw) * d[:, 0] + np.sin(s.yaw) * d[:, 1], -np.sin(s.yaw) * d[:, 0] + np.cos(s.yaw) * d[:, 1]], 1)
+        wps = np.array([[speed * 0.5 * k, 0.0] for k in range(1, 5)])
+        ctrl = c(wps, s.speed, path=path)
+        s = step_vehicle(s, ctrl.steer, 0.0, 0.0, p)  # hold the speed: steering only
+        s = VehicleState(s.x, s.y, s.yaw, speed, s.wheel_angle)
+        worst = max(worst, abs(float(np.hypot(s.x - centre[0], s.y - centre[1])) - radius))
+    return worst
+
+
+def test_controller_holds_a_tight_right_turn(monkeypatch):
+    import agents.fuser.agent as fa
+
+    assert _drive_right_turn() < 0.3  # follows a 6.5 m corner to within 0.3 m
+    monkeypatch.setattr(fa, "STEER_SCALE", 1.0)  # TransFuser's gains on our 45-degree wheel without rescaling ...
+    assert _drive_right_turn() > 0.5  # ... run wide even with a perfect path

@@ -49,3 +49,13 @@ def test_observation_contract():
         assert abs(obs.gnss[0] - sim.ego.x) < 1.0
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("name", ["fuser", "safety"])
+def test_learned_agent_completes_smoke(name):
+    """The shipped weights drive town1/smoke, in a town never seen in training, to the end."""
+    from agents.registry import load_agent
+
+    r = run_route(load_agent(name), load_route("town1/smoke"), seed=0, progress=False).result
+    assert r["route_completion"] == 100.0, (r["status"], r["route_completion"], r["infractions"])
+    assert r["status"] == "completed"

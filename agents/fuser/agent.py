@@ -14,6 +14,7 @@ from safetensors.torch import load_file
 from agents.base import Control, Observation
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
+from testbed.vehicle import VehicleParams
 from worlds.geometry import arc_lengths
 from worlds.routes import Route
 
@@ -79,9 +80,17 @@ def path_aim(path: np.ndarray, speed: float) -> np.ndarray:
     return np.array([np.interp(d, acc, line[:, 0]), np.interp(d, acc, line[:, 1])])
 
 
+CARLA_MAX_STEER = 70.0  # deg: CARLA's default wheel angle at steer 1 (WheelPhysicsControl.max_steer_angle)
+# TransFuser's turn gains were tuned for that wheel; ours turns at most VehicleParams.max_steer (45 deg),
+# so the same steer command would give 45/70 of the wheel angle and the car would run wide in every
+# tight turn (a 6.5 m right turn came out at about 12 m). The command is rescaled to CARLA's wheel angle.
+STEER_SCALE = CARLA_MAX_STEER / float(np.degrees(VehicleParams().max_steer))
+
+
 class WaypointController:
     """TransFuser's controller (SPEC 6): speed from the first two waypoints; steer at their midpoint,
-    or, given the predicted path, at the path point as far ahead (TransFuser++'s decoupling)."""
+    or, given the predicted path, at the path point as far ahead (TransFuser++'s decoupling).
+    The turn PID's output is scaled by STEER_SCALE, so it asks for the wheel angle it would in CARLA."""
 
     def __init__(self) -> None:
         self.turn = PID(1.25, 0.75, 0.3, 20)
@@ -96,7 +105,7 @@ class WaypointController:
         angle = float(np.degrees(np.arctan2(aim[1], aim[0])) / 90.0)
         if speed < 0.01:
             angle = 0.0  # standing still: keep the integral from winding up
-        steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        steer = float(np.clip(self.turn.step(angle) * STEER_SCALE, -1.0, 1.0))
         return Control(steer=steer, throttle=0.0 if brake else throttle, brake=1.0 if brake else 0.0)
 
 
