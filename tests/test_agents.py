@@ -66,6 +66,11 @@ def test_training_exports_loadable_safetensors(shards, tmp_path):
     # resuming continues from the checkpoint instead of starting over
     state = run_training("fuser", False, shards, weights, tmp_path / "work", minutes=5, max_epochs=2, batch=4, lr=1e-3, seed=0, command="test")
     assert state["epoch"] == 2 and len(state["log"]) == 2
+    # safety starts from fuser weights: the shared layers are copied, its extra heads start fresh
+    sw = tmp_path / "safety.safetensors"
+    run_training("safety", True, shards, sw, tmp_path / "work_s", minutes=5, max_epochs=1, batch=4, lr=1e-3, seed=0, command="test", init=weights)
+    safety = Safety(sw)
+    assert safety.card["init"]["card"]["agent"] == "fuser" and "rule.weight" in safety.net.state_dict()
 
 
 def test_missing_and_corrupt_weights(tmp_path):
