@@ -229,6 +229,7 @@ def test_controller_steers_at_the_path_when_given():
 
 def _drive_right_turn(radius: float = 6.5, speed: float = 3.0) -> float:
     """Closed loop: the controller follows a right-turn arc path from a lane, as the agent would; returns the worst distance off the arc."""
+    from testbed.planner import to_ego
     from testbed.vehicle import VehicleParams, VehicleState, step_vehicle
 
     p, c = VehicleParams(), WaypointController()
@@ -237,9 +238,7 @@ def _drive_right_turn(radius: float = 6.5, speed: float = 3.0) -> float:
     worst = 0.0
     for _ in range(int(0.5 * np.pi * radius / speed / 0.05)):  # a quarter turn
         ang = np.arctan2(s.y - centre[1], s.x - centre[0]) - np.arange(1.0, 11.0) / radius  # path ahead, 1 m apart
-        world = centre + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
-        d = world - [s.x, s.y]
-        path = np.stack([np.cos(s.yaw) * d[:, 0] + np.sin(s.yaw) * d[:, 1], -np.sin(s.yaw) * d[:, 0] + np.cos(s.yaw) * d[:, 1]], 1)
+        path = to_ego(centre + radius * np.stack([np.cos(ang), np.sin(ang)], 1), s.x, s.y, s.yaw)
         wps = np.array([[speed * 0.5 * k, 0.0] for k in range(1, 5)])
         ctrl = c(wps, s.speed, path=path)
         s = step_vehicle(s, ctrl.steer, 0.0, 0.0, p)  # hold the speed: steering only
