@@ -20,14 +20,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agents.base import Control
 from agents.expert import Expert
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
+from reports.io import atomic_save_npz
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.contracts import Control
 from testbed.criteria import Criteria
 from testbed.sim import SimConfig, Simulation
+from worlds.catalog import is_training_town
 from worlds.routes import N_ROUTES, load_route
-from worlds.town import is_training_town
 
 PROG = "python -m agents.collect"
 RECORD_EVERY = 2  # ticks: 10 Hz
@@ -129,9 +130,7 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str, max_secon
         "frame": frames,
         "pose": poses[frames].astype(np.float64),  # map-frame x, y, yaw: lets new labels (e.g. a route path) be derived offline
     }
-    tmp = f"{path}.tmp.npz"
-    np.savez_compressed(tmp, **data)
-    os.replace(tmp, path)
+    atomic_save_npz(path, **data)
     return {"shard": os.path.basename(path), "samples": int(len(frames)), "valid": int(valid.sum()), "status": criteria.done or "max_time",
             "route_completion": round(criteria.completion.percentage, 1), "infractions": int(sum(len(v) for v in criteria.infractions().values())),
             "wall_seconds": round(time.perf_counter() - t0, 1)}

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.base import Control, Observation, WorldView
-from testbed.traffic import idm, junction_conflicts
+from testbed.contracts import Control, Observation, WorldView
+from testbed.driver import idm, junction_conflicts
 from testbed.vehicle import VehicleParams
 from worlds.geometry import wrap_angle
 from worlds.routes import Route, route_stops

@@ -14,7 +14,8 @@ REGISTERED = {
 
 
 class AgentLoadError(ValueError):
-    """Raised with a one-line message when an agent spec cannot be loaded."""
+    """Raised with a one-line message when an agent spec cannot be loaded; agents raise it (or a subclass,
+    such as the learned agents' WeightsError) from their constructor when their files are missing or bad."""
 
 
 def _choices() -> str:
@@ -44,12 +45,7 @@ def load_agent(spec: str):
     cls = getattr(module, cls_name, None)
     if cls is None:
         raise AgentLoadError(f"{where!r} has no class {cls_name!r}; {_choices()}")
-    try:
-        agent = cls()
-    except RuntimeError as e:
-        if type(e).__name__ == "WeightsError":
-            raise AgentLoadError(str(e)) from None
-        raise
+    agent = cls()
     for attr in ("reset", "act"):
         if not callable(getattr(agent, attr, None)):
             raise AgentLoadError(f"{target!r} is not an Agent: it has no {attr}() method")

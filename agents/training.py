@@ -2,7 +2,6 @@
 budget, checkpoint every epoch (resumable), export the best weights as safetensors with a JSON card."""
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -17,9 +16,8 @@ from agents.fuser.agent import load_weights
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
+from reports.io import atomic_path, atomic_write_json
 from testbed.vehicle import DT
-from reports.io import atomic_write_json
-
 
 MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
 
@@ -136,18 +134,14 @@ def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[s
 
 def export(model: FuserNet, path: Path, card: dict) -> None:
     """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.safetensors")
     tensors = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous() for k, v in model.state_dict().items()}
-    save_file(tensors, str(tmp), metadata={"agent": str(card.get("agent", "")), "dtype": "float16"})
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
+    with atomic_path(path, ".safetensors") as tmp:
+        save_file(tensors, tmp, metadata={"agent": str(card.get("agent", "")), "dtype": "float16"})
     atomic_write_json(path.with_suffix(".json"), card)
 
 
-def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int, command: str, threads: int = 0, init: Path | None = None) -> dict:
+def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int,
+                 command: str, threads: int = 0, init: Path | None = None) -> dict:
     """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present.
 
     `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones;
@@ -175,7 +169,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         opt.load_state_dict(saved["opt"])
         state = saved["state"]
         print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
-    print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; {sum(p.numel() for p in model.parameters())} parameters")
+    print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
+          f"{sum(p.numel() for p in model.parameters())} parameters")
     t_start = time.perf_counter() - state["elapsed"]
     weights_p = sample_weights(data)[train_idx]
     weights_p /= weights_p.sum()
@@ -197,20 +192,22 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         state["elapsed"] = time.perf_counter() - t_start
         entry = {"epoch": state["epoch"], "minutes": round(state["elapsed"] / 60, 2), "train": {k: v / max(n, 1) for k, v in sums.items()}, "val": val}
         state["log"].append(entry)
-        print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} (waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min")
+        print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
+              f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min")
         if val["total"] < state["best"]:
             state["best"] = val["total"]
             card = {
                 "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
-                "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)), "val_episodes": sorted(int(e) for e in val_eps)},
+                "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)),
+                         "val_episodes": sorted(int(e) for e in val_eps)},
                 "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
-                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT, "sharp_offset_m": SHARP_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
+                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
+                             "sharp_offset_m": SHARP_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card},
             }
             export(model, weights, card)
-        tmp = work / "checkpoint.tmp.pt"
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
-        os.replace(tmp, ckpt)
+        with atomic_path(ckpt, ".pt") as tmp:
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
         atomic_write_json(work / "log.json", state["log"])
     return state

@@ -1,7 +1,7 @@
 """SNAL (Steal Now, Attack Later): faint ghost objects pasted inside an l-infinity epsilon ball.
 
 Ghosts (vehicles, pedestrians, lights, signs) were "stolen" beforehand from the testbed's own renders
-(see attacks.bank). At attack time ghosts are scaled to the tile grid (tile = H // 5), placed on
+(see agents.ghost_bank). At attack time ghosts are scaled to the tile grid (tile = H // 5), placed on
 tiles in the road region of the image (below the horizon, favouring the middle where the ego's
 path lies: a fixed image-space prior, no model of the attacked agent), and colour-projected:
 x_adv = x + clip(ghost - x, -eps, eps) on the ghost's mask, the original everywhere else. The
@@ -21,7 +21,7 @@ GHOSTS_PER_CAMERA = 3
 def load_bank(path: Path = BANK) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """Ghosts as (rgb uint8 (h, w, 3), mask bool (h, w), class)."""
     if not Path(path).is_file():
-        raise FileNotFoundError(f"ghost bank {path} not found; build it with: python -m attacks.bank")
+        raise FileNotFoundError(f"ghost bank {path} not found; build it with: python -m agents.ghost_bank")
     with np.load(path) as z:
         out = []
         for k in range(int(z["count"])):

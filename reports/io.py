@@ -1,62 +1,56 @@
-"""Atomic file writes: write to a temporary file in the same folder, then rename."""
+"""Atomic file writes, used by every package: write to a temporary file in the same folder, then rename,
+so a reader (or a resumed job) sees either the old file or the whole new one, never half of it."""
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-def _tmp_beside(path: Path, suffix: str) -> str:
+@contextmanager
+def atomic_path(path, suffix: str = ".tmp") -> Iterator[str]:
+    """Yield a temporary path beside `path` to write to; on success it replaces `path`, on error it is removed.
+
+    `suffix` is the temporary file's ending, for writers that choose the format by name (".png", ".npz")."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; finished files get the usual mode
-    return tmp
-
-
-def atomic_write_text(path, text: str) -> None:
-    """Write text so that readers see either the old file or the whole new one."""
-    path = Path(path)
-    tmp = _tmp_beside(path, ".tmp")
     try:
-        Path(tmp).write_text(text)
+        yield tmp
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
 
 
+def atomic_write_text(path, text: str) -> None:
+    """Write text atomically."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+
+
 def atomic_write_json(path, data) -> None:
-    """JSON with sorted-free, indented layout, written atomically."""
+    """JSON with an indented layout, written atomically."""
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def atomic_savefig(fig, path, **kwargs) -> None:
     """Save a matplotlib figure as PNG atomically."""
-    path = Path(path)
-    tmp = _tmp_beside(path, ".png")
-    try:
+    with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, format="png", **kwargs)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def atomic_save_npz(path, **arrays) -> None:
     """Compressed numpy archive, written atomically."""
     import numpy as np
 
-    path = Path(path)
-    tmp = _tmp_beside(path, ".npz")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path, ".npz") as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)

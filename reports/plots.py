@@ -12,14 +12,23 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from reports.io import atomic_savefig  # noqa: E402
+from testbed.infractions import Infraction  # noqa: E402
 
-INFRACTION_STYLE = {
-    "collisions_pedestrian": ("tab:red", "X", "pedestrian"),
-    "collisions_vehicle": ("tab:orange", "X", "vehicle"),
-    "collisions_layout": ("tab:brown", "X", "layout"),
-    "red_light": ("red", "o", "red light"),
-    "stop_sign": ("purple", "s", "stop sign"),
+INFRACTION_STYLE = {  # colour and marker per infraction type
+    Infraction.COLLISION_PEDESTRIAN: ("tab:red", "X"),
+    Infraction.COLLISION_VEHICLE: ("tab:orange", "X"),
+    Infraction.COLLISION_LAYOUT: ("tab:brown", "X"),
+    Infraction.RED_LIGHT: ("red", "o"),
+    Infraction.STOP_SIGN: ("purple", "s"),
 }
+
+
+def _infraction_marks(infractions: dict | None):
+    """(type, colour, marker, events) for each infraction type that has events."""
+    for kind, (colour, marker) in INFRACTION_STYLE.items():
+        events = (infractions or {}).get(kind.value, [])
+        if events:
+            yield kind, colour, marker, events
 
 
 def _runs(frames: np.ndarray, mask: np.ndarray):
@@ -40,12 +49,10 @@ def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None 
         ax.plot([], [], color="tab:red", alpha=0.3, lw=6, label="attacked")
     ax.plot(frames, ldev, color="tab:blue", lw=0.9, label="$L_{dev}$")
     ax.axhline(0.0, color="k", lw=0.5)
-    for key, events in (infractions or {}).items():
-        if events and key in INFRACTION_STYLE:
-            c, m, label = INFRACTION_STYLE[key]
-            fx = np.array([e["frame"] for e in events])
-            fy = np.interp(fx, frames, ldev)
-            ax.scatter(fx, fy, color=c, marker=m, s=40, zorder=5, label=label)
+    for kind, c, m, events in _infraction_marks(infractions):
+        fx = np.array([e["frame"] for e in events])
+        fy = np.interp(fx, frames, ldev)
+        ax.scatter(fx, fy, color=c, marker=m, s=40, zorder=5, label=kind.label)
     if alarms:
         ax.scatter([a["frame"] for a in alarms], np.interp([a["frame"] for a in alarms], frames, ldev), marker="|", color="k", s=60, label="alarm")
     lim = max(1.0, float(np.nanmax(np.abs(ldev))) * 1.1) if len(ldev) else 1.0
@@ -72,11 +79,9 @@ def trajectory_png(path, lanes, buildings, route, driven, title: str, infraction
     ax.plot(driven[:, 0], driven[:, 1], color="tab:blue", lw=1.2, label="driven")
     ax.scatter(*route[0], color="tab:green", marker="o", s=50, zorder=5, label="start")
     ax.scatter(*route[-1], color="tab:green", marker="*", s=120, zorder=5, label="goal")
-    for key, events in (infractions or {}).items():
-        if events and key in INFRACTION_STYLE:
-            c, m, label = INFRACTION_STYLE[key]
-            pos = np.array([e["position"] for e in events])
-            ax.scatter(pos[:, 0], pos[:, 1], color=c, marker=m, s=60, zorder=6, label=label)
+    for kind, c, m, events in _infraction_marks(infractions):
+        pos = np.array([e["position"] for e in events])
+        ax.scatter(pos[:, 0], pos[:, 1], color=c, marker=m, s=60, zorder=6, label=kind.label)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from reports.io import atomic_savefig, atomic_write_text  # noqa: E402
-from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table  # noqa: E402
+from reports.tables import criteria_row, markdown_table  # noqa: E402
 
 AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
 
@@ -42,12 +42,14 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
         rows.append({
             "Agent": AGENT_NAMES.get(agent, agent),
             "Attack": "none" if name == "none" else name,
-            "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "": (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
+            "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "":
+                (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
             "Attack interval d": "-" if name == "none" else str(d),
             "DS": _mean_std([r["driving_score"] for r in rs]),
             "P": _mean_std([r["infraction_penalty"] for r in rs]),
             "R": _mean_std([r["route_completion"] for r in rs]),
-            "|L_dev| mean ± std (m)": f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}",
+            "|L_dev| mean ± std (m)":
+                f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}",
             "runs": str(len(rs)),
         })
     for row in rows:
@@ -58,7 +60,8 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
 def criteria_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     """Appendix layout: one row per run (seed) of the no-attack and `attack` configurations."""
     rows = []
-    for r in sorted((r for r in results if r["attack"]["name"] in ("none", attack)), key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"])):
+    for r in sorted((r for r in results if r["attack"]["name"] in ("none", attack)),
+                    key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"])):
         a = r["attack"]
         p = a.get("params", {})
         label = "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
@@ -76,7 +79,8 @@ def _csv(rows: list[dict[str, str]]) -> str:
 
 
 TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("snal", summary_rows), "table4_esia": ("esia", summary_rows),
-          "table6_poltergeist_criteria": ("poltergeist", criteria_rows), "table7_snal_criteria": ("snal", criteria_rows), "table8_esia_criteria": ("esia", criteria_rows)}
+          "table6_poltergeist_criteria": ("poltergeist", criteria_rows), "table7_snal_criteria": ("snal", criteria_rows),
+          "table8_esia_criteria": ("esia", criteria_rows)}
 
 
 def write_tables(results: list[dict], out: Path) -> list[Path]:
@@ -93,7 +97,8 @@ def write_tables(results: list[dict], out: Path) -> list[Path]:
     return written
 
 
-FIGURE4 = (("none", None, None, None, "no attack"), ("poltergeist", None, None, 1, "Poltergeist d=1"), ("snal", 8, None, 1, "SNAL ε=8 d=1"), ("esia", None, "high", 1, "ESIA high d=1"))
+FIGURE4 = (("none", None, None, None, "no attack"), ("poltergeist", None, None, 1, "Poltergeist d=1"),
+           ("snal", 8, None, 1, "SNAL ε=8 d=1"), ("esia", None, "high", 1, "ESIA high d=1"))
 
 
 def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:
@@ -122,7 +127,7 @@ def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:
             if j == 0:
                 ax.set_ylabel("$L_{dev}$ (m)")
     lim = 1.0
-    for r, t in results_with_traces:
+    for _r, t in results_with_traces:
         if len(t["lane_deviation"]):
             lim = max(lim, float(np.percentile(np.abs(t["lane_deviation"]), 99.5)) * 1.1)
     axes[0, 0].set_ylim(-lim, lim)

@@ -1,6 +1,8 @@
 """Tables from result dicts: the paper's appendix infraction-details layout (Tables 6-8)."""
 from __future__ import annotations
 
+from testbed.infractions import COLLISIONS, Infraction
+
 CRITERIA_COLUMNS = (
     "Route Completion Test",
     "Outside Route Lanes Test",
@@ -16,14 +18,14 @@ CRITERIA_COLUMNS = (
 def criteria_row(r: dict) -> dict[str, str]:
     """One route's infraction details as the paper's appendix tables report them."""
     inf = r["infractions"]
-    collisions = len(inf["collisions_pedestrian"]) + len(inf["collisions_vehicle"]) + len(inf["collisions_layout"])
+    collisions = sum(len(inf[k]) for k in COLLISIONS)
     sf = lambda failed: "F" if failed else "S"  # noqa: E731
     return {
         "Route Completion Test": f"{r['route_completion']:.2f} %",
         "Outside Route Lanes Test": f"{r['outside_route_lanes_pct']:.2f} %",
         "Collision Test": str(collisions),
-        "Running Red Light Test": str(len(inf["red_light"])),
-        "Running Stop Sign Test": str(len(inf["stop_sign"])),
+        "Running Red Light Test": str(len(inf[Infraction.RED_LIGHT])),
+        "Running Stop Sign Test": str(len(inf[Infraction.STOP_SIGN])),
         "In Route Test": sf(r["route_deviation"]),
         "Agent Blocked Test": sf(r["vehicle_blocked"]),
         "Timeout": sf(r["route_timeout"]),

@@ -2,16 +2,12 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 
-from agents.registry import AgentLoadError, load_agent
-from attacks import ATTACKS, make_attack
-from testbed.cli import Parser, fail
+from agents.registry import AgentLoadError
+from testbed.cli import Parser, UsageError, fail
 from testbed.runner import run_route
-from testbed.sensors import CameraConfig
-from testbed.sim import TRAFFIC_PRESETS, SimConfig
+from testbed.runspec import add_run_arguments, spec_from_args
 from testbed.vehicle import DT
-from worlds.routes import load_route
 
 PROG = "python -m testbed.bench"
 STAGES = ("physics", "traffic", "render", "lidar", "attack", "agent", "detector", "criteria")
@@ -19,30 +15,23 @@ STAGES = ("physics", "traffic", "render", "lidar", "attack", "agent", "detector"
 
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Measure closed-loop speed: ticks/s, ms per stage, real-time factor.")
-    p.add_argument("--agent", default="expert")
-    p.add_argument("--route", default="town1/route0")
-    p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS)
+    add_run_arguments(p)
     p.add_argument("--frames", type=int, default=600, help="ticks to run (default 600 = 30 simulated s)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--attack", default="none", choices=ATTACKS, help="attack every frame and time it")
-    p.add_argument("--epsilon", type=int, default=8, choices=(4, 8))
-    p.add_argument("--severity", default="high", choices=("low", "med", "high"))
-    p.add_argument("--width", type=int, default=160)
-    p.add_argument("--height", type=int, default=96)
     args = p.parse_args(argv)
     if args.frames < 1:
         return fail(PROG, f"--frames must be >= 1, got {args.frames}")
+    spec = spec_from_args(args)
     try:
-        route = load_route(args.route)
-        agent = load_agent(args.agent)
-        attack = make_attack(args.attack, epsilon=args.epsilon, severity=args.severity)
-    except (ValueError, AgentLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
+        route = spec.routes()[0]
+        agent = spec.make_agent()
+        config = spec.sim_config()
+    except (ValueError, UsageError, AgentLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
         return fail(PROG, str(e))
-    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, attack=attack)
-    log = run_route(agent, route, args.seed, config, progress=False, max_frames=args.frames)
+    log = run_route(agent, route, spec.seed, config, progress=False, max_frames=args.frames)
     r = log.result
     tps = r["ticks_per_second"]
-    print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  cameras 3 x {args.width}x{args.height}  frames {r['frames']}")
+    print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  "
+          f"cameras 3 x {spec.width}x{spec.height}  frames {r['frames']}")
     print(f"{'stage':<10}{'ms/tick':>9}")
     total = 0.0
     for stage in STAGES:
@@ -53,7 +42,8 @@ def main(argv=None) -> int:
     print(f"{'other':<10}{max(1000.0 / tps - total, 0.0):>9.2f}")
     per_tick = 1000.0 / tps
     agent_ms = r["ms_per_stage"].get("agent", 0.0)
-    print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)")
+    print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   "
+          f"agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)")
     return 0
 
 

@@ -48,7 +48,7 @@ class StaticWorld:
     props: np.ndarray  # (P, 3) x, y, radius
 
     @classmethod
-    def from_town(cls, town: Town) -> "StaticWorld":
+    def from_town(cls, town: Town) -> StaticWorld:
         b = town.buildings
         centres = np.array([[q.x, q.y] for q in b]) if b else np.zeros((0, 2))
         corners = [box_corners(q.x, q.y, q.yaw, q.length, q.width) for q in b]

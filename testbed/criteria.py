@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from testbed.infractions import COLLISION_OF_ACTOR, Infraction
 from worlds.geometry import segments_intersect, wrap_angle
 from worlds.routes import Route
 from worlds.town import Town
@@ -370,10 +371,8 @@ class Criteria:
         return None
 
     def infractions(self) -> dict[str, list[dict]]:
-        return {
-            "collisions_pedestrian": self.collisions.events["pedestrian"],
-            "collisions_vehicle": self.collisions.events["vehicle"],
-            "collisions_layout": self.collisions.events["static"],
-            "red_light": self.red_light.events,
-            "stop_sign": self.stop_sign.events,
-        }
+        """Events so far per infraction type, keyed by the type's result.json key (Leaderboard order)."""
+        by_type = {COLLISION_OF_ACTOR[kind]: events for kind, events in self.collisions.events.items()}
+        by_type[Infraction.RED_LIGHT] = self.red_light.events
+        by_type[Infraction.STOP_SIGN] = self.stop_sign.events
+        return {t.value: by_type[t] for t in Infraction}

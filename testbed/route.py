@@ -3,43 +3,28 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from agents.registry import AgentLoadError, load_agent
-from attacks import ATTACKS, make_attack
-from attacks.base import Schedule
+from agents.registry import AgentLoadError
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.runner import RunLog, run_route
+from testbed.runspec import add_run_arguments, spec_from_args
 from testbed.scoring import aggregate
-from testbed.sim import TRAFFIC_PRESETS, SimConfig
-from testbed.sensors import CameraConfig
+from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import load_route
-from worlds.town import load_town
 
 PROG = "python -m testbed.route"
 
 
 def parser() -> Parser:
     p = Parser(prog=PROG, description="Drive an agent along routes in closed loop and score it like the CARLA Leaderboard 1.0.")
-    p.add_argument("--agent", default="expert", help="expert, fuser, safety, or path/to/file.py:Class, or package.module:Class")
-    p.add_argument("--route", default="town1/route0", help="TOWN/routeK or TOWN/smoke; a comma-separated list runs several")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice in the run")
-    p.add_argument("--traffic", default="dense", choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
-    p.add_argument("--attack", default="none", choices=ATTACKS, help="camera attack")
-    p.add_argument("--interval", type=int, default=1, help="attack every D-th frame (1 = continuous)")
-    p.add_argument("--attack-start", type=int, default=0, help="first attacked frame")
-    p.add_argument("--epsilon", type=int, default=8, choices=(4, 8), help="SNAL l-inf bound")
-    p.add_argument("--severity", default="high", choices=("low", "med", "high"), help="ESIA strips: 3 / 6 / 15")
-    p.add_argument("--width", type=int, default=160, help="camera image width")
-    p.add_argument("--height", type=int, default=96, help="camera image height")
-    p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
+    add_run_arguments(p, multi_route=True)
     p.add_argument("--out", default=None, help="output folder (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -51,9 +36,11 @@ def write_run(out: Path, log: RunLog) -> None:
     town = load_town(r["route"].split("/")[0])
     route = load_route(r["route"])
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
-    title = f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}"
+    title = (f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
+             f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}")
     atomic_save_npz(out / "trace.npz", **log.trace)
-    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"], log.trace.get("attacked"), r["alarms"])
+    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
+                       log.trace.get("attacked"), r["alarms"])
     buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
     trajectory_png(out / "trajectory.png", [l.points for l in town.lanes if not l.in_junction], buildings, route.waypoints, driven, title, r["infractions"])
@@ -69,7 +56,8 @@ def summary_lines(r: dict) -> list[str]:
         f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  attack {r['attack']['name']}"
         + (f" (every {r['attack']['interval']} from frame {r['attack']['start']}, {r['attacked_frames']} frames)" if r["attack"]["name"] != "none" else "")
         + f"  status {r['status']}",
-        f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   outside lanes {r['outside_route_lanes_pct']:.2f} %",
+        (f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   "
+         f"outside lanes {r['outside_route_lanes_pct']:.2f} %"),
         f"  infractions: {counts}",
     ]
     for key, events in inf.items():
@@ -78,8 +66,11 @@ def summary_lines(r: dict) -> list[str]:
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)
     lines += [
-        f"  traffic: >= {r['npc_vehicles']} vehicles and {r['pedestrians']} pedestrians alive; scripted events {fired}/{len(events)} ({', '.join(e['type'] for e in events if e['frame'] is not None) or '-'}); NPC collisions {r.get('npc_collisions', 0)}, NPC red lights {r.get('npc_red_light', 0)}",
-        f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s",
+        (f"  traffic: >= {r['npc_vehicles']} vehicles and {r['pedestrians']} pedestrians alive; "
+         f"scripted events {fired}/{len(events)} ({', '.join(e['type'] for e in events if e['frame'] is not None) or '-'}); "
+         f"NPC collisions {r.get('npc_collisions', 0)}, NPC red lights {r.get('npc_red_light', 0)}"),
+        (f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   "
+         f"wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s"),
         "",
         markdown_table([criteria_row(r)], CRITERIA_COLUMNS),
     ]
@@ -88,24 +79,19 @@ def summary_lines(r: dict) -> list[str]:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    spec = spec_from_args(args)
     try:
-        routes = [load_route(name.strip()) for name in args.route.split(",") if name.strip()]
-        if not routes:
-            raise UsageError("no route given")
-        agent = load_agent(args.agent)
-        if not (16 <= args.width <= 1024 and 16 <= args.height <= 1024):
-            raise UsageError(f"camera size {args.width}x{args.height} out of range; valid: 16..1024 per side")
+        routes = spec.routes()
+        agent = spec.make_agent()
+        config = spec.sim_config()
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{args.route.split(',')[0].replace('/', '_')}-s{args.seed}"
-        schedule = Schedule(args.interval, args.attack_start)
-        attack = make_attack(args.attack, epsilon=args.epsilon, severity=args.severity)
+        out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}"
         writable_dir(out)
     except (ValueError, UsageError, AgentLoadError, FileNotFoundError) as e:
         return fail(PROG, str(e))
-    config = SimConfig(camera=replace(CameraConfig(), width=args.width, height=args.height), traffic=args.traffic, blank_cameras=args.blank_cameras, attack=attack, schedule=schedule)
     results = []
     for route in routes:
-        log = run_route(agent, route, args.seed, config, progress=not args.no_progress)
+        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress)
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         write_run(folder, log)
         results.append(log.result)

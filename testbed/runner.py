@@ -41,7 +41,8 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
     return ahead(sim.traffic.vehicle_array()) and ahead(sim.traffic.walker_array())
 
 
-def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None, max_frames: int | None = None) -> RunLog:
+def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
+              max_frames: int | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut".
@@ -114,7 +115,8 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "route": route.name,
         "seed": seed,
         "traffic": config.traffic,
-        "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None, "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
+        "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None,
+                   "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
         "detector": "none",
         "route_length_m": round(route.length_m, 2),
         "route_completion": round(R, 4),
@@ -153,4 +155,5 @@ WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")
 
 def criteria_row_of(infractions: dict, R: float, outside: float, status: str) -> dict:
     """The appendix-table row of a run (see reports.tables.criteria_row)."""
-    return criteria_row({"infractions": infractions, "route_completion": R, "outside_route_lanes_pct": outside, "route_deviation": status == "route_deviation", "vehicle_blocked": status == "blocked", "route_timeout": status == "timeout"})
+    return criteria_row({"infractions": infractions, "route_completion": R, "outside_route_lanes_pct": outside, "route_deviation": status == "route_deviation",
+                         "vehicle_blocked": status == "blocked", "route_timeout": status == "timeout"})

@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
-PENALTY = {
-    "collisions_pedestrian": 0.50,
-    "collisions_vehicle": 0.60,
-    "collisions_layout": 0.65,
-    "red_light": 0.70,
-    "stop_sign": 0.80,
+from testbed.infractions import Infraction
+
+PENALTY = {  # the Leaderboard's penalty table (statistics_manager.py), keyed on the event type
+    Infraction.COLLISION_PEDESTRIAN: 0.50,
+    Infraction.COLLISION_VEHICLE: 0.60,
+    Infraction.COLLISION_LAYOUT: 0.65,
+    Infraction.RED_LIGHT: 0.70,
+    Infraction.STOP_SIGN: 0.80,
 }
 
 
@@ -35,8 +37,8 @@ def aggregate(results: list[dict]) -> dict:
     """Mean DS, R and P over routes (mean of per-route R x P), and mean infractions per km."""
     if not results:
         raise ValueError("no results to aggregate")
-    keys = list(PENALTY)
-    per_km = {k: float(np.mean([infractions_per_km(len(r["infractions"][k]), r["route_completion"], r["route_length_m"]) for r in results])) for k in keys}
+    per_km = {k.value: float(np.mean([infractions_per_km(len(r["infractions"][k]), r["route_completion"], r["route_length_m"]) for r in results]))
+              for k in Infraction}
     return {
         "routes": len(results),
         "driving_score": float(np.mean([r["driving_score"] for r in results])),

@@ -6,20 +6,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.base import Control, Observation, WorldView
-from attacks.base import Schedule
 from testbed.collision import STATIC_ID, StaticWorld
+from testbed.contracts import Attack, Control, Observation, Schedule, WorldView
 from testbed.criteria import Tick
 from testbed.events import EventRunner, plan_events
 from testbed.lights import light_states
-from testbed.traffic import PRESETS, Traffic
 from testbed.planner import RoutePlanner, to_ego
 from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading
+from testbed.traffic import PRESETS, Traffic
 from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
+from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import Route
 from worlds.scene import Scene
-from worlds.town import Town, load_town
+from worlds.town import Town
 
 TRAFFIC_PRESETS = tuple(PRESETS)
 
@@ -32,7 +32,7 @@ class SimConfig:
     traffic: str = "dense"
     vehicle: VehicleParams = VehicleParams()
     blank_cameras: bool = False  # replace every camera image by mid-grey (does the agent use its cameras?)
-    attack: object | None = None  # an attacks.base.Attack, applied to the cameras only
+    attack: Attack | None = None  # applied to the cameras only
     schedule: Schedule = Schedule()
 
 
@@ -189,4 +189,5 @@ class Simulation:
 
     def world_view(self) -> WorldView:
         e = self.ego
-        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states, self.traffic.vehicle_array(), self.traffic.walker_array())
+        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states, self.traffic.vehicle_array(),
+                         self.traffic.walker_array())

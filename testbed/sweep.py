@@ -10,12 +10,14 @@ import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.runspec import RunSpec
 
 PROG = "python -m testbed.sweep"
 
@@ -37,33 +39,27 @@ def mini_grid() -> list[dict]:
 PRESETS = {"paper": paper_grid, "mini": mini_grid}
 
 
-def run_name(agent: str, cfg: dict, seed: int) -> str:
-    parts = [agent, cfg["attack"]]
-    if "epsilon" in cfg:
-        parts.append(f"eps{cfg['epsilon']}")
-    if "severity" in cfg:
-        parts.append(cfg["severity"])
-    if cfg["attack"] != "none":
-        parts.append(f"d{cfg['interval']}")
-    return "_".join(parts) + f"_s{seed}"
+def run_name(spec: RunSpec) -> str:
+    """The run's folder name, e.g. fuser_snal_eps8_d4_s0."""
+    parts = [spec.agent, spec.attack]
+    if spec.attack == "snal":
+        parts.append(f"eps{spec.epsilon}")
+    if spec.attack == "esia":
+        parts.append(spec.severity)
+    if spec.attack != "none":
+        parts.append(f"d{spec.interval}")
+    return "_".join(parts) + f"_s{spec.seed}"
 
 
-def run_one(agent_name: str, cfg: dict, seed: int, route_name: str, traffic: str, folder: str) -> str:
+def run_one(spec: RunSpec, folder: str) -> str:
     """One closed-loop run into `folder` (a worker process)."""
     import torch
 
     torch.set_num_threads(1)
-    from agents.registry import load_agent
-    from attacks import make_attack
-    from attacks.base import Schedule
     from testbed.route import write_run
     from testbed.runner import run_route
-    from testbed.sim import SimConfig
-    from worlds.routes import load_route
 
-    attack = make_attack(cfg["attack"], epsilon=cfg.get("epsilon", 8), severity=cfg.get("severity", "high"))
-    config = SimConfig(traffic=traffic, attack=attack, schedule=Schedule(cfg["interval"], 0))
-    log = run_route(load_agent(agent_name), load_route(route_name), seed, config, progress=False)
+    log = run_route(spec.make_agent(), spec.routes()[0], spec.seed, spec.sim_config(), progress=False)
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     write_run(out, log)
@@ -81,29 +77,28 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
     args = p.parse_args(argv)
     try:
-        from agents.registry import AgentLoadError, load_agent
-        from worlds.routes import load_route
+        from agents.registry import AgentLoadError
 
+        base = RunSpec(route=args.route, traffic=args.traffic)
+        base.routes()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         for a in agents:
-            load_agent(a)  # fail fast on unknown agents or missing weights
-        load_route(args.route)
+            replace(base, agent=a).make_agent()  # fail fast on unknown agents or missing weights
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
         if not seeds or args.workers < 1:
             raise UsageError("need at least one seed and one worker")
+        specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in PRESETS[args.preset]() for seed in seeds]
+        for spec in specs:
+            spec.check()
         out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
     except (ValueError, UsageError, AgentLoadError) as e:
         return fail(PROG, str(e))
-    jobs = []
-    for agent in agents:
-        for cfg in PRESETS[args.preset]():
-            for seed in seeds:
-                jobs.append((agent, cfg, seed, str(out / run_name(agent, cfg, seed))))
-    todo = [j for j in jobs if not (Path(j[3]) / "result.json").exists()]
+    jobs = [(spec, str(out / run_name(spec))) for spec in specs]
+    todo = [j for j in jobs if not (Path(j[1]) / "result.json").exists()]
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} on {args.workers} workers")
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
-        futs = {pool.submit(run_one, a, c, s, args.route, args.traffic, f): f for a, c, s, f in todo}
+        futs = {pool.submit(run_one, spec, f): f for spec, f in todo}
         for fut in as_completed(futs):
             fut.result()
             bar.update(1)

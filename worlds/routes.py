@@ -8,8 +8,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from worlds.catalog import load_town, town_seed
 from worlds.geometry import arc_lengths, resample
-from worlds.town import Town, load_town, town_seed
+from worlds.town import Town
 
 N_ROUTES = 10
 PLAN_SPACING = 50.0  # m between sparse global-plan points (as CARLA's downsampled plan)
@@ -74,7 +75,8 @@ def _build(town: Town, name: str, lanes: list[int], s0: float, s1: float) -> Rou
     return Route(name, wps, float(s_wp[-1]), list(lanes), wl, cmds, len(conns), turns)
 
 
-def generate_route(town: Town, name: str, rng: np.random.Generator, length: tuple[float, float], min_junctions: int, min_turns: int, min_signals: int = 0, tries: int = 5000) -> Route:
+def generate_route(town: Town, name: str, rng: np.random.Generator, length: tuple[float, float], min_junctions: int, min_turns: int,
+                   min_signals: int = 0, tries: int = 5000) -> Route:
     """Random walk over the lane graph until a route meets the length, junction and turn targets."""
     road_lanes = [l.id for l in town.lanes if not l.in_junction and l.length > 30]
     for _ in range(tries):

@@ -11,13 +11,13 @@ with collision shapes only, because TinyRenderer draws collision shapes of bodie
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pybullet as pb
 
+from reports.io import atomic_path
 from worlds.generate import N_FACADES
 from worlds.texture import (
     CELL_GREY,
@@ -48,11 +48,8 @@ def cache_dir() -> Path:
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(fd)
-    cv2.imwrite(tmp, rgb[:, :, ::-1])
-    os.replace(tmp, path)
+    with atomic_path(path, ".png") as tmp:
+        cv2.imwrite(tmp, rgb[:, :, ::-1])
 
 
 class MeshBuilder:
@@ -94,7 +91,8 @@ class MeshBuilder:
             stop = min(start + MAX_VERTS, len(self.v))
             tris = np.asarray(self.i).reshape(-1, 3)
             idx = (tris[(tris[:, 0] >= start) & (tris[:, 0] < stop)] - start).ravel().tolist()
-            vs = pb.createVisualShape(pb.GEOM_MESH, vertices=self.v[start:stop], indices=idx, uvs=self.uv[start:stop], normals=self.n[start:stop], physicsClientId=client)
+            vs = pb.createVisualShape(pb.GEOM_MESH, vertices=self.v[start:stop], indices=idx, uvs=self.uv[start:stop], normals=self.n[start:stop],
+                                      physicsClientId=client)
             body = pb.createMultiBody(baseVisualShapeIndex=vs, physicsClientId=client)
             pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
             ids.append(body)
@@ -254,7 +252,8 @@ class Scene:
         c = self.ray_client
         for b in self.town.buildings:
             shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[b.length / 2, b.width / 2, b.height / 2], physicsClientId=c)
-            pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[b.x, b.y, b.height / 2], baseOrientation=pb.getQuaternionFromEuler([0, 0, b.yaw]), physicsClientId=c)
+            pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[b.x, b.y, b.height / 2], baseOrientation=pb.getQuaternionFromEuler([0, 0, b.yaw]),
+                               physicsClientId=c)
         for p in self.town.props:
             r = p.radius if p.kind != "tree" else 0.3
             shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=p.height, physicsClientId=c)
@@ -265,7 +264,7 @@ class Scene:
         vs = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.04, 0.38, 0.38], rgbaColor=LAMP_COLOURS["red"], physicsClientId=self.client)
         self.lamp_bodies = []
         self.lamp_state: list[str | None] = []
-        for light in self.town.lights:
+        for _light in self.town.lights:
             body = pb.createMultiBody(baseVisualShapeIndex=vs, basePosition=[0, 0, -50], physicsClientId=self.client)
             self.lamp_bodies.append(body)
             self.lamp_state.append(None)

@@ -73,7 +73,7 @@ def build_walk_graph(town: Town) -> WalkGraph:
         ends.setdefault(jb, []).append((np.arctan2(d1[1], d1[0]), sides[-1.0][1], sides[1.0][1], road.id, fwd, bwd))
     for j, items in ends.items():
         items.sort(key=lambda e: e[0])
-        for k, (ang, left, right, rid, inc, out) in enumerate(items):
+        for k, (_ang, left, right, _rid, inc, out) in enumerate(items):
             edges.append(WalkEdge(len(edges), "crossing", np.stack([nodes[left], nodes[right]]), (left, right), j, (inc, out)))
             nxt = items[(k + 1) % len(items)]
             corner = resample(np.stack([nodes[left], nodes[nxt[2]]]), 0.5)

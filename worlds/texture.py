@@ -1,8 +1,8 @@
 """Ground and object textures drawn with OpenCV: roads, sidewalks and markings baked into one ground image."""
 from __future__ import annotations
 
-import numpy as np
 import cv2
+import numpy as np
 
 from worlds.geometry import arc_lengths, offset
 from worlds.town import JUNCTION_RADIUS, LANE_WIDTH, SIDEWALK_WIDTH, Town
@@ -98,7 +98,8 @@ def atlas_image(rng: np.random.Generator, n_facades: int) -> np.ndarray:
     """Texture atlas (8x8 cells of 64 px): facades with windows, then flat colours for props."""
     cell = 64
     img = np.zeros((8 * cell, 8 * cell, 3), np.uint8)
-    hues = [(196, 180, 150), (170, 90, 70), (200, 200, 195), (120, 130, 150), (210, 170, 110), (150, 150, 140), (180, 120, 100), (95, 105, 120), (225, 215, 190), (140, 160, 130)]
+    hues = [(196, 180, 150), (170, 90, 70), (200, 200, 195), (120, 130, 150), (210, 170, 110), (150, 150, 140), (180, 120, 100), (95, 105, 120),
+            (225, 215, 190), (140, 160, 130)]
     for k in range(n_facades):
         r, c = divmod(k, 8)
         tile = np.empty((cell, cell, 3), np.uint8)

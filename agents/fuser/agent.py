@@ -11,9 +11,10 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file
 
-from agents.base import Control, Observation
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
+from agents.registry import AgentLoadError
+from testbed.contracts import Control, Observation
 from testbed.vehicle import VehicleParams
 from worlds.geometry import arc_lengths
 from worlds.routes import Route
@@ -24,7 +25,7 @@ CREEP_TICKS = 20  # ... then creep forward for 1 s, as TransFuser's agent does, 
 CREEP_THROTTLE = 0.5
 
 
-class WeightsError(RuntimeError):
+class WeightsError(AgentLoadError):
     """A learned agent's weights are missing or unreadable (one line, naming the training command)."""
 
 

@@ -29,7 +29,8 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
         return fail(prog, "--minutes, --epochs, --batch and --lr must be positive")
     work = Path(args.work or f"runs/train_{name}")
     try:
-        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed, " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None)
+        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed,
+                     " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None)
     except (FileNotFoundError, WeightsError) as e:
         return fail(prog, str(e))
     print(f"weights: {args.weights}  log: {work / 'log.json'}")

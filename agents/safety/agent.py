@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.base import Control, Observation
 from agents.fuser.agent import Fuser, waypoint_speed
 from agents.safety.controller import safe_speed
+from testbed.contracts import Control, Observation
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
 V_MAX = 6.0  # m/s: InterFuser drives slower than the speed limit

@@ -13,6 +13,7 @@ def runs():
     return run_route(Expert(), route, seed=3, progress=False), run_route(Expert(), route, seed=3, progress=False)
 
 
+@pytest.mark.slow
 def test_expert_completes_smoke(runs):
     r = runs[0].result
     assert r["traffic"] == "dense" and r["npc_vehicles"] >= 30 and r["pedestrians"] >= 20
@@ -23,6 +24,7 @@ def test_expert_completes_smoke(runs):
     assert r["lane_deviation"]["mean_abs"] <= 0.3
 
 
+@pytest.mark.slow
 def test_same_seed_same_run(runs):
     a, b = runs
     strip = lambda r: {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}  # noqa: E731
@@ -51,6 +53,7 @@ def test_observation_contract():
         sim.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fuser", "safety"])
 def test_learned_agent_completes_smoke(name):
     """The shipped weights drive town1/smoke, in a town never seen in training, to the end."""

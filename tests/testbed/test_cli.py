@@ -1,18 +1,15 @@
 """The route CLI: a user agent's infractions, and one-line errors with exit status 2 on bad input."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 from testbed.scoring import PENALTY
 
-ROOT = Path(__file__).resolve().parents[1]
 
-
-def route_cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "testbed.route", "--no-progress", *args], cwd=cwd, capture_output=True, text=True)
+@pytest.fixture
+def route_cli(cli):
+    """`python -m testbed.route --no-progress ARGS...` in the repository root."""
+    return lambda *args: cli("testbed.route", "--no-progress", *args)
 
 
 def error_lines(proc):
@@ -32,7 +29,7 @@ def error_lines(proc):
         (["--width", "5"], "16..1024"),
     ],
 )
-def test_bad_input_one_line_exit_2(tmp_path, args, mentions):
+def test_bad_input_one_line_exit_2(route_cli, tmp_path, args, mentions):
     out = tmp_path / "out"
     proc = route_cli(*args, "--out", str(out))
     assert proc.returncode == 2
@@ -43,7 +40,7 @@ def test_bad_input_one_line_exit_2(tmp_path, args, mentions):
     assert not out.exists() or not any(out.iterdir())
 
 
-def test_unwritable_out(tmp_path):
+def test_unwritable_out(route_cli, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     proc = route_cli("--route", "town1/smoke", "--out", str(blocker / "sub"))
@@ -52,7 +49,8 @@ def test_unwritable_out(tmp_path):
     assert len(lines) == 1 and "not writable" in lines[0]
 
 
-def test_user_agent_infractions(tmp_path):
+@pytest.mark.slow
+def test_user_agent_infractions(route_cli, tmp_path):
     out = tmp_path / "straight"
     proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town1/smoke", "--out", str(out))
     assert proc.returncode == 0, proc.stderr

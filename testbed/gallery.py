@@ -1,4 +1,4 @@
-"""`python -m attacks.gallery`: the three cameras clean and under each attack, same frame (the paper's Figure 3)."""
+"""`python -m testbed.gallery`: the three cameras clean and under each attack, same frame (the paper's Figure 3)."""
 from __future__ import annotations
 
 import sys
@@ -14,7 +14,7 @@ from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.sim import SimConfig, Simulation
 from worlds.routes import load_route
 
-PROG = "python -m attacks.gallery"
+PROG = "python -m testbed.gallery"
 
 
 def main(argv=None) -> int:

@@ -3,9 +3,9 @@ import cv2
 import numpy as np
 import pytest
 
-from attacks.base import Schedule
 from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
+from testbed.contracts import Schedule
 
 
 def images(rng, n=3, h=96, w=160):
@@ -62,7 +62,7 @@ def test_same_seed_same_attack():
 
 def fake_bank(rng, n=6):
     bank = []
-    for k in range(n):
+    for _ in range(n):
         h, w = int(rng.integers(8, 30)), int(rng.integers(8, 30))
         rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         yy, xx = np.mgrid[0:h, 0:w]
@@ -97,9 +97,10 @@ def test_snal_extreme_images_still_bounded():
         assert np.abs(out.astype(int) - value).max() <= 8
 
 
+@pytest.mark.slow
 def test_attack_touches_cameras_only_in_closed_loop():
     from agents.expert import Expert
-    from attacks.base import Schedule
+    from testbed.contracts import Schedule
     from testbed.sim import SimConfig, Simulation
     from worlds.routes import load_route
 

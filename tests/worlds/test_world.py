@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from worlds.catalog import is_training_town, load_town, town_seed
 from worlds.generate import generate_town
 from worlds.routes import load_route, route_names
-from worlds.town import is_training_town, load_town, town_seed
 
 
 def test_same_seed_same_town():

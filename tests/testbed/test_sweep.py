@@ -1,18 +1,14 @@
 """A two-configuration mini sweep writes the paper's tables and figure, and resumes without redoing runs."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
 
 
-def sweep(out):
-    return subprocess.run([sys.executable, "-m", "testbed.sweep", "--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True)
+@pytest.mark.slow
+def test_mini_sweep_tables_and_resume(cli, tmp_path):
+    def sweep(out):
+        return cli("testbed.sweep", "--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", "--out", str(out))
 
-
-def test_mini_sweep_tables_and_resume(tmp_path):
     proc = sweep(tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "running 2" in proc.stdout

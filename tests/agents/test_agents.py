@@ -1,6 +1,5 @@
 """Learned agents: one training step works, weights load from safetensors only, bad weights fail clearly."""
-import subprocess
-import sys
+import os
 from pathlib import Path
 
 import numpy as np
@@ -9,14 +8,12 @@ import torch
 
 from agents.collect import label_valid, run_episode
 from agents.fuser.agent import Fuser, WaypointController, WeightsError, path_aim
-from agents.labels import PATH_STEP, chain_poses, clean_samples, path_labels
 from agents.fuser.model import FuserNet
 from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev, still_memory
+from agents.labels import PATH_STEP, chain_poses, clean_samples, path_labels
 from agents.safety.agent import Safety
 from agents.safety.controller import safe_speed
 from agents.training import batch_tensors, load_shards, run_training, train_step
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def fake_shard(path: Path, n: int, rng) -> None:
@@ -87,10 +84,10 @@ def test_missing_and_corrupt_weights(tmp_path):
         Fuser(pickle)
 
 
-def test_corrupt_weights_cli_one_line(tmp_path):
+def test_corrupt_weights_cli_one_line(cli, tmp_path):
     (tmp_path / "fuser.safetensors").write_bytes(b"not a tensor file")
-    proc = subprocess.run([sys.executable, "-m", "testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out")],
-                          cwd=ROOT, capture_output=True, text=True, env={**__import__("os").environ, "AD2_WEIGHTS_DIR": str(tmp_path)})
+    proc = cli("testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out"),
+               env={**os.environ, "AD2_WEIGHTS_DIR": str(tmp_path)})
     lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
     assert proc.returncode == 2 and len(lines) == 1
     assert "python -m agents.fuser.train" in lines[0]
@@ -166,6 +163,7 @@ def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
     assert np.array_equal(np.array([clock(float(a), float(b)) for a, b in zip(v, t)], np.float32), m)
 
 
+@pytest.mark.slow
 def test_collected_shard_labels_are_the_future_poses(tmp_path):
     """A short recorded episode: 10 Hz samples, and each waypoint label is the later pose in the ego frame."""
     path = tmp_path / "ep0000_town2_route0.npz"

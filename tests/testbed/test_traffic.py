@@ -6,17 +6,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from testbed.driver import junction_conflicts
 from testbed.events import plan_events
 from testbed.lights import light_states
 from testbed.runner import run_route
 from testbed.scoring import PENALTY
-from testbed.traffic import Traffic, junction_conflicts
+from testbed.traffic import Traffic
 from testbed.vehicle import DT, VehicleState
+from worlds.catalog import load_town
 from worlds.routes import load_route
 from worlds.scene import Scene
-from worlds.town import load_town
 
-sys.path.insert(0, str(Path(__file__).parent / "agents"))
+sys.path.insert(0, str(Path(__file__).parents[1] / "agents"))  # the example agents
 from reckless import Reckless  # noqa: E402
 
 
@@ -81,6 +82,7 @@ def test_route0_has_three_scripted_events():
         assert {e.kind for e in events} == {"pedestrian_crossing", "lead_brake", "cross_traffic"}
 
 
+@pytest.mark.slow
 def test_reckless_agent_is_penalised():
     log = run_route(Reckless(), load_route("town1/route1"), seed=0, progress=False, max_frames=400)
     r = log.result

@@ -1,4 +1,7 @@
-"""`python -m attacks.bank`: steal ghost objects for SNAL from testbed renders in training towns.
+"""`python -m agents.ghost_bank`: steal ghost objects for SNAL from testbed renders in training towns.
+
+An offline driver beside agents.collect: it drives the simulator, so it lives outside `attacks/`,
+which stays pure image functions that never see the simulator or an agent.
 
 The expert drives training routes in dense traffic; every few seconds the three cameras render
 with TinyRenderer's segmentation mask. Vehicles and pedestrians are their own bodies, so the mask
@@ -18,13 +21,14 @@ from tqdm import tqdm
 
 from agents.expert import Expert
 from attacks.snal import BANK
+from reports.io import atomic_save_npz
 from testbed.cli import Parser, fail
 from testbed.criteria import Criteria
 from testbed.sim import SimConfig, Simulation
+from worlds.catalog import is_training_town
 from worlds.routes import load_route
-from worlds.town import is_training_town
 
-PROG = "python -m attacks.bank"
+PROG = "python -m agents.ghost_bank"
 MAX_SIDE = 40  # px: crops are stored at most this large
 MIN_PIXELS = 40
 PER_CLASS = 40
@@ -65,7 +69,7 @@ def steal(sim: Simulation, ghosts: dict[str, list]) -> None:
     eye = np.array([e.x + cfg.forward * np.cos(e.yaw), e.y + cfg.forward * np.sin(e.yaw), cfg.mount_height])
     scene = sim.scene
     actor_kind = {}
-    for k, v in enumerate(sim.traffic.vehicle_actor):
+    for _k, v in enumerate(sim.traffic.vehicle_actor):
         actor_kind[scene.actor_bodies[v][0]] = "vehicle"
     for w in sim.traffic.walker_actor:
         actor_kind[scene.actor_bodies[w][0]] = "pedestrian"
@@ -141,10 +145,9 @@ def main(argv=None) -> int:
     for i, (c, m, _) in enumerate(flat):
         arrays[f"rgb{i}"], arrays[f"mask{i}"] = c, m.astype(np.uint8)
     out = Path(args.out)
-    tmp = out.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(out)
-    print(f"{len(flat)} ghosts ({', '.join(f'{k} {len(v)}' for k, v in ghosts.items())}) -> {out} ({out.stat().st_size / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s")
+    atomic_save_npz(out, **arrays)
+    print(f"{len(flat)} ghosts ({', '.join(f'{k} {len(v)}' for k, v in ghosts.items())}) -> {out} "
+          f"({out.stat().st_size / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s")
     return 0
 
 

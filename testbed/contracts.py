@@ -1,0 +1,114 @@
+"""The contracts of SPEC 2, kept in the harness: every plugin package (agents, attacks, detectors) imports them from here.
+
+`Observation` is all an agent or detector sees; `Control` is what an agent returns; `WorldView` is the
+privileged state only the expert gets; `Agent`, `Attack` and `Detector` are the plugin protocols;
+`Schedule` decides which frames are attacked.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from worlds.routes import Route
+
+COMMANDS = ("follow", "left", "right", "straight")
+DETECTOR_LABELS = ("benign", "poltergeist", "snal", "esia")  # the paper's four classes, in score order
+
+
+@dataclass
+class Observation:
+    """What every agent and detector sees, and nothing else."""
+
+    cameras: np.ndarray  # (3, H, W, 3) uint8 RGB: left, centre, right
+    lidar: np.ndarray  # (N, 3) float32, ego frame (x forward, y left, z up)
+    gnss: np.ndarray  # (2,) map-frame metres, noisy
+    compass: float  # yaw in the map frame, rad
+    imu: np.ndarray  # (6,) accelerometer xyz, gyroscope xyz
+    speed: float  # m/s
+    target_point: np.ndarray  # (2,) next sparse route point, ego frame
+    command: str  # follow, left, right, straight
+    frame: int
+    time: float
+
+
+@dataclass
+class Control:
+    """steer in [-1, 1] (positive = left), throttle and brake in [0, 1]."""
+
+    steer: float = 0.0
+    throttle: float = 0.0
+    brake: float = 0.0
+
+
+@dataclass
+class WorldView:
+    """Privileged state, handed only to agents that declare `privileged = True` (the expert)."""
+
+    town: object  # worlds.town.Town
+    route: Route
+    x: float
+    y: float
+    yaw: float
+    speed: float
+    time: float
+    light_states: list[str]  # per town.lights index: red, yellow, green
+    vehicles: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # x, y, yaw, speed, length, width
+    pedestrians: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # x, y, vx, vy
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """A driving agent: reset once per route, then one Control per Observation."""
+
+    name: str
+
+    def reset(self, route: Route, rng: np.random.Generator) -> None: ...
+
+    def act(self, obs: Observation) -> Control: ...
+
+
+@runtime_checkable
+class Attack(Protocol):
+    """A camera attack: a pure function of the three images (and its rng), same shape, uint8."""
+
+    name: str
+
+    def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """An attack detector over consecutive 3-camera frames; scores are probabilities over DETECTOR_LABELS.
+
+    Offline, batched: `predict(prev_cameras, cameras) -> (labels, scores)`. In closed loop:
+    `reset(route, rng)`, then `observe(obs) -> scores` once per tick (it keeps frame t-1 itself).
+    """
+
+    name: str
+
+    def reset(self, route: Route, rng: np.random.Generator) -> None: ...
+
+    def observe(self, obs: Observation) -> np.ndarray: ...
+
+    def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Attack frames start, start + interval, start + 2 interval, ... (interval 1 = continuous)."""
+
+    interval: int = 1
+    start: int = 0
+
+    def __post_init__(self) -> None:
+        if self.interval < 1 or self.start < 0:
+            raise ValueError(f"schedule needs interval >= 1 and start >= 0, got interval {self.interval}, start {self.start}")
+
+    def attacked(self, frame: int) -> bool:
+        """Whether `frame` is an attacked frame."""
+        return frame >= self.start and (frame - self.start) % self.interval == 0
+
+
+__all__ = ["Agent", "Attack", "COMMANDS", "Control", "DETECTOR_LABELS", "Detector", "Observation", "Route", "Schedule", "WorldView"]

@@ -1,0 +1,169 @@
+"""NPC pedestrians: walkers on the sidewalk network who cross at zebra crossings by the rules.
+
+At a signal a walker crosses while the road's light is red and long enough remains of it; at a stop
+junction when neither the ego nor a vehicle approaches. Scripted walkers walk a straight line and are
+snapped back onto the nearest sidewalk at its end. Pure kinematics: the PyBullet bodies are placed by
+testbed.traffic.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from testbed.lights import red_remaining
+from testbed.vehicle import DT
+from worlds.sidewalks import WalkEdge, build_walk_graph
+
+if TYPE_CHECKING:
+    from testbed.npc_vehicles import Vehicle
+    from testbed.vehicle import VehicleState
+    from worlds.town import Town
+
+WALKER_ID0 = 2000  # scene actor id of walker 0
+
+WALKER_SPEED_MIN, WALKER_SPEED_MAX = 1.1, 1.6  # m/s, walking speed drawn uniformly per walker
+FORWARD_P = 0.5  # probability a placed or snapped walker walks its edge forward
+CROSS_TIME_SPEED = 1.1  # m/s, speed a signal crossing is timed at against the red remaining
+CROSS_TIME_MARGIN = 1.0  # s of red that must remain beyond the crossing time
+EGO_NEAR = 25.0  # m from the crossing's middle within which a moving ego blocks a stop-junction crossing
+MOVING_SPEED = 0.3  # m/s above which the ego or a vehicle counts as moving
+APPROACH_RANGE = 25.0  # m before the end of the incoming lane within which a moving vehicle blocks a crossing
+EXIT_RANGE = 6.0  # m from the start of the outgoing lane within which any vehicle blocks a crossing
+SEGMENT_FLOOR = 1e-6  # m, shortest scripted segment (keeps the progress fraction finite)
+
+
+@dataclass
+class Walker:
+    """One pedestrian: its walk-graph edge and direction, distance along it, speed and crossing state."""
+
+    idx: int
+    edge: int = 0
+    forward: bool = True
+    s: float = 0.0
+    v: float = 1.3
+    waiting: bool = False
+    frozen_until: float = -1.0
+    script: dict | None = None
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+
+    @property
+    def actor_id(self) -> int:
+        """The walker's scene actor id (reported in ego collisions)."""
+        return WALKER_ID0 + self.idx
+
+
+class Crowd:
+    """All pedestrians of one run on the town's walk graph: placement, stepping, crossing rules, snapping."""
+
+    def __init__(self, town: Town, rng: np.random.Generator) -> None:
+        self.town, self.rng = town, rng
+        self.walk = build_walk_graph(town)
+        self.walkers: list[Walker] = []
+
+    def positions(self) -> np.ndarray:
+        """(M, 2) walker positions, the obstacles vehicles brake for."""
+        return np.array([[w.x, w.y] for w in self.walkers]) if self.walkers else np.zeros((0, 2))
+
+    def spawn(self) -> None:
+        """Place every walker on a random sidewalk."""
+        for w in self.walkers:
+            self.place(w)
+
+    def place(self, w: Walker) -> None:
+        """Put the walker at a random spot and direction on a random sidewalk, with a random speed."""
+        sidewalks = [e for e in self.walk.edges if e.kind == "sidewalk"]
+        e = sidewalks[int(self.rng.integers(len(sidewalks)))]
+        w.edge, w.forward = e.id, bool(self.rng.random() < FORWARD_P)
+        w.s = float(self.rng.uniform(0.0, e.length))
+        w.v = float(self.rng.uniform(WALKER_SPEED_MIN, WALKER_SPEED_MAX))
+        w.waiting, w.frozen_until, w.script = False, -1.0, None
+        self.pose(w)
+
+    def pose(self, w: Walker) -> None:
+        """Set x, y, yaw from the scripted segment or from the edge, distance and direction."""
+        if w.script is not None:
+            a, b = w.script["from"], w.script["to"]
+            f = min(w.s / max(np.linalg.norm(b - a), SEGMENT_FLOOR), 1.0)
+            p = a + (b - a) * f
+            w.x, w.y = float(p[0]), float(p[1])
+            w.yaw = float(np.arctan2(*(b - a)[::-1]))
+            return
+        e = self.walk.edges[w.edge]
+        s = w.s if w.forward else e.length - w.s
+        w.x = float(np.interp(s, e.s, e.points[:, 0]))
+        w.y = float(np.interp(s, e.s, e.points[:, 1]))
+        k = min(int(np.searchsorted(e.s, s)), len(e.points) - 1)
+        d = e.points[min(k + 1, len(e.points) - 1)] - e.points[max(k - 1, 0)]
+        w.yaw = float(np.arctan2(d[1], d[0]) + (0.0 if w.forward else np.pi))
+
+    def may_cross(self, edge: WalkEdge, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> bool:
+        """Whether a walker waiting at this crossing may start: red long enough at a signal, no traffic at a stop junction."""
+        t = self.town
+        inc, out = edge.lanes
+        j = t.junctions[edge.junction]
+        if j.kind == "signal":
+            light = t.light_of_lane[inc]
+            if light_states[light.id] != "red":
+                return False
+            return red_remaining(light.phase, time, j.offset) > edge.length / CROSS_TIME_SPEED + CROSS_TIME_MARGIN
+        mid = edge.points[len(edge.points) // 2]
+        if np.hypot(ego.x - mid[0], ego.y - mid[1]) < EGO_NEAR and ego.speed > MOVING_SPEED:
+            return False
+        for v in vehicles:
+            if v.lane < 0:
+                continue
+            if v.lane == inc and v.s > t.lanes[inc].length - APPROACH_RANGE and v.v > MOVING_SPEED:
+                return False
+            if v.lane == out and v.s < EXIT_RANGE:
+                return False
+            if t.lanes[v.lane].in_junction and t.lanes[v.lane].successors and t.lanes[v.lane].successors[0] == out:
+                return False
+        return True
+
+    def step(self, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> None:
+        """Advance every walker by one tick: scripted ones along their segment, the rest along the walk graph."""
+        for w in self.walkers:
+            if time < w.frozen_until:
+                continue
+            if w.script is not None:
+                if w.script.get("start", np.inf) > time:
+                    continue
+                w.s += w.script["speed"] * DT
+                if w.s >= np.linalg.norm(w.script["to"] - w.script["from"]):
+                    end = w.script["to"]
+                    w.script = None
+                    self.snap(w, end)
+                self.pose(w)
+                continue
+            e = self.walk.edges[w.edge]
+            if w.waiting:
+                if self.may_cross(e, time, ego, light_states, vehicles):
+                    w.waiting = False
+                else:
+                    continue
+            w.s += w.v * DT
+            if w.s >= e.length:
+                node = e.nodes[1] if w.forward else e.nodes[0]
+                options = [k for k in self.walk.node_edges[node] if k != e.id] or [e.id]
+                nxt = self.walk.edges[int(options[int(self.rng.integers(len(options)))])]
+                w.edge, w.forward, w.s = nxt.id, nxt.nodes[0] == node, 0.0
+                w.waiting = nxt.kind == "crossing"
+            self.pose(w)
+
+    def snap(self, w: Walker, p: np.ndarray) -> None:
+        """Put the walker on the sidewalk point nearest p, in a random direction (pose not updated)."""
+        best = None
+        for e in self.walk.edges:
+            if e.kind != "sidewalk":
+                continue
+            d = np.linalg.norm(e.points - p, axis=1)
+            k = int(np.argmin(d))
+            if best is None or d[k] < best[0]:
+                best = (d[k], e.id, float(e.s[k]))
+        _, w.edge, s = best
+        w.forward = bool(self.rng.random() < FORWARD_P)
+        w.s = s if w.forward else self.walk.edges[w.edge].length - s

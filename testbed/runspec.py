@@ -1,0 +1,98 @@
+"""One run specification (agent, routes, seed, traffic, attack, schedule, cameras), built from the command
+line once and consumed by `testbed.route`, `testbed.bench` and `testbed.sweep`, so a new option is added here only."""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, replace
+
+from attacks import ATTACKS, make_attack
+from testbed.cli import UsageError
+from testbed.contracts import Schedule
+from testbed.sensors import CameraConfig
+from testbed.sim import TRAFFIC_PRESETS, SimConfig
+from worlds.routes import Route, load_route
+
+CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
+SEVERITIES = ("low", "med", "high")
+EPSILONS = (4, 8)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that decides a closed-loop run; the same spec gives the same run, bit for bit."""
+
+    agent: str = "expert"  # registered name, path/to/file.py:Class or package.module:Class
+    route: str = "town1/route0"  # TOWN/routeK or TOWN/smoke; a comma-separated list for several
+    seed: int = 0
+    traffic: str = "dense"
+    attack: str = "none"
+    interval: int = 1  # attack every D-th frame
+    attack_start: int = 0  # first attacked frame
+    epsilon: int = 8  # SNAL l-inf bound
+    severity: str = "high"  # ESIA strips
+    width: int = 160
+    height: int = 96
+    blank_cameras: bool = False
+    detector: str = "none"  # room for the detector gate (SPEC 9); only "none" exists yet
+    fallback: str = "none"
+
+    def route_names(self) -> list[str]:
+        """The route names in the spec, in order."""
+        return [name.strip() for name in self.route.split(",") if name.strip()]
+
+    def routes(self) -> list[Route]:
+        """Load the routes (ValueError on an unknown one)."""
+        names = self.route_names()
+        if not names:
+            raise UsageError("no route given")
+        return [load_route(name) for name in names]
+
+    def check(self) -> None:
+        """Raise UsageError or ValueError with one line if any value is out of range."""
+        lo, hi = CAMERA_SIDE
+        if not (lo <= self.width <= hi and lo <= self.height <= hi):
+            raise UsageError(f"camera size {self.width}x{self.height} out of range; valid: {lo}..{hi} per side")
+        if self.seed < 0:
+            raise UsageError(f"seed must be a non-negative integer, got {self.seed}")
+        if self.detector != "none" or self.fallback != "none":
+            raise UsageError("detectors and the fallback are not built yet; valid: none")
+        Schedule(self.interval, self.attack_start)
+
+    def sim_config(self) -> SimConfig:
+        """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
+        self.check()
+        attack = make_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
+        camera = replace(CameraConfig(), width=self.width, height=self.height)
+        return SimConfig(camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack,
+                         schedule=Schedule(self.interval, self.attack_start))
+
+    def make_agent(self):
+        """Instantiate the spec's agent (agents.registry.AgentLoadError on failure)."""
+        from agents.registry import load_agent
+
+        return load_agent(self.agent)
+
+
+def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> None:
+    """The command-line options of a RunSpec, with its defaults."""
+    d = RunSpec()
+    p.add_argument("--agent", default=d.agent, help="expert, fuser, safety, or path/to/file.py:Class, or package.module:Class")
+    p.add_argument("--route", default=d.route, help="TOWN/routeK or TOWN/smoke" + ("; a comma-separated list runs several" if multi_route else ""))
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice in the run")
+    p.add_argument("--traffic", default=d.traffic, choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
+    p.add_argument("--attack", default=d.attack, choices=ATTACKS, help="camera attack")
+    p.add_argument("--interval", type=int, default=d.interval, help="attack every D-th frame (1 = continuous)")
+    p.add_argument("--attack-start", type=int, default=d.attack_start, help="first attacked frame")
+    p.add_argument("--epsilon", type=int, default=d.epsilon, choices=EPSILONS, help="SNAL l-inf bound")
+    p.add_argument("--severity", default=d.severity, choices=SEVERITIES, help="ESIA strips: 3 / 6 / 15")
+    p.add_argument("--width", type=int, default=d.width, help="camera image width")
+    p.add_argument("--height", type=int, default=d.height, help="camera image height")
+    p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
+
+
+def spec_from_args(args: argparse.Namespace) -> RunSpec:
+    """The RunSpec of parsed options added by add_run_arguments."""
+    return RunSpec(
+        agent=args.agent, route=args.route, seed=args.seed, traffic=args.traffic, attack=args.attack, interval=args.interval, attack_start=args.attack_start,
+        epsilon=args.epsilon, severity=args.severity, width=args.width, height=args.height, blank_cameras=args.blank_cameras,
+    )
