@@ -22,9 +22,3 @@ def make_attack(name: str, epsilon: int = 8, severity: str = "high"):
         return ESIA(severity=severity)
     raise ValueError(f"unknown attack {name!r}; valid: {', '.join(ATTACKS)}")
 
-
-def attack_params(attack) -> dict:
-    """The parameters recorded in result.json."""
-    if attack is None:
-        return {}
-    return {k: v for k, v in vars(attack).items() if not k.startswith("_") and k not in ("bank", "n", "name")}

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from attacks import attack_params
 from reports.tables import criteria_row
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
@@ -151,6 +150,13 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
 
 
 WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")
+
+
+def attack_params(attack) -> dict:
+    """An attack's public parameters, as result.json records them (none for no attack)."""
+    if attack is None:
+        return {}
+    return {k: v for k, v in vars(attack).items() if not k.startswith("_") and k not in ("bank", "n", "name")}
 
 
 def criteria_row_of(infractions: dict, R: float, outside: float, status: str) -> dict:

@@ -1,0 +1,46 @@
+"""The import rules of README "How the code is laid out", read from the source with `ast` (nothing may import tests)."""
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("worlds", "testbed", "agents", "attacks", "detectors", "reports")
+TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec")  # the harness's entry points load plugins
+
+# package -> the project modules it may import (a package name allows all of it, a dotted name that module only)
+ALLOWED = {
+    "worlds": {"worlds", "reports.io"},
+    "attacks": {"attacks"},
+    "reports": {"reports", "testbed.infractions"},
+    "detectors": {"detectors", "testbed.contracts"},
+    "testbed": {"testbed", "worlds", "reports"},
+    "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
+}
+
+
+def project_imports(path: Path) -> set[str]:
+    """The project modules a file imports, anywhere in it (top level or inside functions)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return {n for n in names if n.split(".")[0] in (*PACKAGES, "tests")}
+
+
+def allowed(module: str, rules: set[str]) -> bool:
+    return any(module == r or module.startswith(r + ".") for r in rules)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_imports_follow_the_layout(package):
+    bad = []
+    for path in sorted((REPO / package).rglob("*.py")):
+        rules = ALLOWED[package]
+        if package == "testbed" and path.stem in TESTBED_CLIS:
+            rules = rules | {"agents", "attacks"}
+        bad += [f"{path.relative_to(REPO)} imports {m}" for m in sorted(project_imports(path)) if not allowed(m, rules)]
+    assert not bad, "\n".join(bad)
+
