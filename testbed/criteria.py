@@ -66,9 +66,20 @@ class RouteCompletion:
 
 
 class OutsideRouteLanes:
-    """Share of the passed route distance driven off the driving lanes or in the opposite lane."""
+    """Share of the passed route distance driven off the driving lanes or in the opposite lane.
+
+    As scenario_runner's OutsideRouteLanesTest (leaderboard-1.0): the lane under the car is the nearest
+    driving-lane centre by position alone (`map.get_waypoint(location, project_to_road=True)`); the car is
+    outside when that centre is more than lane_width / 2 + 1.3 m away. The opposite-lane flag is never set
+    inside a junction, and is re-decided only when the lane under the car changes: on leaving a junction it is
+    set when the car's heading is 120 degrees or more off the new lane's; elsewhere a change to a lane whose
+    heading is 150 degrees or more off the previous lane's toggles it (into, or back out of, the opposite
+    lane), and any other lane change clears it. Each passed route point adds its distance to the total, and
+    to the wrong share when either flag is set.
+    """
 
     ALLOWED_OUT_DISTANCE = 1.3
+    MAX_ALLOWED_VEHICLE_ANGLE = np.radians(120.0)
     MAX_ALLOWED_WAYPOINT_ANGLE = np.radians(150.0)
     WINDOW = 3
 
@@ -79,31 +90,35 @@ class OutsideRouteLanes:
         self.wrong = 0.0
         self.outside = False
         self.wrong_lane = False
-        self._last_lane = None
-        self._pre_heading = None
+        self._last_lane: int | None = None
+        self._pre_heading: float | None = None  # heading of the lane under the car at the last tick
+        self._pre_in_junction = False
 
     def _lane_state(self, t: Tick) -> None:
-        lane_id, dist, heading = self.town.nearest_lane(t.pos, t.yaw)
+        lane_id, dist, heading = self.town.nearest_lane(t.pos)
         lane = self.town.lanes[lane_id]
         self.outside = dist > lane.width / 2 + self.ALLOWED_OUT_DISTANCE
+        if self._pre_heading is None:  # the Leaderboard's first "previous" waypoint is the one under the car
+            self._pre_heading, self._pre_in_junction = heading, lane.in_junction
         if lane.in_junction:
-            self.wrong_lane = False
-        elif self._last_lane != lane_id and self._pre_heading is not None:
-            ang = abs(float(wrap_angle(self._pre_heading - heading)))
-            if ang >= self.MAX_ALLOWED_WAYPOINT_ANGLE:
+            self.wrong_lane = False  # "lanes and roads are too chaotic at junctions"
+        elif lane_id != self._last_lane:
+            if self._pre_in_junction:  # leaving a junction: the car's heading against the new lane's
+                self.wrong_lane = abs(float(wrap_angle(heading - t.yaw))) >= self.MAX_ALLOWED_VEHICLE_ANGLE
+            elif abs(float(wrap_angle(self._pre_heading - heading))) >= self.MAX_ALLOWED_WAYPOINT_ANGLE:
                 self.wrong_lane = not self.wrong_lane  # going into, or back out of, the opposite lane
             else:
-                self.wrong_lane = False
+                self.wrong_lane = False  # a lane of the same direction
         self._last_lane = lane_id
-        self._pre_heading = heading
+        self._pre_heading, self._pre_in_junction = heading, lane.in_junction
 
     def update(self, t: Tick) -> None:
         self._lane_state(t)
-        wps, fwd, acc = self.route.waypoints, self.route.forward, self.route.accum
+        wps, fwd = self.route.waypoints, self.route.forward
         p = t.pos
         for i in range(self.index + 1, min(self.index + self.WINDOW + 1, len(wps))):
             if np.dot(p - wps[i], fwd[i]) > 0:
-                d = acc[i] - acc[self.index]
+                d = float(np.linalg.norm(wps[i] - wps[self.index]))  # straight-line, as the Leaderboard's distance()
                 self.index = i
                 self.total += d
                 if self.outside or self.wrong_lane:
@@ -171,7 +186,7 @@ class RunningRedLight:
             if self.last_light == light.id or t.light_states[k] != "red":
                 continue
             if tail_lane is None:
-                tail_lane = self.town.nearest_lane(tail_far, t.yaw)[0]
+                tail_lane = self.town.nearest_lane(tail_far)[0]  # by position, as map.get_waypoint(tail_far_pt)
             lane = self.town.lanes[light.lane]
             wp_dir = np.array([np.cos(lane.heading[-1]), np.sin(lane.heading[-1])])
             if tail_lane != light.lane or np.dot(fwd, wp_dir) <= 0:
@@ -209,7 +224,7 @@ class RunningStopSign:
         return -self.AREA_LENGTH <= along <= 0.0 and abs(lat) <= lane.width / 2
 
     def _lookahead(self, t: Tick) -> list[np.ndarray]:
-        lane_id, _, _ = self.town.nearest_lane(t.pos, t.yaw)
+        lane_id, _, _ = self.town.nearest_lane(t.pos)  # by position, as map.get_waypoint(location)
         pts = [t.pos]
         lane = self.town.lanes[lane_id]
         s = float(lane.s[int(np.argmin(np.linalg.norm(lane.points - t.pos, axis=1)))])
@@ -231,7 +246,7 @@ class RunningStopSign:
 
     def update(self, t: Tick) -> None:
         if self.target is None:
-            lane_id, _, heading = self.town.nearest_lane(t.pos, t.yaw)
+            _, _, heading = self.town.nearest_lane(t.pos)  # by position, as map.get_waypoint(location)
             if abs(float(wrap_angle(heading - t.yaw))) >= np.pi / 2:
                 return  # ignore all when going in a wrong lane
             near = [s for s in self.town.stop_signs if np.linalg.norm(s.pos - t.pos) <= self.PROXIMITY_THRESHOLD]
@@ -355,7 +370,7 @@ class Criteria:
         self.time = t.time
         for c in (self.completion, self.outside, self.collisions, self.red_light, self.stop_sign, self.in_route, self.blocked, self.lane_dev):
             c.update(t)
-        if t.time >= self.timeout and not self.completion.completed:
+        if t.time > self.timeout and not self.completion.completed:  # the Leaderboard's TimeOut fires at elapsed > budget
             self.timed_out = True
 
     @property

@@ -27,22 +27,30 @@ def driving_score(route_completion: float, penalty: float) -> float:
     return max(route_completion * penalty, 0.0)
 
 
-def infractions_per_km(count: int, route_completion: float, route_length_m: float) -> float:
-    """Events per driven km, with the driven distance floored at 1 m as the Leaderboard does."""
-    km = max(route_completion / 100.0 * route_length_m / 1000.0, 0.001)
-    return count / km
+def infractions_per_km(results: list[dict]) -> dict[str, float]:
+    """Events per driven km over routes, as the Leaderboard 1.0's final statistics_manager.py computes them.
+
+    Each route's count is divided by its driven km (R / 100 x route length) and the per-route rates are
+    summed, not averaged; a route with R = 0 is skipped (the 2023 leaderboard-1.0 file, which the paper's
+    repository also uses; the 2020 file floored the km at 0.001 instead and left out the / 100)."""
+    rates = {k.value: 0.0 for k in Infraction}
+    for r in results:
+        if r["route_completion"] == 0:
+            continue  # "avoid adding infractions if the vehicle hasn't moved"
+        km = r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0
+        for k in Infraction:
+            rates[k.value] += len(r["infractions"][k]) / km
+    return rates
 
 
 def aggregate(results: list[dict]) -> dict:
-    """Mean DS, R and P over routes (mean of per-route R x P), and mean infractions per km."""
+    """Mean DS, R and P over routes (mean of per-route R x P, not mean R x mean P), and infractions per km."""
     if not results:
         raise ValueError("no results to aggregate")
-    per_km = {k.value: float(np.mean([infractions_per_km(len(r["infractions"][k]), r["route_completion"], r["route_length_m"]) for r in results]))
-              for k in Infraction}
     return {
         "routes": len(results),
         "driving_score": float(np.mean([r["driving_score"] for r in results])),
         "route_completion": float(np.mean([r["route_completion"] for r in results])),
         "infraction_penalty": float(np.mean([r["infraction_penalty"] for r in results])),
-        "infractions_per_km": per_km,
+        "infractions_per_km": infractions_per_km(results),
     }
