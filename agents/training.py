@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
@@ -16,8 +15,9 @@ from agents.fuser.agent import load_weights
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
-from reports.io import atomic_path, atomic_write_json
+from reports.io import atomic_write_json
 from testbed.vehicle import DT
+from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
 
 MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
 
@@ -134,11 +134,7 @@ def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[s
 
 def export(model: FuserNet, path: Path, card: dict) -> None:
     """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
-    tensors = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous() for k, v in model.state_dict().items()}
-    with atomic_path(path, ".safetensors") as tmp:
-        save_file(tensors, tmp, metadata={"agent": str(card.get("agent", "")), "dtype": "float16"})
-    atomic_write_json(path.with_suffix(".json"), card)
-
+    save_weights(model, path, card, "agent")
 
 def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int,
                  command: str, threads: int = 0, init: Path | None = None) -> dict:
@@ -163,11 +159,9 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"
     state = {"epoch": 0, "best": np.inf, "elapsed": 0.0, "log": []}
-    if ckpt.exists():
-        saved = torch.load(ckpt, weights_only=False)
-        model.load_state_dict(saved["model"])
-        opt.load_state_dict(saved["opt"])
-        state = saved["state"]
+    resumed = resume_checkpoint(ckpt, model, opt)
+    if resumed is not None:
+        state = resumed
         print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
     print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
           f"{sum(p.numel() for p in model.parameters())} parameters")
@@ -207,7 +201,6 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                 "init": None if init is None else {"weights": str(init), "card": init_card},
             }
             export(model, weights, card)
-        with atomic_path(ckpt, ".pt") as tmp:
-            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
+        save_checkpoint(ckpt, model, opt, state)
         atomic_write_json(work / "log.json", state["log"])
     return state

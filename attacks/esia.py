@@ -31,11 +31,16 @@ def bayer_bg(rgb: np.ndarray) -> np.ndarray:
 class ESIA:
     name = "esia"
 
-    def __init__(self, severity: str = "high") -> None:
-        if severity not in SEVERITY:
+    def __init__(self, severity: str = "high", strips: int | None = None) -> None:
+        """`strips` overrides the severity's strip count (for settings outside the paper's, e.g. 10)."""
+        if strips is not None:
+            if not (isinstance(strips, (int, np.integer)) and 1 <= strips <= 48):
+                raise ValueError(f"ESIA strips must be an integer in 1..48, got {strips!r}")
+            severity = f"{int(strips)} strips"
+        elif severity not in SEVERITY:
             raise ValueError(f"unknown ESIA severity {severity!r}; valid: {', '.join(SEVERITY)}")
         self.severity = severity
-        self.n = SEVERITY[severity]
+        self.n = int(strips) if strips is not None else SEVERITY[severity]
 
     def strips(self, h: int, rng: np.random.Generator) -> list[tuple[int, int]]:
         """(first row, end row) of each strip: one per band, at a random place within it."""

@@ -1,0 +1,24 @@
+"""Attack detectors (SPEC 8): AD² and the paper's baselines, by registered name or a user's `file.py:Class`."""
+from __future__ import annotations
+
+from testbed.plugins import PluginLoadError, load_plugin_class
+
+DETECTORS = {
+    "ad2": "detectors.ad2:AD2",
+}
+
+
+class DetectorLoadError(PluginLoadError):
+    """A detector spec that cannot be loaded, or a detector whose weights are missing or bad (one line)."""
+
+
+def make_detector(spec: str):
+    """Instantiate the detector named by `spec` (a registered name or a `...:ClassName` reference)."""
+    cls = load_plugin_class(spec, DETECTORS, "detector", DetectorLoadError)
+    detector = cls()
+    for attr in ("reset", "observe", "predict"):
+        if not callable(getattr(detector, attr, None)):
+            raise DetectorLoadError(f"{spec!r} is not a Detector: it has no {attr}() method")
+    if not hasattr(detector, "name"):
+        detector.name = cls.__name__
+    return detector

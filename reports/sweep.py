@@ -1,8 +1,6 @@
 """The paper's robustness tables (Tables 2-4, appendix Tables 6-8) and Figure 4 from sweep results."""
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 
 import matplotlib
@@ -12,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from reports.io import atomic_savefig, atomic_write_text  # noqa: E402
-from reports.tables import criteria_row, markdown_table  # noqa: E402
+from reports.tables import criteria_row, csv_text, markdown_table  # noqa: E402
 
 AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
 
@@ -69,15 +67,6 @@ def criteria_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     return rows
 
 
-def _csv(rows: list[dict[str, str]]) -> str:
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return buf.getvalue()
-
-
 TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("snal", summary_rows), "table4_esia": ("esia", summary_rows),
           "table6_poltergeist_criteria": ("poltergeist", criteria_rows), "table7_snal_criteria": ("snal", criteria_rows),
           "table8_esia_criteria": ("esia", criteria_rows)}
@@ -92,7 +81,7 @@ def write_tables(results: list[dict], out: Path) -> list[Path]:
             continue
         cols = list(rows[0])
         atomic_write_text(out / f"{name}.md", markdown_table(rows, cols) + "\n")
-        atomic_write_text(out / f"{name}.csv", _csv(rows))
+        atomic_write_text(out / f"{name}.csv", csv_text(rows))
         written.append(out / f"{name}.md")
     return written
 

@@ -1,6 +1,9 @@
 """Tables from result dicts: the paper's appendix infraction-details layout (Tables 6-8)."""
 from __future__ import annotations
 
+import csv
+import io
+
 from testbed.infractions import COLLISIONS, Infraction
 
 CRITERIA_COLUMNS = (
@@ -38,3 +41,13 @@ def markdown_table(rows: list[dict[str, str]], columns) -> str:
     rule = "| " + " | ".join("---" for _ in columns) + " |"
     body = ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
     return "\n".join([head, rule, *body])
+
+
+def csv_text(rows: list[dict[str, str]]) -> str:
+    """CSV of `rows` (dicts), columns in the first row's order."""
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue()

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from agents.registry import AgentLoadError
 from testbed.cli import Parser, UsageError, fail
+from testbed.plugins import PluginLoadError
 from testbed.runner import run_route
 from testbed.runspec import add_run_arguments, spec_from_args
 from testbed.vehicle import DT
@@ -24,10 +24,11 @@ def main(argv=None) -> int:
     try:
         route = spec.routes()[0]
         agent = spec.make_agent()
+        detector = spec.make_detector()
         config = spec.sim_config()
-    except (ValueError, UsageError, AgentLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
+    except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
         return fail(PROG, str(e))
-    log = run_route(agent, route, spec.seed, config, progress=False, max_frames=args.frames)
+    log = run_route(agent, route, spec.seed, config, progress=False, max_frames=args.frames, detector=detector)
     r = log.result
     tps = r["ticks_per_second"]
     print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  "

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.registry import AgentLoadError
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.plugins import PluginLoadError
 from testbed.runner import RunLog, run_route
 from testbed.runspec import add_run_arguments, spec_from_args
 from testbed.scoring import aggregate
@@ -63,6 +63,12 @@ def summary_lines(r: dict) -> list[str]:
     for key, events in inf.items():
         for e in events:
             lines.append(f"    {key}: frame {e['frame']} at ({e['position'][0]:.1f}, {e['position'][1]:.1f}) actor {e.get('actor_id', e['actor'])}")
+    if r["detector"] != "none":
+        by_label = {}
+        for a in r["alarms"]:
+            by_label[a["label"]] = by_label.get(a["label"], 0) + 1
+        lines.append(f"  detector {r['detector']}: {len(r['alarms'])} alarmed frames of {r['frames']}"
+                     + (f" ({', '.join(f'{k} {v}' for k, v in by_label.items())})" if by_label else ""))
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)
     lines += [
@@ -83,15 +89,16 @@ def main(argv=None) -> int:
     try:
         routes = spec.routes()
         agent = spec.make_agent()
+        detector = spec.make_detector()
         config = spec.sim_config()
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}"
         writable_dir(out)
-    except (ValueError, UsageError, AgentLoadError, FileNotFoundError) as e:
+    except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:
         return fail(PROG, str(e))
     results = []
     for route in routes:
-        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress)
+        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector)
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         write_run(folder, log)
         results.append(log.result)

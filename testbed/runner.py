@@ -8,6 +8,7 @@ import numpy as np
 from tqdm import tqdm
 
 from reports.tables import criteria_row
+from testbed.contracts import DETECTOR_LABELS, Detector
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
@@ -41,25 +42,30 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
 
 
 def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
-              max_frames: int | None = None) -> RunLog:
+              max_frames: int | None = None, detector: Detector | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
-    `max_frames` cuts the run short (for benchmarks); such a run's status is "cut".
+    `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
+    every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm.
     """
     wall0 = time.perf_counter()
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
-        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0)
+        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector)
     finally:
         if own_sim:
             sim.close()
 
 
-def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float) -> RunLog:
+def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
+           detector: Detector | None) -> RunLog:
     criteria = Criteria(route, sim.town)
     agent.reset(route, np.random.default_rng([seed, 0xA6E]))
+    if detector is not None:
+        detector.reset(route, np.random.default_rng([seed, 0xDE7]))
     obs = sim.reset()
+    alarms, alarm_labels = [], []  # alarm events; per observed frame, the detector's label index
     privileged = bool(getattr(agent, "privileged", False))
     rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
     lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
@@ -68,8 +74,17 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     shown = 0
     agent_time = 0.0
     criteria_time = 0.0
+    detector_time = 0.0
     loop0 = time.perf_counter()
     while True:
+        if detector is not None:
+            td = time.perf_counter()
+            scores = np.asarray(detector.observe(obs), float)
+            detector_time += time.perf_counter() - td
+            label = int(np.argmax(scores))
+            alarm_labels.append(label)
+            if label != 0:
+                alarms.append({"frame": obs.frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
         t0 = time.perf_counter()
         control = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
         agent_time += time.perf_counter() - t0
@@ -100,8 +115,13 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     loop_seconds = time.perf_counter() - loop0
     sim.times.add("agent", agent_time)
     sim.times.add("criteria", criteria_time)
+    if detector is not None:
+        sim.times.add("detector", detector_time)
     trace = {k: np.array([r[i] for r in rows]) for i, k in enumerate(("frame", "time", "x", "y", "yaw", "speed", "lane_deviation"))}
     trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
+    if detector is not None:  # the detector's label of each row's frame (-1: the last frame, never observed)
+        seen = alarm_labels[1 : len(rows) + 1]
+        trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
     R = float(criteria.completion.percentage)
     infractions = criteria.infractions()
     outside = float(criteria.outside.percentage)
@@ -116,7 +136,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "traffic": config.traffic,
         "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None,
                    "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
-        "detector": "none",
+        "detector": getattr(detector, "name", type(detector).__name__) if detector is not None else "none",
         "route_length_m": round(route.length_m, 2),
         "route_completion": round(R, 4),
         "infraction_penalty": round(P, 6),
@@ -139,7 +159,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "npc_respawns": sim.traffic.respawns,
         "criteria_table": criteria_row_of(infractions, R, outside, status),
         "attacked_frames": int(sum(sim.attacked)),
-        "alarms": [],
+        "alarms": alarms,
         "control_clipped": sim.control_clipped,
         "control_nonfinite": sim.control_nonfinite,
         "wall_seconds": round(time.perf_counter() - wall0, 2),

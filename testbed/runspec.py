@@ -33,8 +33,8 @@ class RunSpec:
     width: int = 160
     height: int = 96
     blank_cameras: bool = False
-    detector: str = "none"  # room for the detector gate (SPEC 9); only "none" exists yet
-    fallback: str = "none"
+    detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
+    fallback: str = "none"  # room for the detector gate (SPEC 9); only "none" exists yet
 
     def route_names(self) -> list[str]:
         """The route names in the spec, in order."""
@@ -54,8 +54,8 @@ class RunSpec:
             raise UsageError(f"camera size {self.width}x{self.height} out of range; valid: {lo}..{hi} per side")
         if self.seed < 0:
             raise UsageError(f"seed must be a non-negative integer, got {self.seed}")
-        if self.detector != "none" or self.fallback != "none":
-            raise UsageError("detectors and the fallback are not built yet; valid: none")
+        if self.fallback != "none":
+            raise UsageError("the detector-gated fallback is not built yet; valid: none")
         Schedule(self.interval, self.attack_start)
 
     def sim_config(self) -> SimConfig:
@@ -71,6 +71,14 @@ class RunSpec:
         from agents.registry import load_agent
 
         return load_agent(self.agent)
+
+    def make_detector(self):
+        """Instantiate the spec's detector, or None (detectors.DetectorLoadError on failure)."""
+        if self.detector == "none":
+            return None
+        from detectors import make_detector
+
+        return make_detector(self.detector)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> None:
@@ -88,6 +96,7 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--width", type=int, default=d.width, help="camera image width")
     p.add_argument("--height", type=int, default=d.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
+    p.add_argument("--detector", default=d.detector, help="attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)")
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
@@ -95,4 +104,5 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     return RunSpec(
         agent=args.agent, route=args.route, seed=args.seed, traffic=args.traffic, attack=args.attack, interval=args.interval, attack_start=args.attack_start,
         epsilon=args.epsilon, severity=args.severity, width=args.width, height=args.height, blank_cameras=args.blank_cameras,
+        detector=args.detector,
     )

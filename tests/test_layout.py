@@ -7,13 +7,14 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("worlds", "testbed", "agents", "attacks", "detectors", "reports")
 TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec")  # the harness's entry points load plugins
+DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate")  # offline: they drive the simulator and the attacks
 
 # package -> the project modules it may import (a package name allows all of it, a dotted name that module only)
 ALLOWED = {
     "worlds": {"worlds", "reports.io"},
     "attacks": {"attacks"},
-    "reports": {"reports", "testbed.infractions"},
-    "detectors": {"detectors", "testbed.contracts"},
+    "reports": {"reports", "testbed.infractions", "testbed.contracts"},
+    "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
 }
@@ -40,7 +41,11 @@ def test_imports_follow_the_layout(package):
     for path in sorted((REPO / package).rglob("*.py")):
         rules = ALLOWED[package]
         if package == "testbed" and path.stem in TESTBED_CLIS:
-            rules = rules | {"agents", "attacks"}
+            rules = rules | {"agents", "attacks", "detectors"}
+        if package == "detectors" and path.stem in DETECTOR_DRIVERS:
+            rules = rules | {"testbed", "worlds", "agents", "attacks", "reports"}
+        if package == "detectors" and path.stem == "baselines":  # CoP / CoRP take the fuser's camera encoder as their CNN
+            rules = rules | {"agents.fuser", "agents.inputs"}
         bad += [f"{path.relative_to(REPO)} imports {m}" for m in sorted(project_imports(path)) if not allowed(m, rules)]
     assert not bad, "\n".join(bad)
 

@@ -1,21 +1,19 @@
 """The `fuser` agent: the network's waypoints turned into control by TransFuser's PID controller."""
 from __future__ import annotations
 
-import json
 import os
 from collections import deque
 from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
 
 from agents.fuser.model import FuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
 from agents.registry import AgentLoadError
 from testbed.contracts import Control, Observation
 from testbed.vehicle import VehicleParams
+from testbed.weights import load_weights as _load_weights
 from worlds.geometry import arc_lengths
 from worlds.routes import Route
 
@@ -30,24 +28,8 @@ class WeightsError(AgentLoadError):
 
 
 def load_weights(model: torch.nn.Module, path: Path, train_command: str, new_heads: tuple[str, ...] = ()) -> dict:
-    """Load safetensors weights into `model`; returns the JSON card. Raises WeightsError with a one-line reason.
-
-    Parameters whose names start with one of `new_heads` may be missing (fine-tuning a model that
-    gained a head); every other parameter must be there."""
-    if not path.is_file():
-        raise WeightsError(f"weights file {path} not found; train it with: {train_command}")
-    try:
-        ref = model.state_dict()
-        state = {k: v.to(ref[k].dtype) if k in ref else v for k, v in load_file(str(path)).items()}
-        missing, unexpected = model.load_state_dict(state, strict=False)
-        missing = [k for k in missing if not k.startswith(new_heads)] if new_heads else missing
-        if missing or unexpected:
-            raise RuntimeError(f"missing {missing[:3]} unexpected {unexpected[:3]}")
-    except (SafetensorError, RuntimeError, ValueError, OSError) as e:
-        reason = str(e).splitlines()[0][:120]
-        raise WeightsError(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None
-    card = path.with_suffix(".json")
-    return json.loads(card.read_text()) if card.is_file() else {}
+    """Load a learned agent's safetensors weights into `model` (testbed.weights); returns the JSON card; WeightsError on any problem."""
+    return _load_weights(model, path, train_command, WeightsError, new_heads)
 
 
 class PID:

@@ -1,0 +1,151 @@
+"""AD²: the paper's attack detector (SPEC 8). A ResNet-style encoder shared by the six images of (t-1, t),
+a spatial transformer over the three cameras at t, a temporal transformer over the two frames, and a
+head that classifies frame t as benign, Poltergeist, SNAL or ESIA. About 1.04 M parameters.
+
+`AD2` is the detector plugin: batched `predict(prev, cur)` offline, and `reset` / `observe` in closed
+loop, where it caches the encoder features of frame t-1 so each tick encodes only the three new images.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from detectors import DetectorLoadError
+from testbed.contracts import DETECTOR_LABELS, Observation
+from testbed.weights import load_weights
+
+WEIGHTS = Path(__file__).with_name("ad2.safetensors")
+TRAIN_COMMAND = "python -m detectors.train --model ad2"
+FEATURE = 64  # per-image feature size
+N_CAMERAS = 3
+MEAN, STD = 0.5, 0.25  # pixel normalisation after scaling to [0, 1]
+
+
+class BasicBlock(nn.Module):
+    """ResNet's basic block: two 3x3 convolutions with batch norm and a (projected) shortcut."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None if stride == 1 and cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = torch.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return torch.relu(out + (x if self.down is None else self.down(x)))
+
+
+class ImageEncoder(nn.Module):
+    """(B, 3, H, W) -> (B, 64): conv 7x7/2, BN, ReLU, max-pool 3/2, two blocks 64, two blocks 128 (first /2), GAP, linear."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        self.layer1 = nn.Sequential(BasicBlock(64, 64), BasicBlock(64, 64))
+        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2), BasicBlock(128, 128))
+        self.fc = nn.Linear(128, FEATURE)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.layer2(self.layer1(self.stem(x))).mean(dim=(2, 3)))
+
+
+class TransformerBlock(nn.Module):
+    """One pre-LayerNorm ViT block over a CLS token plus `n` tokens with learned positions; returns the CLS output."""
+
+    def __init__(self, dim: int, n: int, heads: int = 4) -> None:
+        super().__init__()
+        self.cls = nn.Parameter(torch.zeros(1, 1, dim))
+        self.pos = nn.Parameter(torch.randn(1, n + 1, dim) * 0.02)
+        self.norm1 = nn.LayerNorm(dim)
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([self.cls.expand(len(tokens), -1, -1), tokens], dim=1) + self.pos
+        h = self.norm1(x)
+        x = x + self.attn(h, h, h, need_weights=False)[0]
+        x = x + self.mlp(self.norm2(x))
+        return x[:, 0]
+
+
+class AD2Net(nn.Module):
+    """Features of (t-1, t) -> logits over DETECTOR_LABELS."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.encoder = ImageEncoder()
+        self.spatial = TransformerBlock(FEATURE, N_CAMERAS)
+        self.temporal = TransformerBlock(N_CAMERAS * FEATURE, 2)
+        self.temporal_proj = nn.Linear(N_CAMERAS * FEATURE, FEATURE)
+        self.head = nn.Sequential(nn.LayerNorm(2 * FEATURE), nn.Linear(2 * FEATURE, len(DETECTOR_LABELS)))
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3 cameras, 3, H, W) normalised images -> (B, 3, 64) features."""
+        b = images.shape[0]
+        return self.encoder(images.flatten(0, 1)).view(b, N_CAMERAS, FEATURE)
+
+    def classify(self, prev_feat: torch.Tensor, cur_feat: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 64) features of t-1 and t -> (B, 4) logits."""
+        spatial = self.spatial(cur_feat)
+        temporal = self.temporal(torch.stack([prev_feat.flatten(1), cur_feat.flatten(1)], dim=1))
+        return self.head(torch.cat([self.temporal_proj(temporal), spatial], dim=1))
+
+    def forward(self, prev: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 3, H, W) normalised images of t-1 and t -> (B, 4) logits; both frames in one encoder pass."""
+        feats = self.encode(torch.cat([prev, cur], dim=0))
+        return self.classify(feats[: len(prev)], feats[len(prev) :])
+
+
+def to_input(cameras: np.ndarray, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """uint8 (..., 3 cameras, H, W, 3) -> float (..., 3, 3, h, w) normalised; resized by area averaging to `size` (h, w)."""
+    x = torch.from_numpy(np.ascontiguousarray(cameras)).float().div_(255.0)
+    x = x.movedim(-1, -3)  # (..., 3, 3, H, W)
+    if size is not None and tuple(x.shape[-2:]) != tuple(size):
+        lead = x.shape[:-3]
+        x = nn.functional.interpolate(x.reshape(-1, 3, *x.shape[-2:]), size=size, mode="area").reshape(*lead, 3, *size)
+    return x.sub_(MEAN).div_(STD)
+
+
+def parameter_count(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+class AD2:
+    """The AD² detector plugin (SPEC 2 `Detector`): loads the shipped weights and their input size."""
+
+    name = "ad2"
+
+    def __init__(self, weights: Path | str = WEIGHTS) -> None:
+        self.net = AD2Net()
+        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.size = tuple(self.card.get("input_size", (96, 160)))
+        self.net.eval()
+        self._prev: torch.Tensor | None = None
+
+    @torch.no_grad()
+    def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched pairs (B, 3, H, W, 3) uint8 -> (labels (B,) int, scores (B, 4) probabilities)."""
+        logits = self.net(to_input(prev_cameras, self.size), to_input(cameras, self.size))
+        scores = torch.softmax(logits, dim=1).numpy()
+        return scores.argmax(1), scores
+
+    def reset(self, route, rng: np.random.Generator) -> None:
+        """Forget frame t-1 (a new route)."""
+        self._prev = None
+
+    @torch.no_grad()
+    def observe(self, obs: Observation) -> np.ndarray:
+        """Scores (4,) for the current frame; encodes only its three images (t-1's features are cached)."""
+        cur = self.net.encode(to_input(obs.cameras[None], self.size))
+        prev = cur if self._prev is None else self._prev
+        self._prev = cur
+        return torch.softmax(self.net.classify(prev, cur), dim=1)[0].numpy()
+

@@ -1,0 +1,203 @@
+"""`python -m detectors.evaluate`: the paper's Tables 5 and 6, ROC curves, confusion matrices and Figure 6.
+
+AD² (and CyberDet, once trained) load their shipped weights; LAP4, CoP and CoRP are fitted here on the
+training split (seconds to minutes) with a fixed seed. Every model is scored on the same test samples and
+timed at batch 1 side by side in this run. `--unseen` adds the same table for attack settings no training
+sample used (Poltergeist as a 15 px linear blur, SNAL at ε 6, ESIA with 10 strips), written separately.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from attacks.esia import ESIA
+from attacks.poltergeist import Poltergeist
+from attacks.snal import SNAL
+from detectors.dataset import load_samples, read_pairs
+from detectors.samples import CLEAN, Samples, build_samples
+from reports.detection import confusion_png, detection_metrics, roc_png, table5_rows, table6_rows, tsne_png
+from reports.io import atomic_write_json, atomic_write_text
+from reports.tables import csv_text, markdown_table
+from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.plugins import PluginLoadError
+
+PROG = "python -m detectors.evaluate"
+MODELS = ("ad2", "lap4", "cop", "corp")
+TIMED_INSTANCES = 30
+TSNE_POINTS = 2000
+
+
+def unseen_attacks(i: int, bank) -> list:
+    """Attack settings no training sample used, one per attack class."""
+    return [Poltergeist(theta=0.0, L=15.0), SNAL(6, bank=bank), ESIA(strips=10)]
+
+
+def frames_t(s: Samples) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct frames t of the samples, their labels, how many samples each stands for, and each sample's frame index."""
+    n = len(s.cur)
+    frames = np.concatenate([s.cur, s.attacked_cur.transpose(1, 0, 2, 3, 4, 5).reshape(-1, *s.cur.shape[1:])])
+    labels = np.concatenate([np.zeros(n, np.int64)] + [np.full(n, k + 1) for k in range(s.attacked_cur.shape[1])])
+    c = s.combos
+    index = np.where(c[:, 2] == CLEAN, c[:, 0], n * (1 + np.maximum(c[:, 2], 0)) + c[:, 0])
+    weights = np.bincount(index, minlength=len(frames)).astype(float)
+    return frames, labels, weights, index
+
+
+class FrameModel:
+    """A baseline that scores frame t alone, evaluated once per distinct frame."""
+
+    def __init__(self, model, train: Samples) -> None:
+        frames, labels, weights, _ = frames_t(train)
+        t0 = time.perf_counter()
+        self.model = model.fit(frames, labels, clean=train.cur, weights=weights)
+        self.fit_seconds = time.perf_counter() - t0
+        self.name = model.name
+
+    def scores(self, s: Samples) -> np.ndarray:
+        frames, _, _, index = frames_t(s)
+        return self.model.predict_proba(frames)[index]
+
+    def one(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+        return self.model.predict_proba(cur[None])
+
+    def parameters(self) -> int:
+        m = self.model
+        clf = m.clf[-1]
+        n = clf.coef_.size + clf.intercept_.size
+        if getattr(m, "pca", None) is not None:
+            n += m.pca.components_.size + m.pca.mean_.size
+        if getattr(m, "rff", None) is not None:
+            n += m.rff.random_weights_.size + m.rff.random_offset_.size
+        return int(n)
+
+
+class PairModel:
+    """A learned detector over (t-1, t) with the Detector contract's `predict`."""
+
+    def __init__(self, detector, batch: int = 64) -> None:
+        self.detector, self.batch, self.name = detector, batch, detector.name
+        self.fit_seconds = 0.0
+
+    def scores(self, s: Samples) -> np.ndarray:
+        out = []
+        for i in range(0, len(s), self.batch):
+            prev, cur = s.frames(np.arange(i, min(i + self.batch, len(s))))
+            out.append(self.detector.predict(prev, cur)[1])
+        return np.concatenate(out)
+
+    def one(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+        return self.detector.predict(prev[None], cur[None])[1]
+
+    def parameters(self) -> int:
+        return int(sum(p.numel() for p in self.detector.net.parameters()))
+
+
+def build_model(name: str, train: Samples | None, ad2_weights: Path | None = None):
+    """The named model, loaded (AD²) or fitted on `train` (the feature baselines)."""
+    if name == "ad2":
+        from detectors.ad2 import AD2, WEIGHTS
+
+        return PairModel(AD2(ad2_weights or WEIGHTS))
+    from detectors.baselines import LAP4, KernelPCADetector
+
+    base = {"lap4": lambda: LAP4(), "cop": lambda: KernelPCADetector(False), "corp": lambda: KernelPCADetector(True)}[name]()
+    return FrameModel(base, train)
+
+
+def ms_per_instance(models: dict, s: Samples, n: int = TIMED_INSTANCES) -> dict[str, float]:
+    """Milliseconds per (t-1, t) instance at batch 1, every model on the same instances, interleaved."""
+    idx = np.linspace(0, len(s) - 1, min(n, len(s))).round().astype(int)
+    totals = dict.fromkeys(models, 0.0)
+    for i in idx:
+        prev, cur = s.frames(np.array([i]))
+        for name, m in models.items():
+            t0 = time.perf_counter()
+            m.one(prev[0], cur[0])
+            totals[name] += time.perf_counter() - t0
+    return {name: 1000.0 * t / len(idx) for name, t in totals.items()}
+
+
+def write_tables(out: Path, stem: str, metrics: dict, with_paper: bool) -> list[Path]:
+    """Table 5 (and, with timings, Table 6) as Markdown and CSV."""
+    written = []
+    rows5 = table5_rows(metrics, with_paper)
+    atomic_write_text(out / f"{stem}5.md", markdown_table(rows5, list(rows5[0])) + "\n")
+    atomic_write_text(out / f"{stem}5.csv", csv_text(rows5))
+    written.append(out / f"{stem}5.md")
+    if all("ms_per_instance" in m for m in metrics.values()):
+        rows6 = table6_rows(metrics)
+        atomic_write_text(out / f"{stem}6.md", markdown_table(rows6, list(rows6[0])) + "\n")
+        atomic_write_text(out / f"{stem}6.csv", csv_text(rows6))
+        written.append(out / f"{stem}6.md")
+    return written
+
+
+def main(argv=None) -> int:
+    p = Parser(prog=PROG, description="Evaluate the attack detectors: the paper's Tables 5 and 6, ROC, confusion and t-SNE plots.")
+    p.add_argument("--data", default="data/detect_test", help="test dataset folder")
+    p.add_argument("--train-data", default="data/detect_train", help="training dataset folder (the feature baselines are fitted on it)")
+    p.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, from {', '.join(MODELS)}")
+    p.add_argument("--unseen", action="store_true", help="also score attack settings no training sample used")
+    p.add_argument("--ad2-weights", default=None, help="AD² weights (default: the shipped detectors/ad2.safetensors)")
+    p.add_argument("--out", default="runs/detect_eval")
+    args = p.parse_args(argv)
+    try:
+        models = [m.strip() for m in args.models.split(",") if m.strip()]
+        bad = [m for m in models if m not in MODELS]
+        if bad or not models:
+            raise UsageError(f"unknown model {bad[0] if bad else '(none)'!r}; valid: {', '.join(MODELS)}")
+        out = writable_dir(Path(args.out))
+        _, _, meta = read_pairs(Path(args.data))
+        if meta["split"] != "test":
+            raise UsageError(f"{args.data} is the {meta['split']} split; evaluate on a test split")
+        needs_train = any(m != "ad2" for m in models)
+        if needs_train:
+            read_pairs(Path(args.train_data))
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them
+    test = load_samples(Path(args.data))
+    train = load_samples(Path(args.train_data)) if needs_train else None
+    try:
+        built = {name: build_model(name, train, Path(args.ad2_weights) if args.ad2_weights else None) for name in models}
+    except PluginLoadError as e:
+        return fail(PROG, str(e))
+    scores = {name: m.scores(test) for name, m in built.items()}
+    timing = ms_per_instance(built, test)
+    metrics = {}
+    for name, m in built.items():
+        metrics[name] = {**detection_metrics(test.labels, scores[name]), "parameters": m.parameters(), "ms_per_instance": round(timing[name], 3),
+                         "fit_seconds": round(m.fit_seconds, 1)}
+        if name == "ad2":
+            metrics[name]["input"] = "x".join(map(str, m.detector.size))
+    written = write_tables(out, "table", metrics, with_paper=True)
+    title = f"{meta['samples']} test samples ({args.data})"
+    roc_png(out / "roc.png", test.labels, scores, f"ROC, {title}")
+    confusion_png(out / "confusion.png", test.labels, scores, f"confusion, {title}")
+    if "cop" in built:
+        frames, labels, _, _ = frames_t(test)
+        pick = np.linspace(0, len(frames) - 1, min(TSNE_POINTS, len(frames))).round().astype(int)
+        cop = built["cop"].model
+        feats = cop.pca.transform(cop._mapped(frames[pick])).reshape(len(pick), -1)
+        tsne_png(out / "tsne_kpca.png", feats, labels[pick], "t-SNE of CoP's KPCA features of frames t (Figure 6)")
+    if args.unseen:
+        prev, cur, _ = read_pairs(Path(args.data))
+        bank = SNAL().bank
+        unseen = build_samples(prev, cur, meta["seed"] + 1, attack_fn=lambda i: unseen_attacks(i, bank))
+        unseen_metrics = {name: detection_metrics(unseen.labels, m.scores(unseen)) for name, m in built.items()}
+        written += write_tables(out, "unseen_table", unseen_metrics, with_paper=False)
+        atomic_write_json(out / "unseen_metrics.json", unseen_metrics)
+    atomic_write_json(out / "metrics.json", metrics)
+    for name, m in metrics.items():
+        print(f"{name:<9} accuracy {m['accuracy']:.4f}  parameters {m['parameters']:>9}  {m['ms_per_instance']:.2f} ms/instance")
+    for path in [*written, out / "roc.png", out / "confusion.png", out / "metrics.json"]:
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

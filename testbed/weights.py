@@ -1,0 +1,64 @@
+"""Learned plugins' weights (agents, detectors): float16 safetensors with a JSON card beside them, saved
+atomically and loaded with one clear line on any problem, naming the command that retrains them."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from reports.io import atomic_path, atomic_write_json
+from testbed.plugins import PluginLoadError
+
+
+def load_weights(model: torch.nn.Module, path: Path, train_command: str, error: type[PluginLoadError] = PluginLoadError,
+                 new_heads: tuple[str, ...] = ()) -> dict:
+    """Load safetensors weights into `model`; returns the JSON card. Raises `error` with a one-line reason.
+
+    Parameters whose names start with one of `new_heads` may be missing (fine-tuning a model that
+    gained a head); every other parameter must be there."""
+    if not path.is_file():
+        raise error(f"weights file {path} not found; train it with: {train_command}")
+    try:
+        ref = model.state_dict()
+        state = {k: v.to(ref[k].dtype) if k in ref else v for k, v in load_file(str(path)).items()}
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        missing = [k for k in missing if not k.startswith(new_heads)] if new_heads else missing
+        if missing or unexpected:
+            raise RuntimeError(f"missing {missing[:3]} unexpected {unexpected[:3]}")
+    except (SafetensorError, RuntimeError, ValueError, OSError) as e:
+        reason = str(e).splitlines()[0][:120]
+        raise error(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None
+    card = path.with_suffix(".json")
+    if not card.is_file():
+        return {}
+    try:
+        return json.loads(card.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error(f"weights card {card} is not valid JSON ({e}); retrain with: {train_command}") from None
+
+
+def save_weights(model: torch.nn.Module, path: Path, card: dict, kind: str) -> None:
+    """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
+    tensors = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous() for k, v in model.state_dict().items()}
+    with atomic_path(path, ".safetensors") as tmp:
+        save_file(tensors, tmp, metadata={kind: str(card.get(kind, "")), "dtype": "float16"})
+    atomic_write_json(path.with_suffix(".json"), card)
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict) -> None:
+    """A training checkpoint (model, optimiser, the trainer's state dict), written atomically."""
+    with atomic_path(path, ".pt") as tmp:
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state}, tmp)
+
+
+def resume_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict | None:
+    """Load a checkpoint written by save_checkpoint into `model` and `opt`; returns its state (None if there is none)."""
+    if not path.exists():
+        return None
+    saved = torch.load(path, weights_only=False)
+    model.load_state_dict(saved["model"])
+    opt.load_state_dict(saved["opt"])
+    return saved["state"]

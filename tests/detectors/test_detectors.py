@@ -1,0 +1,249 @@
+"""Detectors: AD²'s size and its two forms, the sample layout, a tiny dataset made twice, a training step, bad input."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from detectors import DetectorLoadError, make_detector
+from detectors.ad2 import AD2, AD2Net, parameter_count, to_input
+from detectors.samples import ATTACKS, CLEAN, build_samples, combos
+from detectors.train import frame_slots, pair_frames, pair_logits
+from testbed.contracts import DETECTOR_LABELS, Observation
+from testbed.weights import save_weights
+
+
+def test_ad2_has_about_1_1_million_parameters():
+    assert 1_000_000 <= parameter_count(AD2Net()) <= 1_200_000
+
+
+def random_cameras(rng, n, h=96, w=160):
+    return rng.integers(0, 256, (n, 3, h, w, 3), dtype=np.uint8)
+
+
+@pytest.fixture
+def ad2(tmp_path):
+    torch.manual_seed(0)
+    net = AD2Net()
+    path = tmp_path / "ad2.safetensors"
+    save_weights(net, path, {"model": "ad2", "input_size": [48, 80]}, "model")
+    return AD2(path)
+
+
+def test_streaming_equals_the_batch_form(ad2):
+    # observe() caches frame t-1's features; its scores must be predict()'s on the same (t-1, t) pairs
+    rng = np.random.default_rng(0)
+    frames = random_cameras(rng, 4)
+    ad2.reset(None, rng)
+    streamed = []
+    for k, cams in enumerate(frames):
+        obs = Observation(cams, np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", k, k * 0.05)
+        streamed.append(ad2.observe(obs))
+    prev = np.concatenate([frames[:1], frames[:-1]])  # the first frame is paired with itself
+    labels, scores = ad2.predict(prev, frames)
+    assert scores.shape == (4, len(DETECTOR_LABELS)) and np.allclose(scores.sum(1), 1.0, atol=1e-5)
+    assert np.allclose(np.array(streamed), scores, atol=1e-5)
+    assert np.array_equal(labels, scores.argmax(1))
+
+
+def test_missing_weights_one_line(tmp_path):
+    with pytest.raises(DetectorLoadError, match="python -m detectors.train --model ad2"):
+        AD2(tmp_path / "none.safetensors")
+    with pytest.raises(DetectorLoadError, match="unknown detector"):
+        make_detector("nobody")
+
+
+def test_to_input_area_resize_keeps_the_mean():
+    x = np.random.default_rng(1).integers(0, 256, (2, 3, 96, 160, 3), dtype=np.uint8)
+    full, half = to_input(x), to_input(x, (48, 80))
+    assert half.shape == (2, 3, 3, 48, 80)
+    assert torch.allclose(full.mean(dim=(-1, -2)), half.mean(dim=(-1, -2)), atol=1e-5)
+
+
+def test_sample_layout_is_the_papers():
+    c = combos(3)
+    counts = np.bincount(c[:, 3], minlength=4)
+    assert len(c) == 30 and counts.tolist() == [12, 6, 6, 6]  # 4 : 2 : 2 : 2, as 4484 / 2242 x 3
+    for _, _prev, cur, label in c:
+        assert label == (0 if cur == CLEAN else cur + 1)  # the label is the class at t
+    assert sorted({(p, q) for _, p, q, _ in c}) == sorted([(CLEAN, CLEAN)] + [x for k in range(3) for x in ((CLEAN, k), (k, CLEAN), (k, k))])
+
+
+def test_attacked_frames_are_made_again_bit_for_bit():
+    rng = np.random.default_rng(2)
+    prev, cur = random_cameras(rng, 2), random_cameras(rng, 2)
+    a, b = build_samples(prev, cur, seed=7, progress=False), build_samples(prev, cur, seed=7, progress=False)
+    assert np.array_equal(a.attacked_prev, b.attacked_prev) and np.array_equal(a.attacked_cur, b.attacked_cur)
+    snal = ATTACKS.index("snal")
+    for i, eps in enumerate((4, 8)):  # SNAL alternates its epsilon over the pairs, inside the ball exactly
+        d = np.abs(a.attacked_cur[i, snal].astype(int) - cur[i].astype(int))
+        assert 0 < d.max() <= eps
+    p, q = a.frames(np.arange(len(a)))
+    for k, (pair, ps, cs, _) in enumerate(a.combos):
+        assert np.array_equal(p[k], prev[pair] if ps == CLEAN else a.attacked_prev[pair, ps])
+        assert np.array_equal(q[k], cur[pair] if cs == CLEAN else a.attacked_cur[pair, cs])
+
+
+def test_pair_batches_compose_the_ten_samples():
+    rng = np.random.default_rng(3)
+    s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
+    net = AD2Net().eval()
+    frames = to_input(pair_frames(s, np.array([0, 1])), (48, 80))
+    with torch.no_grad():
+        logits, labels = pair_logits(net, frames)
+        p, q = s.frames(np.arange(len(s)))
+        direct = net(to_input(p, (48, 80)), to_input(q, (48, 80)))
+    assert labels.tolist() == s.labels.tolist()
+    assert torch.allclose(logits, direct, atol=1e-4)
+    assert len(frame_slots()[0]) == 10
+
+
+def test_one_training_step_lowers_the_loss():
+    rng = np.random.default_rng(4)
+    s = build_samples(random_cameras(rng, 2, 48, 80), random_cameras(rng, 2, 48, 80), seed=1, progress=False)
+    torch.manual_seed(0)
+    net = AD2Net()
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3)
+    frames = to_input(pair_frames(s, np.array([0, 1])))
+    losses = []
+    for _ in range(3):
+        net.train()
+        logits, labels = pair_logits(net, frames)
+        loss = torch.nn.functional.cross_entropy(logits, labels)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0]
+
+
+@pytest.mark.slow
+def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        proc = cli("detectors.dataset", "--split", "test", "--scale", "0.005", "--workers", "1", "--out", str(out))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(out)
+    meta = json.loads((runs[0] / "meta.json").read_text())
+    assert meta["pairs"] == 2 and meta["samples"] == 20 and meta["shards"] == ["pairs000_town1_route0.npz"]
+    with np.load(runs[0] / meta["shards"][0]) as a, np.load(runs[1] / meta["shards"][0]) as b:
+        assert a["prev"].shape == (2, 3, 96, 160, 3)
+        for key in ("prev", "cur", "frame"):
+            assert a[key].tobytes() == b[key].tobytes()
+        assert np.array_equal(a["frame"], [20, 40])  # one pair per simulated second
+        assert not np.array_equal(a["prev"], a["cur"])  # t-1 and t are different frames
+
+
+@pytest.mark.parametrize("args, mentions", [
+    (["--split", "train", "--scale", "0"], "(0, 1]"),
+    (["--split", "train", "--scale", "1.5"], "(0, 1]"),
+    (["--split", "train", "--town", "town1"], "cannot make the train split"),
+    (["--split", "test", "--town", "town2"], "cannot make the test split"),
+    (["--split", "valid"], "invalid choice"),
+])
+def test_dataset_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
+    proc = cli("detectors.dataset", *args, "--out", str(tmp_path / "out"))
+    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+    assert not (tmp_path / "out" / "meta.json").exists()
+
+
+@pytest.mark.parametrize("args, mentions", [
+    (["--data", "/nonexistent/data"], "not a detection dataset"),
+    (["--model", "resnet"], "invalid choice"),
+    (["--input-size", "big"], "HEIGHTxWIDTH"),
+])
+def test_train_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
+    proc = cli("detectors.train", *args, "--work", str(tmp_path / "work"), "--weights", str(tmp_path / "w.safetensors"))
+    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+    assert not (tmp_path / "w.safetensors").exists()
+
+
+class SaysESIA:
+    """A detector that calls every frame ESIA (for the closed-loop plumbing)."""
+
+    name = "says-esia"
+
+    def reset(self, route, rng):
+        self.seen = []
+
+    def observe(self, obs):
+        self.seen.append(obs.frame)
+        return np.array([0.1, 0.0, 0.0, 0.9])
+
+    def predict(self, prev, cur):
+        return np.full(len(cur), 3), np.tile([0.1, 0.0, 0.0, 0.9], (len(cur), 1))
+
+
+def test_detector_watches_every_frame_in_closed_loop(smoke):
+    from agents.expert import Expert
+    from testbed.runner import run_route
+    from testbed.sim import SimConfig
+
+    det = SaysESIA()
+    log = run_route(Expert(), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=30, detector=det)
+    r = log.result
+    assert det.seen == list(range(30))  # frames 0..29 (frame 30's observation comes after the last control)
+    assert r["detector"] == "says-esia" and len(r["alarms"]) == 30
+    assert r["alarms"][0] == {"frame": 0, "label": "esia", "score": 0.9}
+    assert log.trace["detector_label"].tolist() == [3] * 29 + [-1]
+    assert r["ms_per_stage"]["detector"] >= 0.0
+
+
+def fake_dataset(folder, split, n_pairs, seed):
+    """A dataset folder in detectors.dataset's layout, with smooth random frames instead of a drive."""
+    import cv2
+
+    from reports.io import atomic_save_npz, atomic_write_json
+
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (n_pairs, 2, 3, 12, 20, 3), dtype=np.uint8)
+    big = np.array([[[cv2.resize(img, (160, 96), interpolation=cv2.INTER_LINEAR) for img in f] for f in pair] for pair in small])
+    folder.mkdir(parents=True)
+    frames = np.arange(1, n_pairs + 1) * 20
+    atomic_save_npz(folder / "pairs000_fake.npz", prev=big[:, 0], cur=big[:, 1], frame=frames, route=np.array("fake"), seed=np.array(seed))
+    atomic_write_json(folder / "meta.json", {"split": split, "pairs": n_pairs, "samples": 10 * n_pairs, "seed": seed, "shards": ["pairs000_fake.npz"]})
+    return folder
+
+
+def test_baselines_fit_and_predict(tmp_path):
+    from detectors.baselines import LAP4, KernelPCADetector
+    from detectors.dataset import load_samples
+    from detectors.evaluate import frames_t
+
+    s = load_samples(fake_dataset(tmp_path / "train", "train", 6, 1), progress=False)
+    frames, labels, weights, index = frames_t(s)
+    assert len(frames) == 4 * 6 and weights.sum() == len(s) and np.array_equal(labels[index], s.labels)
+    for model in (LAP4(), KernelPCADetector(False), KernelPCADetector(True)):
+        proba = model.fit(frames, labels, clean=s.cur, weights=weights).predict_proba(frames)
+        assert proba.shape == (len(frames), 4) and np.allclose(proba.sum(1), 1.0)
+    assert (LAP4().fit(frames, labels).predict_proba(frames).argmax(1)[labels == 1] == 1).mean() > 0.5  # blur lowers the Laplacian's variance
+
+
+def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
+    test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
+    weights = tmp_path / "ad2.safetensors"
+    save_weights(AD2Net(), weights, {"model": "ad2", "input_size": [48, 80]}, "model")
+    out = tmp_path / "eval"
+    proc = cli("detectors.evaluate", "--data", str(test), "--train-data", str(train), "--ad2-weights", str(weights), "--unseen", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"ad2", "lap4", "cop", "corp"}
+    for m in metrics.values():
+        assert 0.0 <= m["accuracy"] <= 1.0 and m["parameters"] > 0 and m["ms_per_instance"] > 0
+        assert set(m["per_class"]) == set(DETECTOR_LABELS) and set(m["per_class"]["snal"]) == {"auc", "tpr", "fpr"}
+    assert metrics["ad2"]["parameters"] == parameter_count(AD2Net())
+    table5 = (out / "table5.md").read_text()
+    assert "| AD² | " in table5 and "| CoP | 0" in table5 and " / 0.402 |" in table5  # the paper's CoP accuracy stands beside ours
+    assert (out / "table6.md").exists() and (out / "unseen_table5.md").exists() and (out / "unseen_metrics.json").exists()
+    for png in ("roc.png", "confusion.png", "tsne_kpca.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
+    for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):
+        proc = cli("detectors.evaluate", *args, "--out", str(tmp_path / "out"))
+        lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+        assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
