@@ -5,6 +5,7 @@ from testbed.plugins import PluginLoadError, load_plugin_class
 
 DETECTORS = {
     "ad2": "detectors.ad2:AD2",
+    "cyberdet": "detectors.cyberdet:CyberDet",
 }
 
 

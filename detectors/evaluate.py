@@ -26,7 +26,8 @@ from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.plugins import PluginLoadError
 
 PROG = "python -m detectors.evaluate"
-MODELS = ("ad2", "lap4", "cop", "corp")
+MODELS = ("ad2", "cyberdet", "lap4", "cop", "corp")
+LEARNED = ("ad2", "cyberdet")  # shipped weights; the others are fitted here
 TIMED_INSTANCES = 30
 TSNE_POINTS = 2000
 
@@ -96,12 +97,16 @@ class PairModel:
         return int(sum(p.numel() for p in self.detector.net.parameters()))
 
 
-def build_model(name: str, train: Samples | None, ad2_weights: Path | None = None):
-    """The named model, loaded (AD²) or fitted on `train` (the feature baselines)."""
+def build_model(name: str, train: Samples | None, weights_dir: Path):
+    """The named model, loaded from `weights_dir` (AD², CyberDet) or fitted on `train` (the feature baselines)."""
     if name == "ad2":
-        from detectors.ad2 import AD2, WEIGHTS
+        from detectors.ad2 import AD2
 
-        return PairModel(AD2(ad2_weights or WEIGHTS))
+        return PairModel(AD2(weights_dir / "ad2.safetensors"))
+    if name == "cyberdet":
+        from detectors.cyberdet import CyberDet
+
+        return PairModel(CyberDet(weights_dir / "cyberdet.safetensors"))
     from detectors.baselines import LAP4, KernelPCADetector
 
     base = {"lap4": lambda: LAP4(), "cop": lambda: KernelPCADetector(False), "corp": lambda: KernelPCADetector(True)}[name]()
@@ -142,7 +147,7 @@ def main(argv=None) -> int:
     p.add_argument("--train-data", default="data/detect_train", help="training dataset folder (the feature baselines are fitted on it)")
     p.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, from {', '.join(MODELS)}")
     p.add_argument("--unseen", action="store_true", help="also score attack settings no training sample used")
-    p.add_argument("--ad2-weights", default=None, help="AD² weights (default: the shipped detectors/ad2.safetensors)")
+    p.add_argument("--weights-dir", default=str(Path(__file__).parent), help="folder of ad2.safetensors and cyberdet.safetensors (default: the shipped ones)")
     p.add_argument("--out", default="runs/detect_eval")
     args = p.parse_args(argv)
     try:
@@ -154,7 +159,7 @@ def main(argv=None) -> int:
         _, _, meta = read_pairs(Path(args.data))
         if meta["split"] != "test":
             raise UsageError(f"{args.data} is the {meta['split']} split; evaluate on a test split")
-        needs_train = any(m != "ad2" for m in models)
+        needs_train = any(m not in LEARNED for m in models)
         if needs_train:
             read_pairs(Path(args.train_data))
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
@@ -163,7 +168,7 @@ def main(argv=None) -> int:
     test = load_samples(Path(args.data))
     train = load_samples(Path(args.train_data)) if needs_train else None
     try:
-        built = {name: build_model(name, train, Path(args.ad2_weights) if args.ad2_weights else None) for name in models}
+        built = {name: build_model(name, train, Path(args.weights_dir)) for name in models}
     except PluginLoadError as e:
         return fail(PROG, str(e))
     scores = {name: m.scores(test) for name, m in built.items()}
@@ -174,6 +179,8 @@ def main(argv=None) -> int:
                          "fit_seconds": round(m.fit_seconds, 1)}
         if name == "ad2":
             metrics[name]["input"] = "x".join(map(str, m.detector.size))
+        if name == "cyberdet":
+            metrics[name]["input"] = "96x160, k = 1 differences"
     written = write_tables(out, "table", metrics, with_paper=True)
     title = f"{meta['samples']} test samples ({args.data})"
     roc_png(out / "roc.png", test.labels, scores, f"ROC, {title}")

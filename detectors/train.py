@@ -27,7 +27,7 @@ from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
 
 PROG = "python -m detectors.train"
-MODELS = ("ad2",)
+MODELS = ("ad2", "cyberdet")
 FRAMES_PER_PAIR = 8  # clean t-1, clean t, attack k's t-1 (3), attack k's t (3)
 
 
@@ -53,17 +53,41 @@ def pair_logits(net: AD2Net, frames: torch.Tensor) -> tuple[torch.Tensor, torch.
     return logits, labels.repeat(p)
 
 
+T_SLOTS = np.array([1, 5, 6, 7])  # the distinct frames t of a pair: clean, then each attack's
+T_LABELS = np.array([0, 1, 2, 3])
+T_WEIGHTS = np.array([4.0, 2.0, 2.0, 2.0])  # how many of the pair's 10 samples each frame t stands for
+
+
+def batch_logits(model: str, net: nn.Module, frames: np.ndarray, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Logits, labels and sample weights of all samples of a batch of pairs, from their uint8 (P, 8, ...) frames.
+
+    AD² scores the 10 samples of each pair from its 8 frames; CyberDet, which reads frame t alone, scores
+    the pair's 4 distinct frames t, each weighted by the number of samples it stands for."""
+    if model == "ad2":
+        logits, labels = pair_logits(net, to_input(frames, size))
+        return logits, labels, torch.ones(len(labels))
+    from detectors.cyberdet import differences
+
+    p = len(frames)
+    logits = net(differences(frames[:, T_SLOTS].reshape(p * len(T_SLOTS), *frames.shape[2:])))
+    return logits, torch.from_numpy(np.tile(T_LABELS, p)), torch.from_numpy(np.tile(T_WEIGHTS, p)).float()
+
+
+def weighted_loss(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy averaged over samples (frames standing for several samples count as many)."""
+    return (nn.functional.cross_entropy(logits, labels, reduction="none") * weights).sum() / weights.sum()
+
+
 @torch.no_grad()
-def evaluate(net: AD2Net, s: Samples, pairs: np.ndarray, size, batch_pairs: int) -> dict:
+def evaluate(model: str, net: nn.Module, s: Samples, pairs: np.ndarray, size, batch_pairs: int) -> dict:
     """Accuracy and mean cross-entropy over all samples of `pairs`."""
     net.eval()
-    correct = total = 0
-    loss = 0.0
+    correct = total = loss = 0.0
     for i in range(0, len(pairs), batch_pairs):
-        logits, labels = pair_logits(net, to_input(pair_frames(s, pairs[i : i + batch_pairs]), size))
-        loss += float(nn.functional.cross_entropy(logits, labels, reduction="sum"))
-        correct += int((logits.argmax(1) == labels).sum())
-        total += len(labels)
+        logits, labels, w = batch_logits(model, net, pair_frames(s, pairs[i : i + batch_pairs]), size)
+        loss += float((nn.functional.cross_entropy(logits, labels, reduction="none") * w).sum())
+        correct += float(((logits.argmax(1) == labels).float() * w).sum())
+        total += float(w.sum())
     return {"accuracy": correct / max(total, 1), "loss": loss / max(total, 1)}
 
 
@@ -77,6 +101,12 @@ def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
     if len(counts) < 2:
         return max(1, n_pairs // 7)
     return n_pairs - min(sum(counts[:-1]), n_pairs - 1)
+
+
+def cyberdet_net() -> nn.Module:
+    from detectors.cyberdet import CyberDetNet
+
+    return CyberDetNet()
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -98,11 +128,11 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch-pairs", type=int, default=4, help="clean pairs per batch (10 samples each)")
     p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--input-size", default="48x80", help="image size the encoder sees, HEIGHTxWIDTH (area-averaged from 96x160)")
+    p.add_argument("--input-size", default="48x80", help="image size AD²'s encoder sees, HEIGHTxWIDTH (area-averaged from 96x160); CyberDet reads 96x160")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
-    p.add_argument("--work", default="runs/train_ad2", help="checkpoint folder")
-    p.add_argument("--weights", default=str(WEIGHTS))
+    p.add_argument("--work", default=None, help="checkpoint folder (default runs/train_MODEL)")
+    p.add_argument("--weights", default=None, help="where the best weights go (default detectors/MODEL.safetensors)")
     args = p.parse_args(argv)
     try:
         size = parse_size(args.input_size)
@@ -111,8 +141,9 @@ def main(argv=None) -> int:
         prev, cur, meta = read_pairs(Path(args.data))
         if meta["split"] != "train":
             raise UsageError(f"{args.data} is the {meta['split']} split; train on the train split")
-        work = writable_dir(Path(args.work))
-        writable_dir(Path(args.weights).parent)
+        work = writable_dir(Path(args.work or f"runs/train_{args.model}"))
+        weights = Path(args.weights) if args.weights else (WEIGHTS if args.model == "ad2" else WEIGHTS.with_name(f"{args.model}.safetensors"))
+        writable_dir(weights.parent)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
@@ -121,7 +152,7 @@ def main(argv=None) -> int:
     n_val = validation_pairs(Path(args.data), meta, len(s.cur))
     val_pairs = np.arange(len(s.cur) - n_val, len(s.cur))
     train_pairs = np.arange(len(s.cur) - n_val)
-    net = AD2Net()
+    net = AD2Net() if args.model == "ad2" else cyberdet_net()
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr)
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
     ckpt = work / "checkpoint.pt"
@@ -129,8 +160,9 @@ def main(argv=None) -> int:
     if resumed is not None:
         state = resumed
         print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
-    print(f"{parameter_count(net)} parameters; {len(train_pairs)} train pairs ({10 * len(train_pairs)} samples), "
-          f"{len(val_pairs)} validation pairs; input {size[0]}x{size[1]}")
+    shown = f"{size[0]}x{size[1]}" if args.model == "ad2" else "96x160 differences"
+    print(f"{args.model}: {parameter_count(net)} parameters; {len(train_pairs)} train pairs ({10 * len(train_pairs)} samples), "
+          f"{len(val_pairs)} validation pairs; input {shown}")
     rng = np.random.default_rng([args.seed, state["epoch"]])
     while state["epoch"] < args.epochs:
         last = state["log"][-1]["seconds"] if state["log"] else 0.0
@@ -143,14 +175,13 @@ def main(argv=None) -> int:
         losses = []
         bar = tqdm(range(0, len(order), args.batch_pairs), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
         for i in bar:
-            logits, labels = pair_logits(net, to_input(pair_frames(s, order[i : i + args.batch_pairs]), size))
-            loss = nn.functional.cross_entropy(logits, labels)
+            loss = weighted_loss(*batch_logits(args.model, net, pair_frames(s, order[i : i + args.batch_pairs]), size))
             opt.zero_grad()
             loss.backward()
             opt.step()
             losses.append(loss.item())
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        val = evaluate(net, s, val_pairs, size, args.batch_pairs)
+        val = evaluate(args.model, net, s, val_pairs, size, args.batch_pairs)
         seconds = time.perf_counter() - t0
         state["epoch"] += 1
         state["elapsed"] += seconds
@@ -159,14 +190,15 @@ def main(argv=None) -> int:
               f"val loss {val['loss']:.4f} ({seconds / 60:.1f} min)")
         if val["accuracy"] > state["best"]:
             state["best"] = val["accuracy"]
-            card = {"model": args.model, "input_size": list(size), "parameters": parameter_count(net), "epoch": state["epoch"], "validation": val,
+            card = {"model": args.model, "input_size": list(size) if args.model == "ad2" else [96, 160], "parameters": parameter_count(net),
+                    "epoch": state["epoch"], "validation": val,
                     "data": {"folder": args.data, "meta": meta, "train_pairs": int(len(train_pairs)), "val_pairs": int(len(val_pairs))},
                     "settings": {"lr": args.lr, "batch_pairs": args.batch_pairs, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
                     "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}
-            save_weights(net, Path(args.weights), card, "model")
+            save_weights(net, weights, card, "model")
         save_checkpoint(ckpt, net, opt, state)
         atomic_write_json(work / "log.json", state["log"])
-    print(f"best validation accuracy {state['best']:.4f}; weights in {args.weights}")
+    print(f"best validation accuracy {state['best']:.4f}; weights in {weights}")
     return 0
 
 

@@ -14,7 +14,10 @@ from testbed.weights import save_weights
 
 
 def test_ad2_has_about_1_1_million_parameters():
+    from detectors.cyberdet import CyberDetNet
+
     assert 1_000_000 <= parameter_count(AD2Net()) <= 1_200_000
+    assert parameter_count(CyberDetNet()) >= 10 * parameter_count(AD2Net())  # the paper: 23.5 M against 1.1 M
 
 
 def random_cameras(rng, n, h=96, w=160):
@@ -224,19 +227,22 @@ def test_baselines_fit_and_predict(tmp_path):
 
 def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
-    weights = tmp_path / "ad2.safetensors"
-    save_weights(AD2Net(), weights, {"model": "ad2", "input_size": [48, 80]}, "model")
+    from detectors.cyberdet import CyberDetNet
+
+    save_weights(AD2Net(), tmp_path / "ad2.safetensors", {"model": "ad2", "input_size": [48, 80]}, "model")
+    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, "model")
     out = tmp_path / "eval"
-    proc = cli("detectors.evaluate", "--data", str(test), "--train-data", str(train), "--ad2-weights", str(weights), "--unseen", "--out", str(out))
+    proc = cli("detectors.evaluate", "--data", str(test), "--train-data", str(train), "--weights-dir", str(tmp_path), "--unseen", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"ad2", "lap4", "cop", "corp"}
+    assert set(metrics) == {"ad2", "cyberdet", "lap4", "cop", "corp"}
     for m in metrics.values():
         assert 0.0 <= m["accuracy"] <= 1.0 and m["parameters"] > 0 and m["ms_per_instance"] > 0
         assert set(m["per_class"]) == set(DETECTOR_LABELS) and set(m["per_class"]["snal"]) == {"auc", "tpr", "fpr"}
     assert metrics["ad2"]["parameters"] == parameter_count(AD2Net())
     table5 = (out / "table5.md").read_text()
-    assert "| AD² | " in table5 and "| CoP | 0" in table5 and " / 0.402 |" in table5  # the paper's CoP accuracy stands beside ours
+    assert "| AD² | " in table5 and "| CoP | 0" in table5 and " / 0.402 |" in table5 and " / 0.981 |" in table5  # the paper's beside ours
+    assert "| CyberDet | 11.226 / 23.5 |" in (out / "table6.md").read_text()
     assert (out / "table6.md").exists() and (out / "unseen_table5.md").exists() and (out / "unseen_metrics.json").exists()
     for png in ("roc.png", "confusion.png", "tsne_kpca.png"):
         assert (out / png).stat().st_size > 10_000
@@ -247,3 +253,26 @@ def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
         proc = cli("detectors.evaluate", *args, "--out", str(tmp_path / "out"))
         lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
         assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+
+
+def test_one_cyberdet_step_lowers_the_loss():
+    from detectors.cyberdet import CyberDetNet
+    from detectors.train import batch_logits, weighted_loss
+
+    rng = np.random.default_rng(5)
+    s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
+    torch.manual_seed(0)
+    net = CyberDetNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+    frames = pair_frames(s, np.array([0, 1]))
+    losses = []
+    for _ in range(4):
+        net.train()
+        logits, labels, weights = batch_logits("cyberdet", net, frames, None)
+        assert labels.tolist() == [0, 1, 2, 3] * 2 and weights.sum() == 20  # 4 distinct frames t standing for 10 samples per pair
+        loss = weighted_loss(logits, labels, weights)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0]

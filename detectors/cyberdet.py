@@ -1,0 +1,77 @@
+"""CyberDet (the paper's strongest baseline): k-th order image differences fed to a ResNet classifier.
+
+The three cameras of frame t, each turned into its horizontal and vertical k-th order differences per
+colour channel (k = 1: 18 channels), at the cameras' own 96x160 (the differences are the high-frequency
+content the method reads; averaging down would remove it), into a ResNet-18 layout (four stages of two
+basic blocks, 64-128-256-512 channels: 11.2 M parameters). The paper's is a 23.5 M-parameter ResNet-50,
+too slow to train on two CPU cores; the tables say which one ran.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from detectors import DetectorLoadError
+from detectors.ad2 import BasicBlock
+from testbed.contracts import DETECTOR_LABELS, Observation
+from testbed.weights import load_weights
+
+WEIGHTS = Path(__file__).with_name("cyberdet.safetensors")
+TRAIN_COMMAND = "python -m detectors.train --model cyberdet"
+ORDER = 1  # k
+
+
+def differences(cameras: np.ndarray, k: int = ORDER) -> torch.Tensor:
+    """uint8 (B, 3 cameras, H, W, 3) -> float (B, 3 cameras x 3 colours x 2 directions, H, W): k-th order differences
+    along x and y, zero-padded at the far edge, scaled to about [-1, 1]."""
+    x = torch.from_numpy(np.ascontiguousarray(cameras)).float().div_(255.0).movedim(-1, 2).flatten(1, 2)  # (B, 9, H, W)
+    dx, dy = x, x
+    for _ in range(k):
+        dx = nn.functional.pad(dx[..., 1:] - dx[..., :-1], (0, 1))
+        dy = nn.functional.pad(dy[..., 1:, :] - dy[..., :-1, :], (0, 0, 0, 1))
+    return torch.cat([dx, dy], dim=1) * 4.0
+
+
+class CyberDetNet(nn.Module):
+    """ResNet-18 layout over the 18 difference channels of frame t -> logits over DETECTOR_LABELS."""
+
+    def __init__(self, channels: int = 18) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(channels, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        widths, layers, cin = (64, 128, 256, 512), [], 64
+        for i, w in enumerate(widths):
+            layers += [BasicBlock(cin, w, 1 if i == 0 else 2), BasicBlock(w, w)]
+            cin = w
+        self.layers = nn.Sequential(*layers)
+        self.fc = nn.Linear(512, len(DETECTOR_LABELS))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.layers(self.stem(x)).mean(dim=(2, 3)))
+
+
+class CyberDet:
+    """The CyberDet detector plugin (SPEC 2 `Detector`); it reads frame t only."""
+
+    name = "cyberdet"
+
+    def __init__(self, weights: Path | str = WEIGHTS) -> None:
+        self.net = CyberDetNet()
+        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.order = int(self.card.get("order", ORDER))
+        self.net.eval()
+
+    @torch.no_grad()
+    def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched (B, 3, H, W, 3) uint8 frames (t-1 is unused) -> (labels (B,), scores (B, 4))."""
+        scores = torch.softmax(self.net(differences(cameras, self.order)), dim=1).numpy()
+        return scores.argmax(1), scores
+
+    def reset(self, route, rng: np.random.Generator) -> None:
+        """Nothing to forget: CyberDet looks at one frame."""
+
+    def observe(self, obs: Observation) -> np.ndarray:
+        """Scores (4,) for the current frame."""
+        return self.predict(obs.cameras[None], obs.cameras[None])[1][0]
