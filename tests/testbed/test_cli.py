@@ -26,6 +26,8 @@ def error_lines(proc):
         (["--route", "atlantis/route0"], "town1"),
         (["--traffic", "rush"], "none"),
         (["--seed", "abc"], "int"),
+        (["--seed", "-1"], "non-negative"),
+        (["--agent", ":"], "unknown agent"),
         (["--width", "5"], "16..1024"),
     ],
 )
@@ -38,6 +40,14 @@ def test_bad_input_one_line_exit_2(route_cli, tmp_path, args, mentions):
     assert mentions in lines[0]
     assert "Traceback" not in proc.stderr
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_agent_file_with_a_syntax_error(route_cli, tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("class Broken(:\n")
+    proc = route_cli("--agent", f"{bad}:Broken", "--out", str(tmp_path / "out"))
+    lines = error_lines(proc)
+    assert proc.returncode == 2 and len(lines) == 1 and "syntax error at line 1" in lines[0], proc.stderr
 
 
 def test_unwritable_out(route_cli, tmp_path):
