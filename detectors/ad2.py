@@ -1,6 +1,6 @@
 """AD²: the paper's attack detector (SPEC 8). A ResNet-style encoder shared by the six images of (t-1, t),
 a spatial transformer over the three cameras at t, a temporal transformer over the two frames, and a
-head that classifies frame t as benign, Poltergeist, SNAL or ESIA. About 1.04 M parameters.
+head that classifies frame t as benign, Poltergeist, SNAL or ESIA. 1.10 M parameters.
 
 `AD2` is the detector plugin: batched `predict(prev, cur)` offline, and `reset` / `observe` in closed
 loop, where it caches the encoder features of frame t-1 so each tick encodes only the three new images.
@@ -25,15 +25,16 @@ MEAN, STD = 0.5, 0.25  # pixel normalisation after scaling to [0, 1]
 
 
 class BasicBlock(nn.Module):
-    """ResNet's basic block: two 3x3 convolutions with batch norm and a (projected) shortcut."""
+    """ResNet's basic block: two 3x3 convolutions with batch norm and a shortcut, projected by a 3x3 convolution
+    where the shape changes (as the paper's reference detector; with it and conv biases AD² has the paper's 1.10 M)."""
 
     def __init__(self, cin: int, cout: int, stride: int = 1) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1)
         self.bn1 = nn.BatchNorm2d(cout)
-        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1)
         self.bn2 = nn.BatchNorm2d(cout)
-        self.down = None if stride == 1 and cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+        self.down = None if stride == 1 and cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1), nn.BatchNorm2d(cout))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = torch.relu(self.bn1(self.conv1(x)))
@@ -46,7 +47,7 @@ class ImageEncoder(nn.Module):
 
     def __init__(self) -> None:
         super().__init__()
-        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3), nn.BatchNorm2d(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
         self.layer1 = nn.Sequential(BasicBlock(64, 64), BasicBlock(64, 64))
         self.layer2 = nn.Sequential(BasicBlock(64, 128, 2), BasicBlock(128, 128))
         self.fc = nn.Linear(128, FEATURE)

@@ -3,7 +3,7 @@
 The three cameras of frame t, each turned into its horizontal and vertical k-th order differences per
 colour channel (k = 1: 18 channels), at the cameras' own 96x160 (the differences are the high-frequency
 content the method reads; averaging down would remove it), into a ResNet-18 layout (four stages of two
-basic blocks, 64-128-256-512 channels: 11.2 M parameters). The paper's is a 23.5 M-parameter ResNet-50,
+basic blocks, 64-128-256-512 channels, AD²'s block: 12.6 M parameters). The paper's is a 23.5 M-parameter ResNet-50,
 too slow to train on two CPU cores; the tables say which one ran.
 """
 from __future__ import annotations

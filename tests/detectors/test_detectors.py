@@ -242,7 +242,7 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     assert metrics["ad2"]["parameters"] == parameter_count(AD2Net())
     table5 = (out / "table5.md").read_text()
     assert "| AD² | " in table5 and "| CoP | 0" in table5 and " / 0.402 |" in table5 and " / 0.981 |" in table5  # the paper's beside ours
-    assert "| CyberDet | 11.226 / 23.5 |" in (out / "table6.md").read_text()
+    assert "| CyberDet | 12.607 / 23.5 |" in (out / "table6.md").read_text()
     assert (out / "table6.md").exists() and (out / "unseen_table5.md").exists() and (out / "unseen_metrics.json").exists()
     for png in ("roc.png", "confusion.png", "tsne_kpca.png"):
         assert (out / png).stat().st_size > 10_000
