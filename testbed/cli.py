@@ -13,7 +13,11 @@ class UsageError(Exception):
 
 
 class Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are a single line on stderr and exit status 2."""
+    """ArgumentParser whose errors are a single line on stderr and exit status 2, and whose --help shows the defaults."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # noqa: D102 - argparse hook
         print(f"{self.prog}: error: {message}", file=sys.stderr)

@@ -11,7 +11,9 @@ from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
 from attacks.snal import SNAL
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.criteria import route_timeout
 from testbed.sim import SimConfig, Simulation
+from testbed.vehicle import DT
 from worlds.routes import load_route
 
 PROG = "python -m testbed.gallery"
@@ -26,8 +28,11 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         route = load_route(args.route)
-        if args.frame < 0:
-            raise UsageError(f"--frame must be >= 0, got {args.frame}")
+        last = int(route_timeout(route) / DT)
+        if not 0 <= args.frame <= last:
+            raise UsageError(f"--frame must be in 0..{last} (the route's time budget at 20 Hz), got {args.frame}")
+        if args.seed < 0:
+            raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
         out = Path(args.out)
         writable_dir(out.parent)
         attacks = [("Poltergeist θ=20°", Poltergeist()), ("SNAL ε=8", SNAL(epsilon=8)), ("SNAL ε=4", SNAL(epsilon=4)), ("ESIA high", ESIA("high"))]

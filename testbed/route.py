@@ -63,6 +63,8 @@ def summary_lines(r: dict) -> list[str]:
     for key, events in inf.items():
         for e in events:
             lines.append(f"    {key}: frame {e['frame']} at ({e['position'][0]:.1f}, {e['position'][1]:.1f}) actor {e.get('actor_id', e['actor'])}")
+    if r.get("control_nonfinite") or r.get("control_clipped"):
+        lines.append(f"  controls: {r['control_nonfinite']} non-finite (replaced by full brake), {r['control_clipped']} clipped to their ranges")
     if r["detector"] != "none":
         by_label = {}
         for a in r["alarms"]:

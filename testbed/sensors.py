@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import pybullet as pb
+
+from worlds.bullet import pb
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -39,9 +40,14 @@ def mini_grid() -> list[dict]:
 PRESETS = {"paper": paper_grid, "mini": mini_grid}
 
 
-def run_name(spec: RunSpec) -> str:
-    """The run's folder name, e.g. fuser_snal_eps8_d4_s0."""
-    parts = [spec.agent, spec.attack]
+def slug(text: str) -> str:
+    """A safe folder-name part: letters, digits, '-' and '.' only (an agent spec may be a path)."""
+    return re.sub(r"[^A-Za-z0-9.-]+", "-", text).strip("-.") or "agent"
+
+
+def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
+    """The run's folder name, e.g. fuser_snal_eps8_d4_s0, from the agent's name (never its path)."""
+    parts = [slug(agent_name or spec.agent), spec.attack]
     if spec.attack == "snal":
         parts.append(f"eps{spec.epsilon}")
     if spec.attack == "esia":
@@ -49,6 +55,26 @@ def run_name(spec: RunSpec) -> str:
     if spec.attack != "none":
         parts.append(f"d{spec.interval}")
     return "_".join(parts) + f"_s{spec.seed}"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0,1,2' -> [0, 1, 2]; UsageError naming --seeds on anything else."""
+    try:
+        seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or any(v < 0 for v in seeds):
+        raise UsageError(f"--seeds must be comma-separated non-negative integers, e.g. 0,1,2; got {text!r}")
+    return seeds
+
+
+def finished(folder: Path) -> bool:
+    """Whether a run folder holds a complete result (a truncated or unreadable result.json does not count)."""
+    try:
+        json.loads((folder / "result.json").read_text())
+        return True
+    except (OSError, ValueError):
+        return False
 
 
 def run_one(spec: RunSpec, folder: str) -> str:
@@ -82,19 +108,20 @@ def main(argv=None) -> int:
         base = RunSpec(route=args.route, traffic=args.traffic)
         base.routes()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-        for a in agents:
-            replace(base, agent=a).make_agent()  # fail fast on unknown agents or missing weights
-        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-        if not seeds or args.workers < 1:
-            raise UsageError("need at least one seed and one worker")
+        if not agents:
+            raise UsageError(f"--agents names no agent (got {args.agents!r}); valid: fuser, safety, expert or path/to/file.py:Class")
+        names = {a: getattr(replace(base, agent=a).make_agent(), "name", a) for a in agents}  # fail fast on unknown agents or missing weights
+        seeds = parse_seeds(args.seeds)
+        if args.workers < 1:
+            raise UsageError(f"--workers must be >= 1, got {args.workers}")
         specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in PRESETS[args.preset]() for seed in seeds]
         for spec in specs:
             spec.check()
         out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
     except (ValueError, UsageError, AgentLoadError) as e:
         return fail(PROG, str(e))
-    jobs = [(spec, str(out / run_name(spec))) for spec in specs]
-    todo = [j for j in jobs if not (Path(j[1]) / "result.json").exists()]
+    jobs = [(spec, str(out / run_name(spec, names[spec.agent]))) for spec in specs]
+    todo = [j for j in jobs if not finished(Path(j[1]))]
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} on {args.workers} workers")
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as pb
 
 from reports.io import atomic_path
+from worlds.bullet import pb
 from worlds.generate import N_FACADES
 from worlds.texture import (
     CELL_GREY,

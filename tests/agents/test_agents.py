@@ -88,7 +88,7 @@ def test_corrupt_weights_cli_one_line(cli, tmp_path):
     (tmp_path / "fuser.safetensors").write_bytes(b"not a tensor file")
     proc = cli("testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out"),
                env={**os.environ, "AD2_WEIGHTS_DIR": str(tmp_path)})
-    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
     assert proc.returncode == 2 and len(lines) == 1
     assert "python -m agents.fuser.train" in lines[0]
     assert not (tmp_path / "out" / "result.json").exists()

@@ -147,7 +147,7 @@ def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
 ])
 def test_dataset_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
     proc = cli("detectors.dataset", *args, "--out", str(tmp_path / "out"))
-    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
     assert not (tmp_path / "out" / "meta.json").exists()
 
@@ -159,7 +159,7 @@ def test_dataset_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
 ])
 def test_train_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
     proc = cli("detectors.train", *args, "--work", str(tmp_path / "work"), "--weights", str(tmp_path / "w.safetensors"))
-    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
     assert not (tmp_path / "w.safetensors").exists()
 
@@ -251,7 +251,7 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
 def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
     for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):
         proc = cli("detectors.evaluate", *args, "--out", str(tmp_path / "out"))
-        lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build")]
+        lines = [l for l in proc.stderr.splitlines() if l.strip()]
         assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
 
 

@@ -13,7 +13,8 @@ def route_cli(cli):
 
 
 def error_lines(proc):
-    return [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("pybullet build time")]
+    """Every non-empty stderr line (PyBullet's import banner included: worlds.bullet hides it)."""
+    return [l for l in proc.stderr.splitlines() if l.strip()]
 
 
 @pytest.mark.parametrize(
@@ -77,3 +78,15 @@ def test_user_agent_infractions(route_cli, tmp_path):
     assert r["infraction_penalty"] == pytest.approx(expected, abs=1e-6)
     assert r["infraction_penalty"] < 1.0
     assert r["route_completion"] < 100.0
+
+
+@pytest.mark.parametrize("module, args, mentions", [
+    ("testbed.gallery", ["--route", "town1/smoke", "--frame", "100000"], "--frame must be in 0..2660"),
+    ("testbed.gallery", ["--seed", "-1"], "non-negative"),
+    ("testbed.bench", ["--width", "0"], "16..1024"),
+    ("testbed.bench", ["--seed", "-1"], "non-negative"),
+])
+def test_other_commands_bad_input_one_line_exit_2(cli, tmp_path, module, args, mentions):
+    proc = cli(module, *args)
+    lines = error_lines(proc)
+    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr

@@ -23,3 +23,23 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
     (tmp_path / "expert_none_s0" / "result.json").unlink()
     proc = sweep(tmp_path)
     assert proc.returncode == 0 and "1 of 2 runs already finished" in proc.stdout and "running 1" in proc.stdout
+
+
+@pytest.mark.parametrize("args, mentions", [(["--seeds", "abc"], "--seeds"), (["--seeds", "-1"], "--seeds"), (["--agents", ","], "--agents names no agent")])
+def test_sweep_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
+    proc = cli("testbed.sweep", *args, "--out", str(tmp_path / "sweep"))
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+
+
+def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):
+    from testbed.runspec import RunSpec
+    from testbed.sweep import finished, run_name
+
+    name = run_name(RunSpec(agent="/abs/path/agent.py:Agent", attack="snal", epsilon=4, interval=11, seed=2))
+    assert "/" not in name and name == "abs-path-agent.py-Agent_snal_eps4_d11_s2"
+    assert run_name(RunSpec(agent="x.py:Mine"), agent_name="mine") == "mine_none_s0"
+    (tmp_path / "result.json").write_text('{"agent": "fu')  # cut short by a kill
+    assert not finished(tmp_path)
+    (tmp_path / "result.json").write_text('{"agent": "fuser"}')
+    assert finished(tmp_path)
