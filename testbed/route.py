@@ -36,8 +36,9 @@ def write_run(out: Path, log: RunLog) -> None:
     town = load_town(r["route"].split("/")[0])
     route = load_route(r["route"])
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
+    ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if r["status"] == "agent_error" else ""
     title = (f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
-             f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}")
+             f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
                        log.trace.get("attacked"), r["alarms"])
@@ -98,19 +99,25 @@ def main(argv=None) -> int:
         writable_dir(out)
     except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:
         return fail(PROG, str(e))
-    results = []
+    results, status = [], 0
     for route in routes:
         log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector)
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         write_run(folder, log)
         results.append(log.result)
         print("\n".join(summary_lines(log.result)))
+        if log.agent_traceback is not None:
+            err = log.result["agent_error"]
+            print(f"{PROG}: agent {log.result['agent']!r} failed at frame {err['frame']} on {route.name} ({err['type']}: {err['message']}); "
+                  "the route was scored as driven so far" + ("; its traceback:" if log.agent_traceback else ""), file=sys.stderr)
+            print(log.agent_traceback, file=sys.stderr, end="")
+            status = 1
     if len(results) > 1:
         agg = aggregate(results)
         atomic_write_json(out / "summary.json", agg)
         print(f"all {agg['routes']} routes: DS {agg['driving_score']:.2f}  R {agg['route_completion']:.2f}  P {agg['infraction_penalty']:.4f}")
     print(f"wrote {out}")
-    return 0
+    return status
 
 
 if __name__ == "__main__":

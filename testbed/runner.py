@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm import tqdm
 
 from reports.tables import criteria_row
-from testbed.contracts import DETECTOR_LABELS, Detector
+from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
@@ -24,6 +25,23 @@ class RunLog:
     result: dict
     trace: dict[str, np.ndarray]
     snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
+    agent_traceback: str | None = None  # the agent's own traceback when it failed (status "agent_error")
+
+
+def user_traceback(error: BaseException) -> str:
+    """The traceback of an agent's exception from the agent's own frame on (the testbed's call site left out)."""
+    tb = error.__traceback__
+    return "".join(traceback.format_exception(type(error), error, tb.tb_next if tb is not None else None))
+
+
+def as_control(value) -> Control:
+    """The agent's return value as a Control; TypeError with the reason if it is something else."""
+    if isinstance(value, Control):
+        fields = (value.steer, value.throttle, value.brake)
+        if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in fields):
+            return value
+        raise TypeError(f"act() returned a Control with non-numeric fields {fields!r}")
+    raise TypeError(f"act() returned {type(value).__name__} {value!r:.80}, not a Control")
 
 
 def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
@@ -61,7 +79,11 @@ def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(
 def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
            detector: Detector | None) -> RunLog:
     criteria = Criteria(route, sim.town)
-    agent.reset(route, np.random.default_rng([seed, 0xA6E]))
+    fault = None  # the agent's error, as the Leaderboard's "Agent crashed": the route ends, scored as driven
+    try:
+        agent.reset(route, np.random.default_rng([seed, 0xA6E]))
+    except Exception as e:  # noqa: BLE001 - any fault of user code ends the route, never the testbed
+        fault = (e, 0, user_traceback(e))
     if detector is not None:
         detector.reset(route, np.random.default_rng([seed, 0xDE7]))
     obs = sim.reset()
@@ -76,7 +98,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     criteria_time = 0.0
     detector_time = 0.0
     loop0 = time.perf_counter()
-    while True:
+    while fault is None:
         if detector is not None:
             td = time.perf_counter()
             scores = np.asarray(detector.observe(obs), float)
@@ -86,7 +108,16 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
             if label != 0:
                 alarms.append({"frame": obs.frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
         t0 = time.perf_counter()
-        control = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+        try:
+            returned = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+        except Exception as e:  # noqa: BLE001
+            fault = (e, obs.frame, user_traceback(e))
+            break
+        try:
+            control = as_control(returned)
+        except TypeError as e:  # the contract broken: no user frames to show
+            fault = (e, obs.frame, "")
+            break
         agent_time += time.perf_counter() - t0
         obs = sim.step(control)
         t1 = time.perf_counter()
@@ -117,7 +148,8 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     sim.times.add("criteria", criteria_time)
     if detector is not None:
         sim.times.add("detector", detector_time)
-    trace = {k: np.array([r[i] for r in rows]) for i, k in enumerate(("frame", "time", "x", "y", "yaw", "speed", "lane_deviation"))}
+    columns = ("frame", "time", "x", "y", "yaw", "speed", "lane_deviation")
+    trace = {k: np.array([r[i] for r in rows], int if k == "frame" else float) for i, k in enumerate(columns)}
     trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
     if detector is not None:  # the detector's label of each row's frame (-1: the last frame, never observed)
         seen = alarm_labels[1 : len(rows) + 1]
@@ -127,7 +159,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     outside = float(criteria.outside.percentage)
     P = infraction_penalty(infractions, outside)
     ldev = np.abs(trace["lane_deviation"])
-    status = criteria.done or "cut"
+    status = "agent_error" if fault is not None else (criteria.done or "cut")
     frames = int(sim.frame)
     result = {
         "agent": getattr(agent, "name", type(agent).__name__),
@@ -148,7 +180,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "vehicle_blocked": status == "blocked",
         "route_timeout": status == "timeout",
         "timeout_s": criteria.timeout,
-        "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4), "std_abs": round(float(ldev.std()), 4)},
+        "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4) if len(ldev) else 0.0, "std_abs": round(float(ldev.std()), 4) if len(ldev) else 0.0},
         "frames": frames,
         "sim_seconds": round(sim.time, 2),
         "npc_vehicles": int(sim.min_alive[0]),
@@ -166,6 +198,10 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "ticks_per_second": round(frames / max(loop_seconds, 1e-9), 2),
         "ms_per_stage": {k: round(1000 * v / max(frames, 1), 3) for k, v in sim.times.totals.items()},
     }
+    if fault is not None:
+        error, frame, tb = fault
+        result["agent_error"] = {"type": type(error).__name__, "message": str(error)[:500], "frame": int(frame)}
+        return RunLog(result, trace, snapshots, tb)
     return RunLog(result, trace, snapshots)
 
 

@@ -90,3 +90,20 @@ def test_other_commands_bad_input_one_line_exit_2(cli, tmp_path, module, args, m
     proc = cli(module, *args)
     lines = error_lines(proc)
     assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize("cls, error, frame", [("RaisesInAct", "RuntimeError", 10), ("RaisesInReset", "ValueError", 0),
+                                               ("ReturnsTuple", "TypeError", 0), ("ReturnsStrings", "TypeError", 0)])
+def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, frame):
+    # the Leaderboard's "Agent crashed": the route ends, is scored on what was driven, and the tool says so
+    out = tmp_path / "out"
+    proc = route_cli("--agent", f"tests/agents/faulty.py:{cls}", "--route", "town1/smoke", "--traffic", "none", "--out", str(out))
+    assert proc.returncode == 1
+    r = json.loads((out / "result.json").read_text())
+    assert r["status"] == "agent_error" and r["agent_error"]["type"] == error and r["agent_error"]["frame"] == frame
+    assert r["frames"] == frame and r["driving_score"] == 0.0
+    lines = error_lines(proc)
+    assert lines[0].startswith("python -m testbed.route: agent ") and f"failed at frame {frame}" in lines[0]
+    if error != "TypeError":  # the user's own frames follow, not the testbed's
+        assert "tests/agents/faulty.py" in proc.stderr and "testbed/runner.py" not in proc.stderr
+    assert "Traceback" not in lines[0]

@@ -1,0 +1,45 @@
+"""Faulty user agents for the tests: each breaks the agent contract in its own way after a few frames."""
+from agents.base import Control
+
+
+class RaisesInAct:
+    name = "raises"
+
+    def reset(self, route, rng):
+        self.n = 0
+
+    def act(self, obs):
+        self.n += 1
+        if self.n > 10:
+            raise RuntimeError("my planner broke")
+        return Control(throttle=0.5)
+
+
+class RaisesInReset:
+    name = "raises-in-reset"
+
+    def reset(self, route, rng):
+        raise ValueError("no map")
+
+    def act(self, obs):
+        return Control()
+
+
+class ReturnsTuple:
+    name = "tuple"
+
+    def reset(self, route, rng):
+        pass
+
+    def act(self, obs):
+        return (0.0, 0.5, 0.0)
+
+
+class ReturnsStrings:
+    name = "strings"
+
+    def reset(self, route, rng):
+        pass
+
+    def act(self, obs):
+        return Control("left", "fast", "no")
