@@ -2,6 +2,7 @@
 atomically and loaded with one clear line on any problem, naming the command that retrains them."""
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -31,13 +32,29 @@ def load_weights(model: torch.nn.Module, path: Path, train_command: str, error: 
     except (SafetensorError, RuntimeError, ValueError, OSError) as e:
         reason = str(e).splitlines()[0][:120]
         raise error(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None
-    card = path.with_suffix(".json")
-    if not card.is_file():
+    bad = [k for k, v in model.state_dict().items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise error(f"weights file {path} holds non-finite values (in {bad[0]}); retrain with: {train_command}")
+    card_path = path.with_suffix(".json")
+    if not card_path.is_file():
         return {}
     try:
-        return json.loads(card.read_text())
+        card = json.loads(card_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise error(f"weights card {card} is not valid JSON ({e}); retrain with: {train_command}") from None
+        raise error(f"weights card {card_path} is not valid JSON ({e}); retrain with: {train_command}") from None
+    digest = card.get("weights_sha256") if isinstance(card, dict) else None
+    if digest is not None and digest != file_digest(path):
+        raise error(f"weights file {path} is not the one its card {card_path.name} describes (sha256 differs); retrain with: {train_command}")
+    return card
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of a file, hex (the card records it so a changed weights file is noticed)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def save_weights(model: torch.nn.Module, path: Path, card: dict, kind: str) -> None:
@@ -45,7 +62,7 @@ def save_weights(model: torch.nn.Module, path: Path, card: dict, kind: str) -> N
     tensors = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous() for k, v in model.state_dict().items()}
     with atomic_path(path, ".safetensors") as tmp:
         save_file(tensors, tmp, metadata={kind: str(card.get(kind, "")), "dtype": "float16"})
-    atomic_write_json(path.with_suffix(".json"), card)
+    atomic_write_json(path.with_suffix(".json"), {**card, "weights_sha256": file_digest(path)})
 
 
 def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, state: dict) -> None:
