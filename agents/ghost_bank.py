@@ -111,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=20, help="ticks between stolen frames")
     p.add_argument("--out", default=str(BANK))
     args = p.parse_args(argv)
+    if args.every < 1:
+        return fail(PROG, f"--every must be >= 1 tick, got {args.every}")
     names = [r.strip() for r in args.routes.split(",") if r.strip()]
     try:
         for name in names:

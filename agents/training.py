@@ -32,7 +32,12 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
         raise FileNotFoundError(f"no demonstration shards in {folder}; record them with: python -m agents.collect --out {folder}")
     parts: dict[str, list] = {}
     for k, path in enumerate(shards):
-        with np.load(path) as z:
+        try:
+            z = np.load(path)
+            z.files  # noqa: B018 - a file that is no npz archive fails here
+        except (OSError, ValueError) as e:
+            raise FileNotFoundError(f"demonstration shard {path} is corrupt ({e}); delete it and rerun python -m agents.collect --out {folder}") from None
+        with z:
             run = run_lengths(z["meas"][:, 0] < 0.05)  # samples stood still so far
             ok = z["valid"] & (run <= MAX_STANDSTILL)
             for key in ("cameras", "bev", "waypoints", "rule", "density"):

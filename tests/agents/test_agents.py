@@ -251,3 +251,15 @@ def test_controller_holds_a_tight_right_turn(monkeypatch):
     assert _drive_right_turn() < 0.3  # follows a 6.5 m corner to within 0.3 m
     monkeypatch.setattr(fa, "STEER_SCALE", 1.0)  # TransFuser's gains on our 45-degree wheel without rescaling ...
     assert _drive_right_turn() > 0.5  # ... run wide even with a perfect path
+
+
+def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
+    data = tmp_path / "demos"
+    data.mkdir()
+    (data / "ep0000_town2_route0.npz").write_bytes(b"PK\x03\x04 not really a zip archive")
+    cases = [(("agents.fuser.train", "--data", str(data), "--work", str(tmp_path / "w"), "--weights", str(tmp_path / "w.safetensors")), "is corrupt"),
+             (("agents.ghost_bank", "--every", "0", "--out", str(tmp_path / "bank.npz")), "--every must be >= 1")]
+    for args, mentions in cases:
+        proc = cli(*args)
+        lines = [l for l in proc.stderr.splitlines() if l.strip()]
+        assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
