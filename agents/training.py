@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ def load_shards(folder: Path) -> dict[str, np.ndarray]:
         try:
             z = np.load(path)
             z.files  # noqa: B018 - a file that is no npz archive fails here
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, zipfile.BadZipFile) as e:
             raise FileNotFoundError(f"demonstration shard {path} is corrupt ({e}); delete it and rerun python -m agents.collect --out {folder}") from None
         with z:
             run = run_lengths(z["meas"][:, 0] < 0.05)  # samples stood still so far

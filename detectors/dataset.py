@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,7 +114,7 @@ def read_pairs(folder: Path, n_pairs: int | None = None) -> tuple[np.ndarray, np
             with np.load(folder / shard) as z:
                 prev.append(z["prev"])
                 cur.append(z["cur"])
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
             raise FileNotFoundError(f"dataset shard {folder / shard} is missing or corrupt ({e}); rerun {PROG} with the same options to remake it") from None
     prev, cur = np.concatenate(prev)[:n_pairs], np.concatenate(cur)[:n_pairs]
     if len(cur) < n_pairs:
