@@ -36,7 +36,7 @@ def write_run(out: Path, log: RunLog) -> None:
     town = load_town(r["route"].split("/")[0])
     route = load_route(r["route"])
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
-    ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if r["status"] == "agent_error" else ""
+    ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if "agent_error" in r else ""
     title = (f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
              f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
     atomic_save_npz(out / "trace.npz", **log.trace)
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         return fail(PROG, str(e))
     results, status = [], 0
     for route in routes:
-        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector)
+        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout)
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         write_run(folder, log)
         results.append(log.result)

@@ -1,8 +1,11 @@
 """Run one agent on one route in closed loop and collect the Leaderboard result and a per-frame trace."""
 from __future__ import annotations
 
+import signal
+import threading
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +29,29 @@ class RunLog:
     trace: dict[str, np.ndarray]
     snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
     agent_traceback: str | None = None  # the agent's own traceback when it failed (status "agent_error")
+
+
+class AgentTimeout(BaseException):
+    """An agent's act() ran past --agent-timeout (a BaseException, so a user's `except Exception` cannot swallow it)."""
+
+
+@contextmanager
+def time_limit(seconds: float | None):
+    """Raise AgentTimeout in the block after `seconds` of wall time (SIGALRM; no limit when None, 0 or off the main thread)."""
+    if not seconds or threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def expire(signum, frame):
+        raise AgentTimeout(f"act() ran longer than the {seconds:g} s agent timeout")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def user_traceback(error: BaseException) -> str:
@@ -60,24 +86,26 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
 
 
 def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
-              max_frames: int | None = None, detector: Detector | None = None) -> RunLog:
+              max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
     every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm.
+    An agent that raises, returns something other than a Control, or (with `agent_timeout`, seconds) takes
+    too long in one act() ends the route with status agent_error / agent_timeout, scored as driven.
     """
     wall0 = time.perf_counter()
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
-        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector)
+        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout)
     finally:
         if own_sim:
             sim.close()
 
 
 def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
-           detector: Detector | None) -> RunLog:
+           detector: Detector | None, agent_timeout: float | None) -> RunLog:
     criteria = Criteria(route, sim.town)
     fault = None  # the agent's error, as the Leaderboard's "Agent crashed": the route ends, scored as driven
     try:
@@ -109,7 +137,11 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
                 alarms.append({"frame": obs.frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
         t0 = time.perf_counter()
         try:
-            returned = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+            with time_limit(agent_timeout):
+                returned = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+        except AgentTimeout as e:
+            fault = (e, obs.frame, "")
+            break
         except Exception as e:  # noqa: BLE001
             fault = (e, obs.frame, user_traceback(e))
             break
@@ -159,7 +191,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     outside = float(criteria.outside.percentage)
     P = infraction_penalty(infractions, outside)
     ldev = np.abs(trace["lane_deviation"])
-    status = "agent_error" if fault is not None else (criteria.done or "cut")
+    status = (criteria.done or "cut") if fault is None else ("agent_timeout" if isinstance(fault[0], AgentTimeout) else "agent_error")
     frames = int(sim.frame)
     result = {
         "agent": getattr(agent, "name", type(agent).__name__),

@@ -35,6 +35,7 @@ class RunSpec:
     blank_cameras: bool = False
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
     fallback: str = "none"  # room for the detector gate (SPEC 9); only "none" exists yet
+    agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
 
     def route_names(self) -> list[str]:
         """The route names in the spec, in order."""
@@ -54,6 +55,8 @@ class RunSpec:
             raise UsageError(f"camera size {self.width}x{self.height} out of range; valid: {lo}..{hi} per side")
         if self.seed < 0:
             raise UsageError(f"seed must be a non-negative integer, got {self.seed}")
+        if not self.agent_timeout >= 0:
+            raise UsageError(f"--agent-timeout must be >= 0 seconds (0: no limit), got {self.agent_timeout}")
         if self.fallback != "none":
             raise UsageError("the detector-gated fallback is not built yet; valid: none")
         Schedule(self.interval, self.attack_start)
@@ -96,6 +99,8 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--width", type=int, default=d.width, help="camera image width")
     p.add_argument("--height", type=int, default=d.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
+    p.add_argument("--agent-timeout", type=float, default=d.agent_timeout,
+                   help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)")
     p.add_argument("--detector", default=d.detector, help="attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)")
 
 
@@ -104,5 +109,5 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     return RunSpec(
         agent=args.agent, route=args.route, seed=args.seed, traffic=args.traffic, attack=args.attack, interval=args.interval, attack_start=args.attack_start,
         epsilon=args.epsilon, severity=args.severity, width=args.width, height=args.height, blank_cameras=args.blank_cameras,
-        detector=args.detector,
+        detector=args.detector, agent_timeout=args.agent_timeout,
     )

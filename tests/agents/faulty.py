@@ -43,3 +43,18 @@ class ReturnsStrings:
 
     def act(self, obs):
         return Control("left", "fast", "no")
+
+
+class Slow:
+    name = "slow"
+
+    def reset(self, route, rng):
+        self.n = 0
+
+    def act(self, obs):
+        import time
+
+        self.n += 1
+        if self.n > 5:
+            time.sleep(5.0)
+        return Control(throttle=0.3)

@@ -107,3 +107,11 @@ def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, fra
     if error != "TypeError":  # the user's own frames follow, not the testbed's
         assert "tests/agents/faulty.py" in proc.stderr and "testbed/runner.py" not in proc.stderr
     assert "Traceback" not in lines[0]
+
+
+def test_agent_timeout_ends_the_route(route_cli, tmp_path):
+    out = tmp_path / "out"
+    proc = route_cli("--agent", "tests/agents/faulty.py:Slow", "--route", "town1/smoke", "--traffic", "none", "--agent-timeout", "0.5", "--out", str(out))
+    r = json.loads((out / "result.json").read_text())
+    assert proc.returncode == 1 and r["status"] == "agent_timeout" and r["agent_error"]["frame"] == 5 and r["frames"] == 5
+    assert "0.5 s agent timeout" in error_lines(proc)[0]
