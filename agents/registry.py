@@ -1,7 +1,7 @@
 """Agent registry and loader: registered names, `path/to/file.py:Class` or `package.module:Class`."""
 from __future__ import annotations
 
-from testbed.plugins import PluginLoadError, load_plugin_class
+from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
 
 REGISTERED = {
     "expert": "agents.expert:Expert",
@@ -18,7 +18,7 @@ class AgentLoadError(PluginLoadError):
 def load_agent(spec: str):
     """Instantiate the agent named by `spec` (a registered name or a `...:ClassName` reference)."""
     cls = load_plugin_class(spec, REGISTERED, "agent", AgentLoadError)
-    agent = cls()
+    agent = instantiate(cls, spec, "agent", AgentLoadError)
     for attr in ("reset", "act"):
         if not callable(getattr(agent, attr, None)):
             raise AgentLoadError(f"{spec!r} is not an Agent: it has no {attr}() method")

@@ -1,7 +1,7 @@
 """Attack detectors (SPEC 8): AD² and the paper's baselines, by registered name or a user's `file.py:Class`."""
 from __future__ import annotations
 
-from testbed.plugins import PluginLoadError, load_plugin_class
+from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
 
 DETECTORS = {
     "ad2": "detectors.ad2:AD2",
@@ -16,7 +16,7 @@ class DetectorLoadError(PluginLoadError):
 def make_detector(spec: str):
     """Instantiate the detector named by `spec` (a registered name or a `...:ClassName` reference)."""
     cls = load_plugin_class(spec, DETECTORS, "detector", DetectorLoadError)
-    detector = cls()
+    detector = instantiate(cls, spec, "detector", DetectorLoadError)
     for attr in ("reset", "observe", "predict"):
         if not callable(getattr(detector, attr, None)):
             raise DetectorLoadError(f"{spec!r} is not a Detector: it has no {attr}() method")

@@ -26,6 +26,12 @@ def _mean_std(values) -> str:
     return f"{v.mean():.2f}" if len(v) == 1 else f"{v.mean():.2f} ± {v.std():.2f}"
 
 
+def _faults(rs: list[dict]) -> str:
+    """' (agent_error x1)' when runs of the cell ended by the agent's fault, else ''."""
+    n = {st: sum(r["status"] == st for r in rs) for st in ("agent_error", "agent_timeout")}
+    return "".join(f" ({st} x{k})" for st, k in n.items() if k)
+
+
 def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     """One row per (agent, attack parameters, interval), means over seeds; the no-attack row first."""
     groups: dict[tuple, list[dict]] = {}
@@ -43,7 +49,7 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
             "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "":
                 (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
             "Attack interval d": "-" if name == "none" else str(d),
-            "DS": _mean_std([r["driving_score"] for r in rs]),
+            "DS": _mean_std([r["driving_score"] for r in rs]) + _faults(rs),
             "P": _mean_std([r["infraction_penalty"] for r in rs]),
             "R": _mean_std([r["route_completion"] for r in rs]),
             "|L_dev| mean ± std (m)":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import sys
+import traceback
 from pathlib import Path
 
 
@@ -39,3 +40,15 @@ def load_plugin_class(spec: str, registered: dict[str, str], kind: str, error: t
     if not isinstance(cls, type):
         raise error(f"{where!r} has no class {cls_name!r}; {choices}")
     return cls
+
+
+def instantiate(cls: type, spec: str, kind: str, error: type[PluginLoadError] = PluginLoadError):
+    """`cls()`; a fault of the plugin's own constructor becomes one line naming it and where it was raised."""
+    try:
+        return cls()
+    except PluginLoadError:
+        raise
+    except Exception as e:  # noqa: BLE001 - user code
+        tb = traceback.extract_tb(e.__traceback__)
+        where = f" at {tb[-1].filename}:{tb[-1].lineno}" if tb else ""
+        raise error(f"{kind} {spec!r} failed to start: {type(e).__name__}: {e}{where}") from None

@@ -68,6 +68,21 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt)$")  # reports.io.atomic_path's names
+
+
+def remove_stale_temporaries(folders: list[Path]) -> int:
+    """Delete the temporary files an interrupted atomic write left behind (a kill -9 cannot clean up); returns how many."""
+    n = 0
+    for folder in folders:
+        if folder.is_dir():
+            for path in folder.iterdir():
+                if path.is_file() and TEMPORARY.match(path.name):
+                    path.unlink()
+                    n += 1
+    return n
+
+
 def finished(folder: Path) -> bool:
     """Whether a run folder holds a complete result (a truncated or unreadable result.json does not count)."""
     try:
@@ -124,20 +139,33 @@ def main(argv=None) -> int:
     todo = [j for j in jobs if not finished(Path(j[1]))]
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} on {args.workers} workers")
     t0 = time.perf_counter()
+    removed = remove_stale_temporaries([out, *(Path(f) for _, f in jobs)])
+    if removed:
+        print(f"removed {removed} temporary files left by an interrupted run")
+    failed = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
         futs = {pool.submit(run_one, spec, f): f for spec, f in todo}
         for fut in as_completed(futs):
-            fut.result()
+            try:
+                fut.result()
+            except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
+                failed.append(futs[fut])
+                tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
             bar.update(1)
     wall = time.perf_counter() - t0
     results, with_traces = [], []
     for *_, folder in jobs:
+        if not finished(Path(folder)):
+            continue
         r = json.loads((Path(folder) / "result.json").read_text())
         results.append(r)
         with np.load(Path(folder) / "trace.npz") as z:
             with_traces.append((r, {k: z[k] for k in z.files}))
     from reports.sweep import figure4, write_tables
 
+    if not results:
+        print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
+        return 1
     written = write_tables(results, out)
     figure4(with_traces, out / "figure4_lane_deviation.png")
     fresh = sum(r["sim_seconds"] for r, job in zip(results, jobs) if job in todo)
@@ -145,6 +173,9 @@ def main(argv=None) -> int:
     for path in written:
         print(f"wrote {path}")
     print(f"wrote {out / 'figure4_lane_deviation.png'}")
+    if failed:
+        print(f"{PROG}: {len(failed)} of {len(jobs)} runs failed and are left out of the tables; rerun the same command to redo them", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -58,3 +58,16 @@ class Slow:
         if self.n > 5:
             time.sleep(5.0)
         return Control(throttle=0.3)
+
+
+class RaisesInInit:
+    name = "raises-in-init"
+
+    def __init__(self):
+        raise OSError("my model file is missing")
+
+    def reset(self, route, rng):
+        pass
+
+    def act(self, obs):
+        return Control()

@@ -29,6 +29,7 @@ def error_lines(proc):
         (["--seed", "abc"], "int"),
         (["--seed", "-1"], "non-negative"),
         (["--agent", ":"], "unknown agent"),
+        (["--agent", "tests/agents/faulty.py:RaisesInInit"], "failed to start: OSError: my model file is missing at"),
         (["--width", "5"], "16..1024"),
     ],
 )

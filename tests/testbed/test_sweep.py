@@ -1,5 +1,6 @@
 """A two-configuration mini sweep writes the paper's tables and figure, and resumes without redoing runs."""
 import json
+import os
 
 import pytest
 
@@ -43,3 +44,30 @@ def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):
     assert not finished(tmp_path)
     (tmp_path / "result.json").write_text('{"agent": "fuser"}')
     assert finished(tmp_path)
+
+
+@pytest.mark.slow
+def test_sweep_with_a_crashing_agent_writes_its_tables(cli, tmp_path):
+    args = ("testbed.sweep", "--preset", "mini", "--agents", "expert,tests/agents/faulty.py:RaisesInAct", "--route", "town1/smoke", "--traffic", "none",
+            "--out", str(tmp_path))
+    proc = cli(*args)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads((tmp_path / "raises_none_s0" / "result.json").read_text())
+    assert r["status"] == "agent_error" and r["agent_error"]["frame"] == 10
+    table = (tmp_path / "table4_esia.md").read_text()
+    assert "(agent_error x1)" in table and "| expert |" in table
+    proc = cli(*args)
+    assert proc.returncode == 0 and "4 of 4 runs already finished" in proc.stdout
+
+
+def test_stale_temporaries_are_removed(tmp_path):
+    from reports.io import atomic_path
+    from testbed.sweep import remove_stale_temporaries
+
+    (tmp_path / "keep.png").write_bytes(b"x")
+    with pytest.raises(KeyboardInterrupt), atomic_path(tmp_path / "figure.png", ".png") as tmp:
+        leftover = tmp
+        raise KeyboardInterrupt
+    open(tmp_path / ".figure.png.abcd1234.png", "wb").close()  # what a kill -9 leaves (atomic_path could not clean up)
+    assert not os.path.exists(leftover)
+    assert remove_stale_temporaries([tmp_path]) == 1 and sorted(os.listdir(tmp_path)) == ["keep.png"]
