@@ -13,6 +13,20 @@ from testbed.contracts import DETECTOR_LABELS, Observation
 from testbed.weights import save_weights
 
 
+def run_main(main, argv):
+    """(exit status, stderr lines) of a command's main() run in-process (argparse's errors exit)."""
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            status = main(argv)
+        except SystemExit as e:
+            status = e.code
+    return status, [l for l in err.getvalue().splitlines() if l.strip()]
+
+
 def test_ad2_has_about_1_1_million_parameters():
     from detectors.cyberdet import CyberDetNet
 
@@ -145,10 +159,11 @@ def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
     (["--split", "test", "--town", "town2"], "cannot make the test split"),
     (["--split", "valid"], "invalid choice"),
 ])
-def test_dataset_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
-    proc = cli("detectors.dataset", *args, "--out", str(tmp_path / "out"))
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+def test_dataset_bad_input_one_line_exit_2(tmp_path, args, mentions):
+    from detectors.dataset import main
+
+    status, lines = run_main(main, [*args, "--out", str(tmp_path / "out")])
+    assert status == 2 and len(lines) == 1 and mentions in lines[0], lines
     assert not (tmp_path / "out" / "meta.json").exists()
 
 
@@ -157,10 +172,11 @@ def test_dataset_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
     (["--model", "resnet"], "invalid choice"),
     (["--input-size", "big"], "HEIGHTxWIDTH"),
 ])
-def test_train_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
-    proc = cli("detectors.train", *args, "--work", str(tmp_path / "work"), "--weights", str(tmp_path / "w.safetensors"))
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+def test_train_bad_input_one_line_exit_2(tmp_path, args, mentions):
+    from detectors.train import main
+
+    status, lines = run_main(main, [*args, "--work", str(tmp_path / "work"), "--weights", str(tmp_path / "w.safetensors")])
+    assert status == 2 and len(lines) == 1 and mentions in lines[0], lines
     assert not (tmp_path / "w.safetensors").exists()
 
 
@@ -179,6 +195,7 @@ class SaysESIA:
     def predict(self, prev, cur):
         return np.full(len(cur), 3), np.tile([0.1, 0.0, 0.0, 0.9], (len(cur), 1))
 
+@pytest.mark.slow
 
 def test_detector_watches_every_frame_in_closed_loop(smoke):
     from agents.expert import Expert
@@ -224,6 +241,7 @@ def test_baselines_fit_and_predict(tmp_path):
         assert proba.shape == (len(frames), 4) and np.allclose(proba.sum(1), 1.0)
     assert (LAP4().fit(frames, labels).predict_proba(frames).argmax(1)[labels == 1] == 1).mean() > 0.5  # blur lowers the Laplacian's variance
 
+@pytest.mark.slow
 
 def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
@@ -247,6 +265,7 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     for png in ("roc.png", "confusion.png", "tsne_kpca.png"):
         assert (out / png).stat().st_size > 10_000
 
+@pytest.mark.slow
 
 def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
     for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):

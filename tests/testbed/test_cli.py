@@ -93,6 +93,7 @@ def test_other_commands_bad_input_one_line_exit_2(cli, tmp_path, module, args, m
     assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls, error, frame", [("RaisesInAct", "RuntimeError", 10), ("RaisesInReset", "ValueError", 0),
                                                ("ReturnsTuple", "TypeError", 0), ("ReturnsStrings", "TypeError", 0)])
 def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, frame):
@@ -109,6 +110,7 @@ def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, fra
         assert "tests/agents/faulty.py" in proc.stderr and "testbed/runner.py" not in proc.stderr
     assert "Traceback" not in lines[0]
 
+@pytest.mark.slow
 
 def test_agent_timeout_ends_the_route(route_cli, tmp_path):
     out = tmp_path / "out"

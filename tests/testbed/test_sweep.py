@@ -27,10 +27,12 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
 
 
 @pytest.mark.parametrize("args, mentions", [(["--seeds", "abc"], "--seeds"), (["--seeds", "-1"], "--seeds"), (["--agents", ","], "--agents names no agent")])
-def test_sweep_bad_input_one_line_exit_2(cli, tmp_path, args, mentions):
-    proc = cli("testbed.sweep", *args, "--out", str(tmp_path / "sweep"))
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+def test_sweep_bad_input_one_line_exit_2(capsys, tmp_path, args, mentions):
+    from testbed.sweep import main
+
+    status = main([*args, "--out", str(tmp_path / "sweep")])
+    lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert status == 2 and len(lines) == 1 and mentions in lines[0], lines
 
 
 def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):

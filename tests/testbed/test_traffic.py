@@ -53,21 +53,25 @@ def town_traffic():
     yield traffic, travelled, crossings, alive, start
     scene.close()
 
+@pytest.mark.slow
 
 def test_npcs_never_run_red_lights(town_traffic):
     traffic = town_traffic[0]
     assert traffic.npc_red_light == 0
 
+@pytest.mark.slow
 
 def test_npc_npc_collisions_rare(town_traffic):
     assert town_traffic[0].npc_collisions <= 1
 
+@pytest.mark.slow
 
 def test_npcs_keep_moving_and_stay_alive(town_traffic):
     traffic, travelled, _, alive, _ = town_traffic
     assert min(a[0] for a in alive) >= 30 and min(a[1] for a in alive) >= 20
     assert np.median(travelled) > 150.0  # two minutes at city speeds, lights and stops included
 
+@pytest.mark.slow
 
 def test_pedestrians_cross_by_the_rules(town_traffic):
     crossings = town_traffic[2]
