@@ -10,20 +10,17 @@ are written atomically and finished ones are skipped, so a killed run resumes wh
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from agents.expert import Expert
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
 from reports.io import atomic_save_npz
-from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
 from testbed.contracts import Control
 from testbed.criteria import Criteria
 from testbed.sim import SimConfig, Simulation
@@ -167,14 +164,7 @@ def main(argv=None) -> int:
     print(f"{args.episodes - len(todo)} of {args.episodes} episodes already recorded in {out}; recording {len(todo)}")
     t0 = time.perf_counter()
     log = out / "episodes.jsonl"
-    with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="episodes", unit="ep") as bar:
-        futures = [pool.submit(run_episode, *job) for job in todo]
-        for fut in as_completed(futures):
-            info = fut.result()
-            with open(log, "a") as f:
-                f.write(json.dumps(info) + "\n")
-            bar.set_postfix(samples=info["samples"], status=info["status"])
-            bar.update(1)
+    run_episodes(run_episode, todo, args.workers, log, ("samples", "status"))
     shards = sorted(out.glob("ep*.npz"))
     total = valid = 0
     for s in shards:

@@ -16,6 +16,7 @@ import numpy as np
 
 BANK = Path(__file__).with_name("ghost_bank.npz")
 GHOSTS_PER_CAMERA = 3
+EPSILONS = (4, 8)  # the paper's l-inf bounds
 
 
 def load_bank(path: Path = BANK) -> list[tuple[np.ndarray, np.ndarray, str]]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import torch
 from sklearn.decomposition import PCA
 from sklearn.kernel_approximation import RBFSampler
 from sklearn.linear_model import LogisticRegression
@@ -60,24 +61,21 @@ class FuserFeatures:
     """The `fuser` agent's camera encoder as a frozen feature extractor: (N, 3, H, W, 3) uint8 -> (N, 3, 192)."""
 
     def __init__(self) -> None:
-        import torch
-
         from agents.fuser.agent import WEIGHTS, load_weights
         from agents.fuser.model import FuserNet
 
         net = FuserNet()
         load_weights(net, WEIGHTS, "python -m agents.fuser.train")
         self.encoder = net.camera.eval()
-        self.torch = torch
 
     def __call__(self, cameras: np.ndarray, batch: int = 64) -> np.ndarray:
         from agents.inputs import camera_input
 
         out = []
-        with self.torch.no_grad():
+        with torch.no_grad():
             for i in range(0, len(cameras), batch):
                 x = np.stack([camera_input(f) for f in cameras[i : i + batch]])  # (B, 3, 48, 80, 3)
-                t = self.torch.from_numpy(x).permute(0, 1, 4, 2, 3).float().div(255.0).sub(0.5)
+                t = torch.from_numpy(x).permute(0, 1, 4, 2, 3).float().div(255.0).sub(0.5)
                 out.append(self.encoder(t.flatten(0, 1)).view(len(x), 3, -1).numpy())
         return np.concatenate(out).astype(np.float64)
 
@@ -92,7 +90,7 @@ class KernelPCADetector:
         self.pca: PCA | None = None
         self.clf = _classifier(seed)
 
-    def _mapped(self, cameras: np.ndarray) -> np.ndarray:
+    def mapped(self, cameras: np.ndarray) -> np.ndarray:
         """(N, 3, H, W, 3) frames -> (N * 3, D) mapped encoder features, one row per camera."""
         if self.features is None:
             self.features = FuserFeatures()
@@ -107,13 +105,13 @@ class KernelPCADetector:
 
     def log_errors(self, cameras: np.ndarray) -> np.ndarray:
         """(N, 3): log squared reconstruction error of each camera's mapped features under the clean PCA."""
-        phi = self._mapped(cameras)
+        phi = self.mapped(cameras)
         recon = self.pca.inverse_transform(self.pca.transform(phi))
         return np.log(((phi - recon) ** 2).sum(1) + 1e-12).reshape(len(cameras), 3)
 
     def fit(self, cameras: np.ndarray, labels: np.ndarray, clean: np.ndarray, weights: np.ndarray | None = None) -> KernelPCADetector:
         """Fit the PCA on `clean` frames (N, 3, H, W, 3), then the classifier on the labelled frames' errors."""
-        self.pca = PCA(n_components=EXPLAINED_VARIANCE, svd_solver="full").fit(self._mapped(clean))
+        self.pca = PCA(n_components=EXPLAINED_VARIANCE, svd_solver="full").fit(self.mapped(clean))
         self.clf.fit(self.log_errors(cameras), labels, logisticregression__sample_weight=weights)
         return self
 

@@ -13,16 +13,14 @@ import json
 import sys
 import time
 import zipfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from detectors.samples import SAMPLES_PER_PAIR, Samples, build_samples
 from reports.io import atomic_save_npz, atomic_write_json
-from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
 from worlds.catalog import is_training_town, town_seed
 from worlds.routes import N_ROUTES
 
@@ -159,14 +157,7 @@ def main(argv=None) -> int:
         todo = [ep for ep in episodes if not (out / ep.shard).exists()]
         if todo:
             print(f"{len(episodes) - len(todo)} of {len(episodes)} episodes already recorded in {out}; driving {len(todo)} for {n_pairs} pairs")
-        with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="episodes", unit="ep", disable=not todo) as bar:
-            futures = [pool.submit(record_episode, ep, str(out / ep.shard)) for ep in todo]
-            for fut in as_completed(futures):
-                info = fut.result()
-                with open(log, "a") as f:
-                    f.write(json.dumps(info) + "\n")
-                bar.set_postfix(pairs=info["pairs"], status=info["status"])
-                bar.update(1)
+        run_episodes(record_episode, [(ep, str(out / ep.shard)) for ep in todo], args.workers, log, ("pairs", "status"))
         counts = []
         for ep in episodes:
             with np.load(out / ep.shard) as z:

@@ -189,7 +189,7 @@ def main(argv=None) -> int:
         frames, labels, _, _ = frames_t(test)
         pick = np.linspace(0, len(frames) - 1, min(TSNE_POINTS, len(frames))).round().astype(int)
         cop = built["cop"].model
-        feats = cop.pca.transform(cop._mapped(frames[pick])).reshape(len(pick), -1)
+        feats = cop.pca.transform(cop.mapped(frames[pick])).reshape(len(pick), -1)
         tsne_png(out / "tsne_kpca.png", feats, labels[pick], "t-SNE of CoP's KPCA features of frames t (Figure 6)")
     if args.unseen:
         prev, cur, _ = read_pairs(Path(args.data))

@@ -12,14 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from attacks.esia import ESIA
+from attacks.esia import ESIA, SEVERITY
 from attacks.poltergeist import Poltergeist
-from attacks.snal import SNAL
+from attacks.snal import EPSILONS, SNAL
 from testbed.contracts import DETECTOR_LABELS
 
 ATTACKS = DETECTOR_LABELS[1:]  # poltergeist, snal, esia: label k + 1 is attack k
-SNAL_EPSILONS = (4, 8)
-ESIA_SEVERITIES = ("low", "med", "high")
+SNAL_EPSILONS = EPSILONS
+ESIA_SEVERITIES = tuple(SEVERITY)
 CLEAN = -1  # source code of a clean frame in `combos`; attack k's frame is k
 SAMPLES_PER_PAIR = 1 + 3 * len(ATTACKS)
 

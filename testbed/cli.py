@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -28,6 +29,22 @@ def fail(prog: str, message: str) -> int:
     """Print one error line and return exit status 2."""
     print(f"{prog}: error: {message}", file=sys.stderr)
     return 2
+
+
+def run_episodes(fn, jobs: list[tuple], workers: int, log: Path, show: tuple[str, ...]) -> None:
+    """Run `fn(*job)` for every job on a pool of `workers` processes with a progress bar (showing the summary's
+    `show` keys); each summary dict `fn` returns is appended to the JSON-lines `log` as it arrives."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not jobs) as bar:
+        for fut in as_completed([pool.submit(fn, *job) for job in jobs]):
+            info = fut.result()
+            with open(log, "a") as f:
+                f.write(json.dumps(info) + "\n")
+            bar.set_postfix({k: info[k] for k in show})
+            bar.update(1)
 
 
 def writable_dir(path: Path) -> Path:

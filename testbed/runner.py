@@ -5,7 +5,7 @@ import signal
 import threading
 import time
 import traceback
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,6 +125,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     agent_time = 0.0
     criteria_time = 0.0
     detector_time = 0.0
+    no_limit = nullcontext()  # reusable: the tick builds no timer when there is no --agent-timeout
     loop0 = time.perf_counter()
     while fault is None:
         if detector is not None:
@@ -137,7 +138,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
                 alarms.append({"frame": obs.frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
         t0 = time.perf_counter()
         try:
-            with time_limit(agent_timeout):
+            with time_limit(agent_timeout) if agent_timeout else no_limit:
                 returned = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
         except AgentTimeout as e:
             fault = (e, obs.frame, "")

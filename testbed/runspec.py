@@ -6,6 +6,8 @@ import argparse
 from dataclasses import dataclass, replace
 
 from attacks import ATTACKS, make_attack
+from attacks.esia import SEVERITY
+from attacks.snal import EPSILONS
 from testbed.cli import UsageError
 from testbed.contracts import Schedule
 from testbed.sensors import CameraConfig
@@ -13,8 +15,6 @@ from testbed.sim import TRAFFIC_PRESETS, SimConfig
 from worlds.routes import Route, load_route
 
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
-SEVERITIES = ("low", "med", "high")
-EPSILONS = (4, 8)
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--interval", type=int, default=d.interval, help="attack every D-th frame (1 = continuous)")
     p.add_argument("--attack-start", type=int, default=d.attack_start, help="first attacked frame")
     p.add_argument("--epsilon", type=int, default=d.epsilon, choices=EPSILONS, help="SNAL l-inf bound")
-    p.add_argument("--severity", default=d.severity, choices=SEVERITIES, help="ESIA strips: 3 / 6 / 15")
+    p.add_argument("--severity", default=d.severity, choices=tuple(SEVERITY), help="ESIA strips: 3 / 6 / 15")
     p.add_argument("--width", type=int, default=d.width, help="camera image width")
     p.add_argument("--height", type=int, default=d.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
