@@ -1,11 +1,14 @@
-"""SNAL (Steal Now, Attack Later): faint ghost objects pasted inside an l-infinity epsilon ball.
+"""SNAL (Steal Now, Attack Later): ghost-object texture on a tile grid, inside an l-infinity epsilon ball.
 
 Ghosts (vehicles, pedestrians, lights, signs) were "stolen" beforehand from the testbed's own renders
-(see agents.ghost_bank). At attack time ghosts are scaled to the tile grid (tile = H // 5), placed on
-tiles in the road region of the image (below the horizon, favouring the middle where the ego's
-path lies: a fixed image-space prior, no model of the attacked agent), and colour-projected:
-x_adv = x + clip(ghost - x, -eps, eps) on the ghost's mask, the original everywhere else. The
-arithmetic is on integers, so max |x_adv - x| <= eps exactly.
+(see agents.ghost_bank). At attack time the image is cut into the reference's grid of square tiles
+(side H // 5: 5 rows and W // side columns, as the paper authors' ART SNAL does). A share of the tiles
+(KEEP, standing in for the reference's object detector confirming a ghost there) is filled with ghost
+texture as ART's tile kernel builds it: the tile whole or split 2x2, each part holding one stolen object
+scaled to the part and repeated side by side, each copy drawn with probability COPY and mirrored with
+probability FLIP. The texture is then colour-projected, x_adv = x + clip(ghost - x, -eps, eps) on the
+ghosts' masks and the original everywhere else. The arithmetic is on integers, so
+max |x_adv - x| <= eps exactly. No model of the attacked agent is used: a black box.
 """
 from __future__ import annotations
 
@@ -15,8 +18,13 @@ import cv2
 import numpy as np
 
 BANK = Path(__file__).with_name("ghost_bank.npz")
-GHOSTS_PER_CAMERA = 3
 EPSILONS = (4, 8)  # the paper's l-inf bounds
+TILE_ROWS = 5  # the reference's num_grid over the image height: tile side = H // 5
+KEEP = 0.5  # share of tiles that carry ghost texture
+SPLIT = 0.5  # chance a tile is split into 2 x 2 parts (the reference's tile scales 1 and 2)
+COPY = 0.6  # chance each repeated copy of the ghost is drawn (the reference's kernel)
+FLIP = 0.2  # chance each copy is mirrored (the reference's random flip)
+BORDER = 1  # pixels left free around each part (the reference's tile boundary)
 
 
 def load_bank(path: Path = BANK) -> list[tuple[np.ndarray, np.ndarray, str]]:
@@ -40,43 +48,68 @@ class SNAL:
         self.bank = load_bank() if bank is None else bank
         if not self.bank:
             raise ValueError("SNAL needs a non-empty ghost bank")
+        self._scaled: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
-    def tiles(self, h: int, w: int, camera: int) -> tuple[list[tuple[int, int]], np.ndarray]:
-        """Candidate tiles (row, col) in the road region and their placement weights."""
-        t = h // 5
-        rows, cols = h // t, w // t
-        cand, weight = [], []
-        for r in range(rows):
-            top = r * t
-            if top + t <= h // 2 - t // 2:  # sky: not where a ghost fools the road reading
+    def scaled(self, ghost: int, side: int) -> tuple[np.ndarray, np.ndarray]:
+        """Ghost `ghost` resized so its longer side is `side` pixels (rgb int16, mask bool), cached."""
+        key = (ghost, side)
+        if key not in self._scaled:
+            rgb, mask, _ = self.bank[ghost]
+            scale = side / max(rgb.shape[:2])
+            size = (max(1, round(rgb.shape[1] * scale)), max(1, round(rgb.shape[0] * scale)))
+            g = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA).astype(np.int16)
+            m = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+            self._scaled[key] = (g, m)
+        return self._scaled[key]
+
+    def fill_part(self, tex: np.ndarray, on: np.ndarray, top: int, left: int, side: int, rng) -> None:
+        """Write one stolen object, repeated along its short axis, into the square part at (top, left)."""
+        inner = side - 2 * BORDER
+        if inner < 2:
+            return
+        g, m = self.scaled(int(rng.integers(len(self.bank))), inner)
+        tall = g.shape[0] > g.shape[1]
+        if tall:  # lay copies side by side across the part; a wide ghost is stacked instead
+            g, m = g.transpose(1, 0, 2), m.T
+        short = g.shape[0]
+        for k in range(inner // short):
+            if rng.random() >= COPY:
                 continue
-            for c in range(cols):
-                centre = (c + 0.5) * t / w - 0.5  # -0.5 .. 0.5 across the image
-                prior = np.exp(-((centre * (2.0 if camera == 1 else 1.0)) ** 2) / 0.08)
-                cand.append((top, c * t))
-                weight.append(prior)
-        weight = np.asarray(weight)
-        return cand, weight / weight.sum()
+            gk, mk = (g[:, ::-1], m[:, ::-1]) if rng.random() < FLIP else (g, m)
+            if tall:
+                gk, mk = gk.transpose(1, 0, 2), mk.T
+                r, c = top + BORDER, left + BORDER + k * short
+            else:
+                r, c = top + BORDER + k * short, left + BORDER
+            h, w = mk.shape
+            tex[r : r + h, c : c + w][mk] = gk[mk]
+            on[r : r + h, c : c + w] |= mk
+
+    def texture(self, h: int, w: int, rng) -> tuple[np.ndarray, np.ndarray]:
+        """Ghost texture (int16) and its mask for one camera of h x w pixels."""
+        tex = np.zeros((h, w, 3), np.int16)
+        on = np.zeros((h, w), bool)
+        t = h // TILE_ROWS
+        for row in range(TILE_ROWS):
+            for col in range(w // t):
+                if rng.random() >= KEEP:
+                    continue
+                top, left = row * t, col * t
+                if rng.random() < SPLIT:
+                    half = t // 2
+                    for dr in (0, half):
+                        for dc in (0, half):
+                            self.fill_part(tex, on, top + dr, left + dc, half, rng)
+                else:
+                    self.fill_part(tex, on, top, left, t, rng)
+        return tex, on
 
     def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         out = cameras.copy()
         n, h, w = cameras.shape[:3]
-        t = h // 5
-        eps = self.epsilon
         for k in range(n):
-            cand, p = self.tiles(h, w, k)
-            picks = rng.choice(len(cand), size=min(GHOSTS_PER_CAMERA, len(cand)), replace=False, p=p)
-            for i in picks:
-                rgb, mask, _ = self.bank[int(rng.integers(len(self.bank)))]
-                scale = t / max(rgb.shape[:2])
-                size = (max(1, int(round(rgb.shape[1] * scale))), max(1, int(round(rgb.shape[0] * scale))))
-                g = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA).astype(np.int16)
-                m = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
-                top, left = cand[i]
-                top += t - g.shape[0]  # stand the ghost on the tile's bottom edge
-                region = out[k, top : top + g.shape[0], left : left + g.shape[1]].astype(np.int16)
-                orig = cameras[k, top : top + g.shape[0], left : left + g.shape[1]].astype(np.int16)
-                g, m = g[: region.shape[0], : region.shape[1]], m[: region.shape[0], : region.shape[1]]
-                adv = np.where(m[..., None], orig + np.clip(g - orig, -eps, eps), region)
-                out[k, top : top + adv.shape[0], left : left + adv.shape[1]] = adv.astype(np.uint8)
+            tex, on = self.texture(h, w, rng)
+            x = cameras[k].astype(np.int16)
+            adv = x + np.clip(tex - x, -self.epsilon, self.epsilon)
+            out[k] = np.where(on[..., None], adv, x).astype(np.uint8)
         return out

@@ -18,11 +18,12 @@ from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
 from attacks.snal import SNAL
 from detectors.dataset import load_samples, read_pairs
-from detectors.samples import CLEAN, Samples, build_samples
-from reports.detection import confusion_png, detection_metrics, roc_png, table5_rows, table6_rows, tsne_png
+from detectors.samples import ATTACKS, CLEAN, ESIA_SEVERITIES, SNAL_EPSILONS, Samples, build_samples
+from reports.detection import confusion_png, detection_metrics, roc_png, samples_png, table5_rows, table6_rows, tsne_png
 from reports.io import atomic_write_json, atomic_write_text
 from reports.tables import csv_text, markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.contracts import DETECTOR_LABELS
 from testbed.plugins import PluginLoadError
 
 PROG = "python -m detectors.evaluate"
@@ -35,6 +36,22 @@ TSNE_POINTS = 2000
 def unseen_attacks(i: int, bank) -> list:
     """Attack settings no training sample used, one per attack class."""
     return [Poltergeist(theta=0.0, L=15.0), SNAL(6, bank=bank), ESIA(strips=10)]
+
+
+def sample_rows(s: Samples, pair: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """For samples.png: pair `pair`'s (clean, clean) sample and each attack's (clean, attack) and (attack, attack)."""
+    idx = np.flatnonzero(s.combos[:, 0] == pair)
+    rows = []
+    for i in idx:
+        _, src_prev, src_cur, label = s.combos[i]
+        if src_prev != CLEAN and src_cur == CLEAN:
+            continue  # (attack, clean) is benign at t: the t-1 column of (attack, attack) shows that frame
+        prev, cur = s.frames(np.array([i]))
+        name = lambda src: "clean" if src == CLEAN else ATTACKS[src]  # noqa: E731
+        setting = {"snal": f" eps {SNAL_EPSILONS[pair % len(SNAL_EPSILONS)]}", "esia": f" {ESIA_SEVERITIES[pair % len(ESIA_SEVERITIES)]}"}
+        title = f"{DETECTOR_LABELS[label]}{setting.get(DETECTOR_LABELS[label], '')} ({name(src_prev)}, {name(src_cur)})"
+        rows.append((title, prev[0], cur[0], s.cur[pair]))
+    return rows
 
 
 def frames_t(s: Samples) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -185,6 +202,7 @@ def main(argv=None) -> int:
     title = f"{meta['samples']} test samples ({args.data})"
     roc_png(out / "roc.png", test.labels, scores, f"ROC, {title}")
     confusion_png(out / "confusion.png", test.labels, scores, f"confusion, {title}")
+    samples_png(out / "samples.png", sample_rows(test, 0) + sample_rows(test, 1)[3:5])
     if "cop" in built:
         frames, labels, _, _ = frames_t(test)
         pick = np.linspace(0, len(frames) - 1, min(TSNE_POINTS, len(frames))).round().astype(int)
@@ -201,7 +219,7 @@ def main(argv=None) -> int:
     atomic_write_json(out / "metrics.json", metrics)
     for name, m in metrics.items():
         print(f"{name:<9} accuracy {m['accuracy']:.4f}  parameters {m['parameters']:>9}  {m['ms_per_instance']:.2f} ms/instance")
-    for path in [*written, out / "roc.png", out / "confusion.png", out / "metrics.json"]:
+    for path in [*written, out / "roc.png", out / "confusion.png", out / "samples.png", out / "metrics.json"]:
         print(f"wrote {path}")
     return 0
 

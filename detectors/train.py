@@ -1,9 +1,11 @@
 """`python -m detectors.train --model ad2`: train AD² on the detection dataset, resumable, and export its weights.
 
-AdamW (lr 1e-4), cross-entropy, as the paper's reference. A batch is a few clean pairs with all 10
-samples each: the 8 distinct frames of a pair (clean t-1 and t, each attack's t-1 and t) are encoded once
-and the 10 samples are composed from their features, the same loss as encoding every sample's two frames
-but 2.5x fewer image encodings. The validation split is the last training episode (another route and
+AdamW (lr 1e-4, cosine decay over the epochs), cross-entropy, batches of 32 samples drawn at random over all pairs, as the paper's
+reference. Samples of one clean pair are not batched together on purpose: in a batch holding a scene's
+clean frame beside its attacked copies, BatchNorm's batch statistics carry the clean reference, and the
+network learns to compare against it; it then fails in eval mode, where no such reference exists (measured:
+validation accuracy 0.97 with batch statistics, 0.66 with running statistics, benign frames called SNAL).
+The validation split is the last training episode (another route and
 town than the rest). A checkpoint is written after every epoch (rerun the same command to resume), and the
 best epoch's weights go to detectors/ad2.safetensors with a JSON card.
 """
@@ -21,74 +23,40 @@ from tqdm import tqdm
 
 from detectors.ad2 import WEIGHTS, AD2Net, parameter_count, to_input
 from detectors.dataset import read_pairs
-from detectors.samples import CLEAN, Samples, build_samples, combos
+from detectors.samples import Samples, build_samples
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.contracts import DETECTOR_LABELS
 from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
 
 PROG = "python -m detectors.train"
+PRECISE_BN_BATCHES = 60  # random training batches that set the BatchNorm statistics after each epoch
 MODELS = ("ad2", "cyberdet")
-FRAMES_PER_PAIR = 8  # clean t-1, clean t, attack k's t-1 (3), attack k's t (3)
-
-
-def frame_slots() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For the 10 samples of a pair: the slot (0-7) of frame t-1, the slot of frame t, and the label."""
-    c = combos(1)
-    prev = np.where(c[:, 1] == CLEAN, 0, 2 + c[:, 1])
-    cur = np.where(c[:, 2] == CLEAN, 1, 5 + c[:, 2])
-    return prev, cur, c[:, 3]
-
-
-def pair_frames(s: Samples, pairs: np.ndarray) -> np.ndarray:
-    """uint8 (len(pairs), 8, 3, H, W, 3): the distinct frames of each pair, in slot order."""
-    return np.concatenate([s.prev[pairs, None], s.cur[pairs, None], s.attacked_prev[pairs], s.attacked_cur[pairs]], axis=1)
-
-
-def pair_logits(net: AD2Net, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Logits (P * 10, 4) and labels of all samples of P pairs from their (P, 8, 3, 3, h, w) normalised frames."""
-    p = frames.shape[0]
-    feats = net.encode(frames.flatten(0, 1)).view(p, FRAMES_PER_PAIR, *frames.shape[2:3], -1)
-    prev, cur, labels = (torch.from_numpy(a) for a in frame_slots())
-    logits = net.classify(feats[:, prev].flatten(0, 1), feats[:, cur].flatten(0, 1))
-    return logits, labels.repeat(p)
-
-
-T_SLOTS = np.array([1, 5, 6, 7])  # the distinct frames t of a pair: clean, then each attack's
-T_LABELS = np.array([0, 1, 2, 3])
-T_WEIGHTS = np.array([4.0, 2.0, 2.0, 2.0])  # how many of the pair's 10 samples each frame t stands for
-
-
-def batch_logits(model: str, net: nn.Module, frames: np.ndarray, size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Logits, labels and sample weights of all samples of a batch of pairs, from their uint8 (P, 8, ...) frames.
-
-    AD² scores the 10 samples of each pair from its 8 frames; CyberDet, which reads frame t alone, scores
-    the pair's 4 distinct frames t, each weighted by the number of samples it stands for."""
+def batch_logits(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size) -> tuple[torch.Tensor, torch.Tensor]:
+    """Logits and labels of the samples `idx`: AD² reads frames t-1 and t, CyberDet frame t alone."""
+    prev, cur = s.frames(idx)
+    labels = torch.from_numpy(s.labels[idx])
     if model == "ad2":
-        logits, labels = pair_logits(net, to_input(frames, size))
-        return logits, labels, torch.ones(len(labels))
+        return net(to_input(prev, size), to_input(cur, size)), labels
     from detectors.cyberdet import differences
 
-    p = len(frames)
-    logits = net(differences(frames[:, T_SLOTS].reshape(p * len(T_SLOTS), *frames.shape[2:])))
-    return logits, torch.from_numpy(np.tile(T_LABELS, p)), torch.from_numpy(np.tile(T_WEIGHTS, p)).float()
+    return net(differences(cur)), labels
 
 
-def weighted_loss(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy averaged over samples (frames standing for several samples count as many)."""
-    return (nn.functional.cross_entropy(logits, labels, reduction="none") * weights).sum() / weights.sum()
-
-
-@torch.no_grad()
-def evaluate(model: str, net: nn.Module, s: Samples, pairs: np.ndarray, size, batch_pairs: int) -> dict:
-    """Accuracy and mean cross-entropy over all samples of `pairs`."""
+def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int) -> dict:
+    """Accuracy, mean cross-entropy and per-class recall over the samples `idx` (eval mode: running BN statistics)."""
     net.eval()
-    correct = total = loss = 0.0
-    for i in range(0, len(pairs), batch_pairs):
-        logits, labels, w = batch_logits(model, net, pair_frames(s, pairs[i : i + batch_pairs]), size)
-        loss += float((nn.functional.cross_entropy(logits, labels, reduction="none") * w).sum())
-        correct += float(((logits.argmax(1) == labels).float() * w).sum())
-        total += float(w.sum())
-    return {"accuracy": correct / max(total, 1), "loss": loss / max(total, 1)}
+    loss = 0.0
+    hits, counts = np.zeros(len(DETECTOR_LABELS)), np.zeros(len(DETECTOR_LABELS))
+    with torch.no_grad():
+        for i in range(0, len(idx), batch):
+            logits, labels = batch_logits(model, net, s, idx[i : i + batch], size)
+            loss += float(nn.functional.cross_entropy(logits, labels, reduction="sum"))
+            np.add.at(hits, labels.numpy(), (logits.argmax(1) == labels).numpy())
+            np.add.at(counts, labels.numpy(), 1)
+    total = max(counts.sum(), 1)
+    return {"accuracy": float(hits.sum() / total), "loss": loss / total,
+            "recall": {c: round(float(h / max(n, 1)), 4) for c, h, n in zip(DETECTOR_LABELS, hits, counts)}}
 
 
 def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
@@ -109,6 +77,33 @@ def cyberdet_net() -> nn.Module:
     return CyberDetNet()
 
 
+def precise_bn(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int, rng: np.random.Generator,
+               batches: int = PRECISE_BN_BATCHES) -> None:
+    """Recompute every BatchNorm's running statistics as a plain average over `batches` random training batches
+    (PreciseBN). The moving averages lag the changing weights, and the benign / SNAL boundary is fine enough that
+    the lag flips it: measured on training pairs, eval-mode accuracy 0.69 with the moving averages, 0.99 after
+    this. Running statistics are unused in train mode, so training itself is unchanged."""
+    norms = [m for m in net.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    net.train()
+    pick = rng.permutation(idx)[: batches * batch]
+    with torch.no_grad():
+        for i in range(0, len(pick), batch):
+            batch_logits(model, net, s, pick[i : i + batch], size)
+    for m, momentum in zip(norms, momenta):
+        m.momentum = momentum
+
+
+def cosine_lr(lr: float, epoch: int, epochs: int) -> float:
+    """The learning rate of epoch `epoch` (0-based) of `epochs`: cosine decay from `lr` towards 0, so the
+    fine benign / SNAL boundary settles instead of swinging from epoch to epoch (a function of the epoch
+    alone, so a resumed run continues the same schedule)."""
+    return lr * 0.5 * (1.0 + np.cos(np.pi * epoch / max(epochs, 1)))
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """'48x80' -> (48, 80) (height x width)."""
     try:
@@ -126,7 +121,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", default="data/detect_train", help="training dataset folder (python -m detectors.dataset --split train)")
     p.add_argument("--minutes", type=float, default=55.0, help="time budget; no epoch starts that would end after it")
     p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--batch-pairs", type=int, default=4, help="clean pairs per batch (10 samples each)")
+    p.add_argument("--batch", type=int, default=32, help="samples per batch, drawn at random over the pairs (the paper's 32)")
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--input-size", default="48x80", help="image size AD²'s encoder sees, HEIGHTxWIDTH (area-averaged from 96x160); CyberDet reads 96x160")
     p.add_argument("--seed", type=int, default=0)
@@ -136,8 +131,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         size = parse_size(args.input_size)
-        if args.minutes <= 0 or args.epochs < 1 or args.batch_pairs < 1 or args.lr <= 0:
-            raise UsageError("--minutes and --lr must be > 0, --epochs and --batch-pairs >= 1")
+        if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
+            raise UsageError("--minutes and --lr must be > 0, --epochs and --batch >= 1")
         prev, cur, meta = read_pairs(Path(args.data))
         if meta["split"] != "train":
             raise UsageError(f"{args.data} is the {meta['split']} split; train on the train split")
@@ -152,6 +147,8 @@ def main(argv=None) -> int:
     n_val = validation_pairs(Path(args.data), meta, len(s.cur))
     val_pairs = np.arange(len(s.cur) - n_val, len(s.cur))
     train_pairs = np.arange(len(s.cur) - n_val)
+    in_val = s.combos[:, 0] >= len(train_pairs)
+    train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
     net = AD2Net() if args.model == "ad2" else cyberdet_net()
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr)
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
@@ -170,30 +167,35 @@ def main(argv=None) -> int:
             print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
             break
         t0 = time.perf_counter()
+        for group in opt.param_groups:
+            group["lr"] = cosine_lr(args.lr, state["epoch"], args.epochs)
         net.train()
-        order = rng.permutation(train_pairs)
+        order = rng.permutation(train_idx)
         losses = []
-        bar = tqdm(range(0, len(order), args.batch_pairs), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
+        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
         for i in bar:
-            loss = weighted_loss(*batch_logits(args.model, net, pair_frames(s, order[i : i + args.batch_pairs]), size))
+            loss = nn.functional.cross_entropy(*batch_logits(args.model, net, s, order[i : i + args.batch], size))
             opt.zero_grad()
             loss.backward()
             opt.step()
             losses.append(loss.item())
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        val = evaluate(args.model, net, s, val_pairs, size, args.batch_pairs)
+        precise_bn(args.model, net, s, train_idx, size, args.batch, np.random.default_rng([args.seed, state["epoch"], 1]))
+        val = evaluate(args.model, net, s, val_idx, size, args.batch)
         seconds = time.perf_counter() - t0
         state["epoch"] += 1
         state["elapsed"] += seconds
         state["log"].append({"epoch": state["epoch"], "train_loss": float(np.mean(losses)), "val": val, "seconds": round(seconds, 1)})
+        recall = ", ".join(f"{c} {r:.3f}" for c, r in val["recall"].items())
         print(f"epoch {state['epoch']}: train loss {np.mean(losses):.4f}, val accuracy {val['accuracy']:.4f}, "
-              f"val loss {val['loss']:.4f} ({seconds / 60:.1f} min)")
+              f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)")
         if val["accuracy"] > state["best"]:
             state["best"] = val["accuracy"]
             card = {"model": args.model, "input_size": list(size) if args.model == "ad2" else [96, 160], "parameters": parameter_count(net),
                     "epoch": state["epoch"], "validation": val,
                     "data": {"folder": args.data, "meta": meta, "train_pairs": int(len(train_pairs)), "val_pairs": int(len(val_pairs))},
-                    "settings": {"lr": args.lr, "batch_pairs": args.batch_pairs, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
+                    "settings": {"lr": args.lr, "schedule": f"cosine over {args.epochs} epochs",
+                                 "batch": args.batch, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
                     "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}
             save_weights(net, weights, card, "model")
         save_checkpoint(ckpt, net, opt, state)

@@ -133,3 +133,19 @@ def tsne_png(path, features: np.ndarray, labels: np.ndarray, title: str, seed: i
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
+
+
+def samples_png(path, rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], gain: int = 16) -> None:
+    """Dataset frames to look at: per row (title, frame t-1, frame t, clean frame t), the three cameras of
+    t-1 and t and |t - clean t| times `gain`, so a faint SNAL ghost shows."""
+    fig, axes = plt.subplots(len(rows), 3, figsize=(13, 1.45 * len(rows) + 0.4), squeeze=False)
+    for ax_row, (title, prev, cur, clean) in zip(axes, rows):
+        diff = np.clip(np.abs(cur.astype(int) - clean.astype(int)) * gain, 0, 255).astype(np.uint8)
+        for ax, img, what in zip(ax_row, (prev, cur, diff), ("t-1", "t", f"|t - clean t| x {gain}")):
+            ax.imshow(np.concatenate(list(img), axis=1))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{title}: {what}", fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)

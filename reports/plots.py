@@ -39,10 +39,14 @@ def _runs(frames: np.ndarray, mask: np.ndarray):
     return [(frames[a], frames[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None = None, attacked=None, alarms=None) -> None:
-    """Signed L_dev against frame; attacked frames shaded, alarms and infractions marked."""
+def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None = None, attacked=None, alarms=None, fallback=None) -> None:
+    """Signed L_dev against frame; attacked frames shaded, fallback periods hatched, alarms and infractions marked."""
     frames, ldev = np.asarray(frames), np.asarray(ldev)
     fig, ax = plt.subplots(figsize=(9, 3.2))
+    if fallback is not None and np.any(fallback):
+        for a, b in _runs(frames, np.asarray(fallback, bool)):
+            ax.axvspan(a - 0.5, b + 0.5, facecolor="none", edgecolor="tab:green", hatch="///", alpha=0.6, lw=0)
+        ax.fill_between([], [], facecolor="none", edgecolor="tab:green", hatch="///", label="fallback drives")
     if attacked is not None and np.any(attacked):
         for a, b in _runs(frames, np.asarray(attacked, bool)):
             ax.axvspan(a - 0.5, b + 0.5, color="tab:red", alpha=0.12, lw=0)

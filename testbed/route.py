@@ -41,7 +41,7 @@ def write_run(out: Path, log: RunLog) -> None:
              f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
-                       log.trace.get("attacked"), r["alarms"])
+                       log.trace.get("attacked"), r["alarms"], log.trace.get("fallback"))
     buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
     trajectory_png(out / "trajectory.png", [l.points for l in town.lanes if not l.in_junction], buildings, route.waypoints, driven, title, r["infractions"])
@@ -72,6 +72,10 @@ def summary_lines(r: dict) -> list[str]:
             by_label[a["label"]] = by_label.get(a["label"], 0) + 1
         lines.append(f"  detector {r['detector']}: {len(r['alarms'])} alarmed frames of {r['frames']}"
                      + (f" ({', '.join(f'{k} {v}' for k, v in by_label.items())})" if by_label else ""))
+        d = r["detection_delay"]
+        delay = f"mean delay {d['mean_frames']} frames over {d['bursts'] - d['missed']} of {d['bursts']} attack bursts" if d["bursts"] else "no attack bursts"
+        gated = f"; fallback {r['fallback']} drove {r['fallback_frames']} frames ({r['fallback_frames'] * 0.05:.1f} s)" if r["fallback"] != "none" else ""
+        lines.append(f"  alarms: {delay}, {r['false_alarms_per_km']} false alarms per km{gated}")
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)
     lines += [

@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from reports.tables import criteria_row
+from testbed.alarms import detection_delays, false_alarms
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
 from testbed.scoring import driving_score, infraction_penalty
@@ -70,6 +71,22 @@ def as_control(value) -> Control:
     raise TypeError(f"act() returned {type(value).__name__} {value!r:.80}, not a Control")
 
 
+def detector_name(detector) -> str:
+    """The name a detector goes by in result.json ("none" without one)."""
+    return "none" if detector is None else getattr(detector, "name", type(detector).__name__)
+
+
+def alarm_summary(attacked: list[bool], alarmed: list[bool], fallback: list[bool], driven_m: float) -> dict:
+    """result.json's alarm figures: detection delay per attack burst, false alarms per km and fallback frames
+    (empty without a detector)."""
+    if not alarmed:
+        return {}
+    attacked, alarmed = np.asarray(attacked, bool), np.asarray(alarmed, bool)
+    km = max(driven_m / 1000.0, 1e-9)
+    return {"detection_delay": detection_delays(attacked, alarmed), "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
+            "fallback_frames": int(sum(fallback))}
+
+
 def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
     """Whether a vehicle and a pedestrian are both in front of the ego, within reach."""
     e = sim.ego
@@ -114,8 +131,19 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         fault = (e, 0, user_traceback(e))
     if detector is not None:
         detector.reset(route, np.random.default_rng([seed, 0xDE7]))
+    gate = agent if detector is None and hasattr(agent, "in_fallback") else None  # a GatedAgent runs its own detector
     obs = sim.reset()
-    alarms, alarm_labels = [], []  # alarm events; per observed frame, the detector's label index
+    alarms, alarm_labels, alarm_flags, fallback_flags = [], [], [], []  # alarm events; per observed frame: label, alarm, fallback
+
+    def note(scores: np.ndarray, frame: int, alarmed: bool) -> None:
+        label = int(np.argmax(scores)) if alarmed else 0
+        if alarmed and label == 0:  # alarmed below the arg-max: name the likeliest attack
+            label = 1 + int(np.argmax(scores[1:]))
+        alarm_labels.append(label)
+        alarm_flags.append(alarmed)
+        if alarmed:
+            alarms.append({"frame": frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
+
     privileged = bool(getattr(agent, "privileged", False))
     rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
     lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
@@ -132,10 +160,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
             td = time.perf_counter()
             scores = np.asarray(detector.observe(obs), float)
             detector_time += time.perf_counter() - td
-            label = int(np.argmax(scores))
-            alarm_labels.append(label)
-            if label != 0:
-                alarms.append({"frame": obs.frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
+            note(scores, obs.frame, int(np.argmax(scores)) != 0)
         t0 = time.perf_counter()
         try:
             with time_limit(agent_timeout) if agent_timeout else no_limit:
@@ -152,6 +177,9 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
             fault = (e, obs.frame, "")
             break
         agent_time += time.perf_counter() - t0
+        if gate is not None:
+            note(gate.scores, obs.frame, gate.alarm(gate.scores))
+            fallback_flags.append(bool(gate.in_fallback))
         obs = sim.step(control)
         t1 = time.perf_counter()
         tick = sim.tick()
@@ -177,16 +205,22 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
             break
     bar.close()
     loop_seconds = time.perf_counter() - loop0
+    if gate is not None:  # the gate timed its detector inside act()
+        detector_time = gate.detector_seconds
+        agent_time -= detector_time
     sim.times.add("agent", agent_time)
     sim.times.add("criteria", criteria_time)
-    if detector is not None:
+    if detector is not None or gate is not None:
         sim.times.add("detector", detector_time)
     columns = ("frame", "time", "x", "y", "yaw", "speed", "lane_deviation")
     trace = {k: np.array([r[i] for r in rows], int if k == "frame" else float) for i, k in enumerate(columns)}
     trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
-    if detector is not None:  # the detector's label of each row's frame (-1: the last frame, never observed)
+    if alarm_flags:  # the detector's label of each row's frame (-1: the last frame, never observed)
         seen = alarm_labels[1 : len(rows) + 1]
         trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
+    if gate is not None:  # whether the fallback, not the agent, answered each row's frame (False: the last, never observed)
+        held = fallback_flags[1 : len(rows) + 1]
+        trace["fallback"] = np.array(held + [False] * (len(rows) - len(held)), bool)
     R = float(criteria.completion.percentage)
     infractions = criteria.infractions()
     outside = float(criteria.outside.percentage)
@@ -201,7 +235,8 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "traffic": config.traffic,
         "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None,
                    "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
-        "detector": getattr(detector, "name", type(detector).__name__) if detector is not None else "none",
+        "detector": detector_name(detector if gate is None else gate.detector),
+        "fallback": gate.mode if gate is not None else "none",
         "route_length_m": round(route.length_m, 2),
         "route_completion": round(R, 4),
         "infraction_penalty": round(P, 6),
@@ -225,6 +260,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "criteria_table": criteria_row_of(infractions, R, outside, status),
         "attacked_frames": int(sum(sim.attacked)),
         "alarms": alarms,
+        **alarm_summary(sim.attacked[: len(alarm_flags)], alarm_flags, fallback_flags, route.length_m * R / 100.0),
         "control_clipped": sim.control_clipped,
         "control_nonfinite": sim.control_nonfinite,
         "wall_seconds": round(time.perf_counter() - wall0, 2),

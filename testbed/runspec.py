@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, replace
 
+from agents.gate import FALLBACKS
 from attacks import ATTACKS, make_attack
 from attacks.esia import SEVERITY
 from attacks.snal import EPSILONS
@@ -15,6 +16,7 @@ from testbed.sim import TRAFFIC_PRESETS, SimConfig
 from worlds.routes import Route, load_route
 
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
+FALLBACK_MODES = ("none", *FALLBACKS)
 
 
 @dataclass(frozen=True)
@@ -34,7 +36,7 @@ class RunSpec:
     height: int = 96
     blank_cameras: bool = False
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
-    fallback: str = "none"  # room for the detector gate (SPEC 9); only "none" exists yet
+    fallback: str = "none"  # none, brake or hold: the detector gates a fallback controller (SPEC 9); needs a detector
     agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
 
     def route_names(self) -> list[str]:
@@ -57,8 +59,10 @@ class RunSpec:
             raise UsageError(f"seed must be a non-negative integer, got {self.seed}")
         if not self.agent_timeout >= 0:
             raise UsageError(f"--agent-timeout must be >= 0 seconds (0: no limit), got {self.agent_timeout}")
-        if self.fallback != "none":
-            raise UsageError("the detector-gated fallback is not built yet; valid: none")
+        if self.fallback not in FALLBACK_MODES:
+            raise UsageError(f"unknown fallback {self.fallback!r}; valid: {', '.join(FALLBACK_MODES)}")
+        if self.fallback != "none" and self.detector == "none":
+            raise UsageError("--fallback needs a --detector to gate it (e.g. --detector ad2)")
         Schedule(self.interval, self.attack_start)
 
     def sim_config(self) -> SimConfig:
@@ -70,14 +74,23 @@ class RunSpec:
                          schedule=Schedule(self.interval, self.attack_start))
 
     def make_agent(self):
-        """Instantiate the spec's agent (agents.registry.AgentLoadError on failure)."""
+        """Instantiate the spec's agent (agents.registry.AgentLoadError on failure); with a fallback, the agent
+        wrapped in the detector gate, which then runs the detector itself."""
         from agents.registry import load_agent
 
-        return load_agent(self.agent)
+        self.check()
+        agent = load_agent(self.agent)
+        if self.fallback == "none":
+            return agent
+        from agents.gate import GatedAgent
+        from detectors import make_detector
+
+        return GatedAgent(agent, make_detector(self.detector), self.fallback)
 
     def make_detector(self):
-        """Instantiate the spec's detector, or None (detectors.DetectorLoadError on failure)."""
-        if self.detector == "none":
+        """Instantiate the spec's detector that only watches, or None: none given, or the gate runs it
+        (detectors.DetectorLoadError on failure)."""
+        if self.detector == "none" or self.fallback != "none":
             return None
         from detectors import make_detector
 
@@ -102,6 +115,8 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--agent-timeout", type=float, default=d.agent_timeout,
                    help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)")
     p.add_argument("--detector", default=d.detector, help="attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)")
+    p.add_argument("--fallback", default=d.fallback, choices=FALLBACK_MODES,
+                   help="with --detector: on an alarm hand control to a fallback (brake: stop in lane; hold: drive on the last clean frame, then brake)")
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
@@ -109,5 +124,5 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     return RunSpec(
         agent=args.agent, route=args.route, seed=args.seed, traffic=args.traffic, attack=args.attack, interval=args.interval, attack_start=args.attack_start,
         epsilon=args.epsilon, severity=args.severity, width=args.width, height=args.height, blank_cameras=args.blank_cameras,
-        detector=args.detector, agent_timeout=args.agent_timeout,
+        detector=args.detector, fallback=args.fallback, agent_timeout=args.agent_timeout,
     )

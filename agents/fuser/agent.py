@@ -113,6 +113,7 @@ class Fuser:
         return Path(folder) / f"{cls.name}.safetensors" if folder else cls.weights_file
 
     def reset(self, route: Route, rng: np.random.Generator) -> None:
+        self.plan = None
         self.controller = WaypointController()
         self.clock = StillClock()
         self.stuck, self.creep_left = 0, 0
@@ -135,8 +136,9 @@ class Fuser:
         cams = torch.from_numpy(camera_input(obs.cameras)[None])
         bev = torch.from_numpy(lidar_bev(obs.lidar)[None])
         meas = torch.from_numpy(measurements(obs, self.clock(obs.speed, obs.time))[None])
-        out = self.net(*normalise(cams, bev, meas))
-        return {k: v[0].numpy() for k, v in out.items()}
+        out = {k: v[0].numpy() for k, v in self.net(*normalise(cams, bev, meas)).items()}
+        self.plan = out["path"]  # the latest planned path (ego frame): a detector gate's fallback follows it
+        return out
 
     def act(self, obs: Observation) -> Control:
         out = self.predict(obs)

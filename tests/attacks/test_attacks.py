@@ -87,6 +87,20 @@ def test_snal_stays_inside_the_epsilon_ball(seed, eps):
     assert (diff.reshape(3, -1, 3).max(axis=2) == 0).mean() > 0.5
 
 
+def test_snal_fills_the_reference_tile_grid():
+    """Ghost texture lands on many of the H // 5 tiles (the reference's grid), never past the last whole tile."""
+    from attacks.snal import KEEP, SNAL
+
+    rng = np.random.default_rng(3)
+    cams = images(rng)
+    out = SNAL(epsilon=8, bank=fake_bank(rng))(cams, np.random.default_rng(4))
+    changed = np.abs(out.astype(int) - cams.astype(int)).max(axis=3) > 0  # (3, 96, 160)
+    t = 96 // 5
+    tiles = changed[:, : 5 * t, : (160 // t) * t].reshape(3, 5, t, 160 // t, t).any(axis=(2, 4))
+    assert 0.5 * KEEP < tiles.mean() < 1.5 * KEEP  # about KEEP of the 5 x 8 tiles carry ghosts
+    assert not changed[:, :, (160 // t) * t :].any() and not changed[:, 5 * t :].any()
+
+
 def test_snal_extreme_images_still_bounded():
     from attacks.snal import SNAL
 

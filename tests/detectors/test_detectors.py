@@ -8,7 +8,7 @@ import torch
 from detectors import DetectorLoadError, make_detector
 from detectors.ad2 import AD2, AD2Net, parameter_count, to_input
 from detectors.samples import ATTACKS, CLEAN, build_samples, combos
-from detectors.train import frame_slots, pair_frames, pair_logits
+from detectors.train import batch_logits
 from testbed.contracts import DETECTOR_LABELS, Observation
 from testbed.weights import save_weights
 
@@ -101,18 +101,17 @@ def test_attacked_frames_are_made_again_bit_for_bit():
         assert np.array_equal(q[k], cur[pair] if cs == CLEAN else a.attacked_cur[pair, cs])
 
 
-def test_pair_batches_compose_the_ten_samples():
+def test_batches_carry_their_labels_and_score_in_eval_mode_alone():
+    """A batch's logits in eval mode do not depend on what else is in the batch (no BatchNorm statistics leak)."""
     rng = np.random.default_rng(3)
     s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
     net = AD2Net().eval()
-    frames = to_input(pair_frames(s, np.array([0, 1])), (48, 80))
+    idx = np.arange(len(s))
     with torch.no_grad():
-        logits, labels = pair_logits(net, frames)
-        p, q = s.frames(np.arange(len(s)))
-        direct = net(to_input(p, (48, 80)), to_input(q, (48, 80)))
+        logits, labels = batch_logits("ad2", net, s, idx, (48, 80))
+        alone = torch.cat([batch_logits("ad2", net, s, idx[i : i + 1], (48, 80))[0] for i in range(len(idx))])
     assert labels.tolist() == s.labels.tolist()
-    assert torch.allclose(logits, direct, atol=1e-4)
-    assert len(frame_slots()[0]) == 10
+    assert torch.allclose(logits, alone, atol=1e-4)
 
 
 def test_one_training_step_lowers_the_loss():
@@ -121,12 +120,10 @@ def test_one_training_step_lowers_the_loss():
     torch.manual_seed(0)
     net = AD2Net()
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3)
-    frames = to_input(pair_frames(s, np.array([0, 1])))
     losses = []
     for _ in range(3):
         net.train()
-        logits, labels = pair_logits(net, frames)
-        loss = torch.nn.functional.cross_entropy(logits, labels)
+        loss = torch.nn.functional.cross_entropy(*batch_logits("ad2", net, s, np.arange(len(s)), None))
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -210,6 +207,34 @@ def test_detector_watches_every_frame_in_closed_loop(smoke):
     assert r["alarms"][0] == {"frame": 0, "label": "esia", "score": 0.9}
     assert log.trace["detector_label"].tolist() == [3] * 29 + [-1]
     assert r["ms_per_stage"]["detector"] >= 0.0
+    assert r["fallback"] == "none" and r["fallback_frames"] == 0
+    assert r["detection_delay"]["bursts"] == 0 and r["false_alarms_per_km"] > 0  # one alarm onset, nothing attacked
+
+
+def test_precise_bn_makes_eval_mode_match_the_batch_statistics():
+    from detectors.train import precise_bn
+
+    rng = np.random.default_rng(6)
+    s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
+    torch.manual_seed(0)
+    net = AD2Net()
+    idx = np.arange(len(s))
+    with torch.no_grad():
+        net.train()
+        batch_stats = batch_logits("ad2", net, s, idx, (48, 80))[0]
+        net.eval()
+        moving = batch_logits("ad2", net, s, idx, (48, 80))[0]  # fresh running statistics (0, 1): far off
+        precise_bn("ad2", net, s, idx, (48, 80), len(idx), np.random.default_rng(0), batches=1)
+        net.eval()
+        precise = batch_logits("ad2", net, s, idx, (48, 80))[0]
+    assert torch.allclose(precise, batch_stats, atol=1e-3) and not torch.allclose(moving, batch_stats, atol=1e-3)
+
+
+def test_cosine_learning_rate_decays_from_lr_to_zero():
+    from detectors.train import cosine_lr
+
+    lrs = [cosine_lr(1e-4, e, 10) for e in range(11)]
+    assert lrs[0] == 1e-4 and lrs[-1] < 1e-12 and all(a > b for a, b in zip(lrs, lrs[1:]))
 
 
 def fake_dataset(folder, split, n_pairs, seed):
@@ -276,20 +301,18 @@ def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
 
 def test_one_cyberdet_step_lowers_the_loss():
     from detectors.cyberdet import CyberDetNet
-    from detectors.train import batch_logits, weighted_loss
 
     rng = np.random.default_rng(5)
     s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
     torch.manual_seed(0)
     net = CyberDetNet()
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
-    frames = pair_frames(s, np.array([0, 1]))
     losses = []
     for _ in range(4):
         net.train()
-        logits, labels, weights = batch_logits("cyberdet", net, frames, None)
-        assert labels.tolist() == [0, 1, 2, 3] * 2 and weights.sum() == 20  # 4 distinct frames t standing for 10 samples per pair
-        loss = weighted_loss(logits, labels, weights)
+        logits, labels = batch_logits("cyberdet", net, s, np.arange(len(s)), None)
+        assert labels.tolist() == s.labels.tolist()
+        loss = torch.nn.functional.cross_entropy(logits, labels)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -1,0 +1,164 @@
+"""The detector gate and its fallbacks, with stub detectors and agents (no simulator)."""
+import numpy as np
+import pytest
+
+from agents.fallback import COMFORT_DECEL, HARD_DECEL, Brake, brake_for
+from agents.gate import GatedAgent
+from testbed.contracts import Control, Observation
+
+
+def obs(frame, speed=8.0, compass=0.0, lidar=None, cameras=None):
+    return Observation(cameras=np.full((3, 4, 4, 3), frame % 256, np.uint8) if cameras is None else cameras,
+                       lidar=np.zeros((0, 3), np.float32) if lidar is None else lidar, gnss=np.zeros(2), compass=compass,
+                       imu=np.zeros(6), speed=speed, target_point=np.array([10.0, 0.0]), command="follow", frame=frame, time=frame * 0.05)
+
+
+class Alarms:
+    """Stub detector: attacked (P(benign) = 0.1) on the frames in `attacked`."""
+
+    name = "stub"
+
+    def __init__(self, attacked):
+        self.attacked = set(attacked)
+
+    def reset(self, route, rng):
+        pass
+
+    def observe(self, o):
+        return np.array([0.1, 0.0, 0.9, 0.0]) if o.frame in self.attacked else np.array([0.97, 0.01, 0.01, 0.01])
+
+
+class Driver:
+    """Stub agent: full throttle; records the frames (by their camera value) it was shown."""
+
+    name = "driver"
+
+    def __init__(self):
+        self.seen, self.plan = [], np.array([[float(x), 0.0] for x in range(1, 30)])
+
+    def reset(self, route, rng):
+        self.seen = []
+
+    def act(self, o):
+        self.seen.append(int(o.cameras[0, 0, 0, 0]))
+        return Control(throttle=1.0)
+
+
+def drive(gate, frames):
+    gate.reset(None, np.random.default_rng(0))
+    out = []
+    for f in frames:
+        c = gate.act(obs(f))
+        out.append((gate.in_fallback, c))
+    return out
+
+
+def test_brake_gate_hands_over_on_the_alarm_and_back_after_release():
+    agent = Driver()
+    gate = GatedAgent(agent, Alarms(range(10, 15)), "brake", release=5)
+    out = drive(gate, range(30))
+    fallback = [f for f, _ in out]
+    # alarms on frames 10-14; benign again from 15; control returns after 5 benign frames (at 19)
+    assert fallback == [False] * 10 + [True] * 9 + [False] * 11
+    assert all(c.throttle == 0.0 and c.brake == pytest.approx(brake_for(COMFORT_DECEL)) for f, c in out if f)
+    assert agent.seen == list(range(10)) + list(range(19, 30))  # the agent never saw an attacked frame
+
+
+def test_an_alarm_during_release_restarts_the_count():
+    gate = GatedAgent(Driver(), Alarms({5, 8}), "brake", release=4)
+    fallback = [f for f, _ in drive(gate, range(20))]
+    assert fallback == [False] * 5 + [True] * 7 + [False] * 8  # 8 alarms again; release after 9, 10, 11, 12
+
+
+def test_hold_drives_on_the_last_clean_frame_for_a_bounded_time_then_brakes():
+    agent = Driver()
+    gate = GatedAgent(agent, Alarms(range(10, 40)), "hold", release=3, hold_frames=6)
+    out = drive(gate, range(50))
+    assert agent.seen[:10] == list(range(10))
+    assert agent.seen[10:16] == [9] * 6  # six frames driven on frame 9's cameras
+    braking = [c for f, c in out[16:42]]
+    assert all(c.throttle == 0.0 and c.brake > 0 for c in braking)
+    assert agent.seen[16:] == list(range(42, 50))  # 40, 41, 42 benign: back to the agent at frame 42
+
+
+def test_threshold_is_on_the_attack_probability():
+    class Unsure(Alarms):
+        def observe(self, o):
+            return np.array([0.55, 0.15, 0.15, 0.15])  # argmax benign, attack probability 0.45
+
+    assert not any(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.5), range(5)))
+    assert all(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.4), range(5)))
+
+
+def test_bad_gate_settings_are_refused():
+    with pytest.raises(ValueError, match="unknown fallback"):
+        GatedAgent(Driver(), Alarms([]), "coast")
+    with pytest.raises(ValueError):
+        GatedAgent(Driver(), Alarms([]), "brake", release=0)
+
+
+def test_brake_follows_the_plan_by_odometry_and_stops_hard_for_an_obstacle():
+    b = Brake()
+    arc = np.array([[8 * np.sin(a), 8 * (1 - np.cos(a))] for a in np.linspace(0.05, 1.5, 30)])  # a left turn of radius 8 m
+    b.take_over(arc, compass=0.0)
+    c = b.act(obs(0, speed=5.0))
+    assert c.steer > 0.2 and c.throttle == 0.0 and c.brake == pytest.approx(brake_for(COMFORT_DECEL))
+    b.take_over(np.array([[5.0, 0.0], [10.0, 0.0]]), compass=0.0)
+    assert b.act(obs(1, speed=5.0, compass=0.3)).steer < -0.1  # turned left of the straight plan: steer back right
+    wall = np.array([[6.0, 0.0, 1.0]], np.float32)
+    assert b.act(obs(2, speed=5.0, lidar=wall)).brake == pytest.approx(brake_for(HARD_DECEL))
+    b.take_over(None, compass=0.0)
+    assert b.act(obs(3, speed=5.0)).steer == 0.0  # no plan: wheel straight
+
+
+class AlarmFrom:
+    """Stub detector for closed loop: attacked from frame `start` on."""
+
+    name = "from"
+
+    def __init__(self, start):
+        self.start = start
+
+    def reset(self, route, rng):
+        pass
+
+    def observe(self, o):
+        return np.array([0.0, 0.0, 1.0, 0.0]) if o.frame >= self.start else np.array([1.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.slow
+def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
+    from agents.expert import Expert
+    from testbed.runner import run_route
+    from testbed.sim import SimConfig
+
+    log = run_route(GatedAgent(Expert(), AlarmFrom(200), "brake"), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=400)
+    r, t = log.result, log.trace
+    assert r["fallback"] == "brake" and r["detector"] == "from" and r["status"] == "cut"
+    assert r["fallback_frames"] == 200 and t["fallback"][t["frame"] >= 200][:-1].all() and not t["fallback"][t["frame"] < 200].any()
+    assert r["alarms"][0] == {"frame": 200, "label": "snal", "score": 1.0}
+    assert r["false_alarms_per_km"] > 0 and r["detection_delay"]["bursts"] == 0  # nothing was attacked: the alarm is false
+    assert t["speed"][t["frame"] == 199][0] > 3.0 and t["speed"][-1] < 0.05  # it was driving, and it stopped
+    assert np.abs(t["lane_deviation"][t["frame"] >= 200]).max() < 0.6  # in its lane
+    assert not any(r["infractions"].values())
+    assert "detector" in r["ms_per_stage"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("attack", ["none", "esia"])
+def test_gated_fuser_with_the_shipped_ad2_on_the_smoke_route(smoke, attack):
+    """Unattacked, the shipped AD² never alarms on the smoke route; attacked from frame 150 on, it alarms
+    within a few frames and the brake fallback stops the car without a collision."""
+    from testbed.runner import run_route
+    from testbed.runspec import RunSpec
+
+    spec = RunSpec(agent="fuser", route="town1/smoke", traffic="light", attack=attack, attack_start=150, detector="ad2", fallback="brake")
+    log = run_route(spec.make_agent(), smoke, seed=0, config=spec.sim_config(), progress=False, max_frames=None if attack == "none" else 400)
+    r, t = log.result, log.trace
+    if attack == "none":
+        assert r["alarms"] == [] and r["fallback_frames"] == 0 and r["route_completion"] == 100.0
+        return
+    assert r["detection_delay"]["bursts"] == 1 and r["detection_delay"]["max_frames"] <= 3
+    assert r["alarms"][0]["frame"] <= 153 and r["status"] == "cut"
+    assert not any(r["infractions"][k] for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
+    assert t["speed"][-1] < 0.05 and t["fallback"][t["frame"] > 160][:-1].all()
