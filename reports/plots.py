@@ -57,11 +57,12 @@ def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None 
         fx = np.array([e["frame"] for e in events])
         fy = np.interp(fx, frames, ldev)
         ax.scatter(fx, fy, color=c, marker=m, s=40, zorder=5, label=kind.label)
-    if alarms:
-        ax.scatter([a["frame"] for a in alarms], np.interp([a["frame"] for a in alarms], frames, ldev), marker="|", color="k", s=60, label="alarm")
+    lim = max(1.0, float(np.nanmax(np.abs(ldev))) * 1.1) if len(ldev) else 1.0
+    if alarms:  # a rug along the bottom, so thousands of alarms do not hide the curve
+        fx = [a["frame"] for a in alarms]
+        ax.scatter(fx, np.full(len(fx), -0.92 * lim), marker="|", color="k", s=40, lw=0.6, label="alarm")
     if not len(frames):
         ax.text(0.5, 0.5, "no frame was driven", ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.4")
-    lim = max(1.0, float(np.nanmax(np.abs(ldev))) * 1.1) if len(ldev) else 1.0
     ax.set_ylim(-lim, lim)
     ax.set_xlim(frames.min() if len(frames) else 0, frames.max() if len(frames) else 1)
     ax.set_xlabel("frame (20 Hz)")
