@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.inputs import obstacle_ahead
 from testbed.contracts import Control, Observation
 from testbed.vehicle import DT, VehicleParams
 
@@ -18,12 +19,6 @@ OBSTACLE_RANGE = 12.0  # m ahead of the lidar where an obstacle means a hard sto
 OBSTACLE_HALF_WIDTH = 1.4  # m either side of the ego's centre line
 LOOKAHEAD = 4.0  # m: pure-pursuit aim along the plan
 CAR = VehicleParams()  # the ego's own wheelbase, steering and brake limits
-
-
-def obstacle_ahead(lidar: np.ndarray, reach: float = OBSTACLE_RANGE) -> bool:
-    """Whether lidar points above the ground lie in the box ahead of the ego (ego frame: x forward, y left)."""
-    p = lidar
-    return bool(np.any((p[:, 0] > 2.5) & (p[:, 0] < 2.5 + reach) & (np.abs(p[:, 1]) < OBSTACLE_HALF_WIDTH) & (p[:, 2] > 0.3) & (p[:, 2] < 2.5)))
 
 
 def brake_for(decel: float) -> float:
@@ -71,5 +66,5 @@ class Brake:
 
     def act(self, obs: Observation) -> Control:
         self.advance(obs)
-        decel = HARD_DECEL if obstacle_ahead(obs.lidar) else COMFORT_DECEL
+        decel = HARD_DECEL if obstacle_ahead(obs.lidar, OBSTACLE_RANGE, OBSTACLE_HALF_WIDTH) else COMFORT_DECEL
         return Control(steer=self.steer(), throttle=0.0, brake=brake_for(decel) if obs.speed > 0.05 else 1.0)

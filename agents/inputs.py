@@ -13,6 +13,13 @@ BEV_Y = (-16.0, 16.0)  # ego frame, left
 BEV_SIZE = int((BEV_X[1] - BEV_X[0]) / BEV_RES)  # 64
 
 
+def obstacle_ahead(lidar: np.ndarray, reach: float, half_width: float) -> bool:
+    """Whether lidar returns between 0.3 and 2.5 m high lie in the box from 2.5 m to 2.5 + `reach` m ahead,
+    `half_width` either side of the ego's centre line (ego frame: x forward, y left)."""
+    p = lidar
+    return bool(np.any((p[:, 0] > 2.5) & (p[:, 0] < 2.5 + reach) & (np.abs(p[:, 1]) < half_width) & (p[:, 2] > 0.3) & (p[:, 2] < 2.5)))
+
+
 def camera_input(cameras: np.ndarray) -> np.ndarray:
     """(3, H, W, 3) uint8 renders -> (3, IMG_H, IMG_W, 3) uint8, area-downsampled."""
     if cameras.shape[1:3] == (IMG_H, IMG_W):

@@ -145,9 +145,8 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     s = build_samples(prev, cur, meta["seed"])
     n_val = validation_pairs(Path(args.data), meta, len(s.cur))
-    val_pairs = np.arange(len(s.cur) - n_val, len(s.cur))
-    train_pairs = np.arange(len(s.cur) - n_val)
-    in_val = s.combos[:, 0] >= len(train_pairs)
+    n_train = len(s.cur) - n_val  # the last n_val pairs validate
+    in_val = s.combos[:, 0] >= n_train
     train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
     net = AD2Net() if args.model == "ad2" else cyberdet_net()
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr)
@@ -158,8 +157,8 @@ def main(argv=None) -> int:
         state = resumed
         print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
     shown = f"{size[0]}x{size[1]}" if args.model == "ad2" else "96x160 differences"
-    print(f"{args.model}: {parameter_count(net)} parameters; {len(train_pairs)} train pairs ({10 * len(train_pairs)} samples), "
-          f"{len(val_pairs)} validation pairs; input {shown}")
+    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({10 * n_train} samples), "
+          f"{n_val} validation pairs; input {shown}")
     rng = np.random.default_rng([args.seed, state["epoch"]])
     while state["epoch"] < args.epochs:
         last = state["log"][-1]["seconds"] if state["log"] else 0.0
@@ -193,7 +192,7 @@ def main(argv=None) -> int:
             state["best"] = val["accuracy"]
             card = {"model": args.model, "input_size": list(size) if args.model == "ad2" else [96, 160], "parameters": parameter_count(net),
                     "epoch": state["epoch"], "validation": val,
-                    "data": {"folder": args.data, "meta": meta, "train_pairs": int(len(train_pairs)), "val_pairs": int(len(val_pairs))},
+                    "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
                     "settings": {"lr": args.lr, "schedule": f"cosine over {args.epochs} epochs",
                                  "batch": args.batch, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
                     "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}

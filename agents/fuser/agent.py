@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from agents.fuser.model import FuserNet, normalise
-from agents.inputs import StillClock, camera_input, lidar_bev, measurements
+from agents.inputs import StillClock, camera_input, lidar_bev, measurements, obstacle_ahead
 from agents.registry import AgentLoadError
 from testbed.contracts import Control, Observation
 from testbed.vehicle import VehicleParams
@@ -125,9 +125,7 @@ class Fuser:
             self.creep_left, self.stuck = CREEP_TICKS, 0
         if self.creep_left > 0:
             self.creep_left -= 1
-            p = obs.lidar
-            blocked = np.any((p[:, 0] > 2.5) & (p[:, 0] < 9.0) & (np.abs(p[:, 1]) < 1.6) & (p[:, 2] > 0.3) & (p[:, 2] < 2.5))
-            if not blocked:
+            if not obstacle_ahead(obs.lidar, reach=6.5, half_width=1.6):  # the box 2.5-9 m ahead
                 return Control(steer=ctrl.steer, throttle=CREEP_THROTTLE, brake=0.0)
         return ctrl
 
