@@ -3,7 +3,7 @@
 The `fuser` agent drives dense-traffic routes (as the paper's TransFuser did); once per simulated second
 the clean three-camera frames t-1 and t are kept. Train comes from the training towns only, test from
 `town1` (route0 first, as the paper's RouteScenario0), so no town is shared. The paper's sizes are the
-default (train 11 210 samples = 1 121 pairs, test 4 450 = 445 pairs; `--scale` shrinks them); the 10
+default (train 11 210 samples = 1 121 pairs, test 4 450 = 445 pairs; `--scale` multiplies them); the 10
 samples per pair are made from the pairs at load time (detectors.samples). Each episode writes one shard
 atomically and finished shards are skipped, so a killed run resumes; the same seed gives the same pairs.
 """
@@ -27,7 +27,8 @@ from worlds.routes import N_ROUTES
 PROG = "python -m detectors.dataset"
 PAPER_PAIRS = {"train": 1121, "test": 445}  # x 10 samples: the paper's 11 210 and 4 450
 PAIR_EVERY = 20  # ticks between kept pairs: one per simulated second
-MAX_PAIRS_PER_EPISODE = 240  # so the training split spans several towns
+MAX_PAIRS_PER_EPISODE = {"train": 120, "test": 240}  # train: short episodes, so the split spans all 8 training towns
+MAX_SCALE = 4.0
 TRAIN_TOWNS = ("town2", "town3", "seed1", "seed2", "seed3", "seed4", "seed5", "seed6")
 AGENT = "fuser"
 
@@ -52,11 +53,12 @@ def plan(split: str, n_pairs: int, seed: int, town: str | None = None, extra: in
     Test drives town1's routes in order (route0 first); train cycles over the training towns' route0,
     then their route1, ... A given `town` replaces the default towns."""
     towns = [town] if town else (["town1"] if split == "test" else list(TRAIN_TOWNS))
-    count = -(-n_pairs // MAX_PAIRS_PER_EPISODE) + extra
+    cap = MAX_PAIRS_PER_EPISODE[split]
+    count = -(-n_pairs // cap) + extra
     eps = []
     for i in range(count):
         t, k = (towns[0], i % N_ROUTES) if len(towns) == 1 else (towns[i % len(towns)], (i // len(towns)) % N_ROUTES)
-        eps.append(Episode(i, f"{t}/route{k}", seed * 1000 + i, min(MAX_PAIRS_PER_EPISODE, n_pairs)))
+        eps.append(Episode(i, f"{t}/route{k}", seed * 1000 + i, min(cap, n_pairs)))
     return eps
 
 
@@ -129,15 +131,15 @@ def load_samples(folder: Path, progress: bool = True) -> Samples:
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Record the clean camera pairs of the detection dataset (resumable).")
     p.add_argument("--split", required=True, choices=("train", "test"))
-    p.add_argument("--scale", type=float, default=1.0, help="fraction of the paper's size, in (0, 1]")
+    p.add_argument("--scale", type=float, default=1.0, help=f"multiple of the paper's size, in (0, {MAX_SCALE:g}]")
     p.add_argument("--town", default=None, help="drive this town only (train: a training town; test: town1 or seedN with N >= 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=None, help="dataset folder (default data/detect_SPLIT)")
     args = p.parse_args(argv)
     try:
-        if not 0 < args.scale <= 1:
-            raise UsageError(f"--scale must be in (0, 1], got {args.scale}")
+        if not 0 < args.scale <= MAX_SCALE:
+            raise UsageError(f"--scale must be in (0, {MAX_SCALE:g}], got {args.scale}")
         if args.seed < 0 or args.workers < 1:
             raise UsageError("--seed must be >= 0 and --workers >= 1")
         if args.town is not None:

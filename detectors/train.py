@@ -5,8 +5,8 @@ reference. Samples of one clean pair are not batched together on purpose: in a b
 clean frame beside its attacked copies, BatchNorm's batch statistics carry the clean reference, and the
 network learns to compare against it; it then fails in eval mode, where no such reference exists (measured:
 validation accuracy 0.97 with batch statistics, 0.66 with running statistics, benign frames called SNAL).
-The validation split is the last training episode (another route and
-town than the rest). A checkpoint is written after every epoch (rerun the same command to resume), and the
+The validation split is the last training episode (a route no other
+episode drives). A checkpoint is written after every epoch (rerun the same command to resume), and the
 best epoch's weights go to detectors/ad2.safetensors with a JSON card.
 """
 from __future__ import annotations
@@ -60,8 +60,8 @@ def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batc
 
 
 def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
-    """How many pairs at the end form the validation split: those of the last episode (another route and town);
-    with a single episode, its last seventh."""
+    """How many pairs at the end form the validation split: those of the last episode (a route no other episode
+    drives); with a single episode, its last seventh."""
     counts = []
     for shard in meta["shards"]:
         with np.load(folder / shard) as z:

@@ -39,8 +39,7 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
         if r["attack"]["name"] in ("none", attack):
             groups.setdefault(config_key(r), []).append(r)
     rows = []
-    order = lambda k: (k[0], k[1] != "none", str(k[2]), str(k[3]), k[4] or 0)  # noqa: E731
-    for key in sorted(groups, key=order):
+    for key in sorted(groups, key=_order):
         rs = groups[key]
         agent, name, eps, sev, d = key
         rows.append({
@@ -66,11 +65,98 @@ def criteria_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     rows = []
     for r in sorted((r for r in results if r["attack"]["name"] in ("none", attack)),
                     key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"])):
-        a = r["attack"]
-        p = a.get("params", {})
-        label = "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
-        rows.append({"Agent": AGENT_NAMES.get(r["agent"], r["agent"]), "Config": label, "Seed": str(r["seed"]), **criteria_row(r)})
+        rows.append({"Agent": AGENT_NAMES.get(r["agent"], r["agent"]), "Config": config_label(r), "Seed": str(r["seed"]), **criteria_row(r)})
     return rows
+
+
+def config_label(r: dict) -> str:
+    """A run's attack configuration in a few characters, e.g. 'snal 8 d=4' or 'none'."""
+    a = r["attack"]
+    p = a.get("params", {})
+    return "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
+
+
+def collisions(r: dict) -> int:
+    """Collisions of a run with pedestrians, vehicles and the layout."""
+    return sum(len(r["infractions"][k]) for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
+
+
+def _order(key: tuple) -> tuple:
+    return (key[0], key[1] != "none", key[1], str(key[2]), str(key[3]), key[4] or 0)
+
+
+def gate_pairs(results: list[dict], fallback: str) -> list[tuple[tuple, list[dict], list[dict]]]:
+    """(configuration, ungated runs, runs gated with `fallback`) for every configuration that has both, in table order."""
+    plain: dict[tuple, list[dict]] = {}
+    gated: dict[tuple, list[dict]] = {}
+    for r in results:
+        if r.get("fallback", "none") == "none":
+            plain.setdefault(config_key(r), []).append(r)
+        elif r["fallback"] == fallback:
+            gated.setdefault(config_key(r), []).append(r)
+    return [(k, plain[k], gated[k]) for k in sorted(set(plain) & set(gated), key=_order)]
+
+
+def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
+    """Per configuration (means over seeds): DS, P, R and collisions without the gate and with it, and what the
+    gate did: mean detection delay, missed bursts, false alarms per km, time under fallback, attacked frames withheld."""
+    rows = []
+    for key, plain, gated in gate_pairs(results, fallback):
+        delays = [g["detection_delay"]["mean_frames"] for g in gated if g.get("detection_delay", {}).get("mean_frames") is not None]
+        withheld = [g["attacked_frames_withheld"] for g in gated if "attacked_frames_withheld" in g]
+        dd = [g["detection_delay"] for g in gated]
+        rows.append({
+            "Agent": AGENT_NAMES.get(key[0], key[0]), "Config": config_label(gated[0]),
+            "DS": _mean_std([r["driving_score"] for r in plain]) + _faults(plain),
+            "DS gated": _mean_std([r["driving_score"] for r in gated]) + _faults(gated),
+            "P": _mean_std([r["infraction_penalty"] for r in plain]), "P gated": _mean_std([r["infraction_penalty"] for r in gated]),
+            "R": _mean_std([r["route_completion"] for r in plain]), "R gated": _mean_std([r["route_completion"] for r in gated]),
+            "Collisions": _mean_std([collisions(r) for r in plain]), "Collisions gated": _mean_std([collisions(r) for r in gated]),
+            "Delay (frames)": f"{np.mean(delays):.2f}" if delays else "-",
+            "Missed bursts": "-" if key[1] == "none" else f"{sum(d['missed'] for d in dd)} of {sum(d['bursts'] for d in dd)}",
+            "False alarms / km": _mean_std([g["false_alarms_per_km"] for g in gated]),
+            "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
+            "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
+            "runs": str(len(gated)),
+        })
+    return rows
+
+
+def write_gate_table(results: list[dict], fallback: str, out: Path) -> Path | None:
+    """gate_FALLBACK.md and .csv (the with/without table); None when no configuration has both kinds of run."""
+    rows = gate_rows(results, fallback)
+    if not rows:
+        return None
+    atomic_write_text(out / f"gate_{fallback}.md", markdown_table(rows, list(rows[0])) + "\n")
+    atomic_write_text(out / f"gate_{fallback}.csv", csv_text(rows))
+    return out / f"gate_{fallback}.md"
+
+
+def gate_figure(results: list[dict], fallback: str, path: Path) -> None:
+    """Bars of DS per configuration without and with the gate, one panel per agent."""
+    pairs = gate_pairs(results, fallback)
+    agents = sorted({k[0] for k, _, _ in pairs})
+    if not agents:
+        raise ValueError("no configuration has runs both with and without the gate")
+    fig, axes = plt.subplots(len(agents), 1, figsize=(max(6.0, 0.55 * max(sum(k[0] == a for k, _, _ in pairs) for a in agents) + 2), 3.2 * len(agents)),
+                             squeeze=False)
+    for ax, agent in zip(axes[:, 0], agents):
+        mine = [(k, p, g) for k, p, g in pairs if k[0] == agent]
+        x = np.arange(len(mine))
+        for dx, runs, color, label in ((-0.2, [p for _, p, _ in mine], "tab:gray", "without the gate"),
+                                       (0.2, [g for _, _, g in mine], "tab:green", f"gated ({fallback})")):
+            ds = [np.mean([r["driving_score"] for r in rs]) for rs in runs]
+            bars = ax.bar(x + dx, ds, 0.4, color=color, label=label)
+            ax.bar_label(bars, labels=[f"{v:.0f}" for v in ds], fontsize=6, padding=1)  # a 0 bar is seen as 0, not as missing
+        ax.set_xticks(x, [config_label(g[0]) for _, _, g in mine], rotation=45, ha="right", fontsize=8)
+        ax.set_ylim(0, 112)
+        ax.set_ylabel("DS")
+        ax.set_title(f"{AGENT_NAMES.get(agent, agent)}: driving score with and without the {fallback} gate", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
 
 
 TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("snal", summary_rows), "table4_esia": ("esia", summary_rows),

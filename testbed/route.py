@@ -75,6 +75,8 @@ def summary_lines(r: dict) -> list[str]:
         d = r["detection_delay"]
         delay = f"mean delay {d['mean_frames']} frames over {d['bursts'] - d['missed']} of {d['bursts']} attack bursts" if d["bursts"] else "no attack bursts"
         gated = f"; fallback {r['fallback']} drove {r['fallback_frames']} frames ({r['fallback_frames'] * 0.05:.1f} s)" if r["fallback"] != "none" else ""
+        if "attacked_frames_withheld" in r:
+            gated += f", {100 * r['attacked_frames_withheld']:.1f} % of the attacked frames kept from the agent"
         lines.append(f"  alarms: {delay}, {r['false_alarms_per_km']} false alarms per km{gated}")
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)

@@ -77,14 +77,17 @@ def detector_name(detector) -> str:
 
 
 def alarm_summary(attacked: list[bool], alarmed: list[bool], fallback: list[bool], driven_m: float) -> dict:
-    """result.json's alarm figures: detection delay per attack burst, false alarms per km and fallback frames
-    (empty without a detector)."""
+    """result.json's alarm figures: detection delay per attack burst, false alarms per km, fallback frames and,
+    under attack with a gate, the share of attacked frames the agent was kept from (empty without a detector)."""
     if not alarmed:
         return {}
     attacked, alarmed = np.asarray(attacked, bool), np.asarray(alarmed, bool)
     km = max(driven_m / 1000.0, 1e-9)
-    return {"detection_delay": detection_delays(attacked, alarmed), "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
-            "fallback_frames": int(sum(fallback))}
+    out = {"detection_delay": detection_delays(attacked, alarmed), "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
+           "fallback_frames": int(sum(fallback))}
+    if len(fallback) and attacked.any():
+        out["attacked_frames_withheld"] = round(float(np.asarray(fallback, bool)[attacked].mean()), 4)
+    return out
 
 
 def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
@@ -178,7 +181,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
             break
         agent_time += time.perf_counter() - t0
         if gate is not None:
-            note(gate.scores, obs.frame, gate.alarm(gate.scores))
+            note(gate.scores, obs.frame, gate.alarmed)
             fallback_flags.append(bool(gate.in_fallback))
         obs = sim.step(control)
         t1 = time.perf_counter()
@@ -228,8 +231,9 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     ldev = np.abs(trace["lane_deviation"])
     status = (criteria.done or "cut") if fault is None else ("agent_timeout" if isinstance(fault[0], AgentTimeout) else "agent_error")
     frames = int(sim.frame)
+    driver = agent if gate is None else gate.agent
     result = {
-        "agent": getattr(agent, "name", type(agent).__name__),
+        "agent": getattr(driver, "name", type(driver).__name__),  # a gated agent: the agent it wraps (detector, fallback below)
         "route": route.name,
         "seed": seed,
         "traffic": config.traffic,

@@ -3,6 +3,10 @@
 Each run writes its own folder (result.json last, so its presence means the run finished); a rerun
 skips finished runs and redoes broken ones. Runs go in parallel over local cores. At the end the
 paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus Figure 4.
+
+With `--detector ad2 --fallback brake|hold` every configuration is also run gated (SPEC 9), and
+gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
+bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.runspec import RunSpec
+from testbed.runspec import FALLBACK_MODES, RunSpec
 
 PROG = "python -m testbed.sweep"
 
@@ -37,7 +41,12 @@ def mini_grid() -> list[dict]:
     return [{"attack": "none", "interval": 1}, {"attack": "esia", "severity": "high", "interval": 4}]
 
 
-PRESETS = {"paper": paper_grid, "mini": mini_grid}
+def clean_grid() -> list[dict]:
+    """No attack only: false alarms and the gate's cost on clean driving, over several seeds."""
+    return [{"attack": "none", "interval": 1}]
+
+
+PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid}
 
 
 def slug(text: str) -> str:
@@ -46,8 +55,9 @@ def slug(text: str) -> str:
 
 
 def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
-    """The run's folder name, e.g. fuser_snal_eps8_d4_s0, from the agent's name (never its path)."""
-    parts = [slug(agent_name or spec.agent), spec.attack]
+    """The run's folder name, e.g. fuser_snal_eps8_d4_s0 (fuser-ad2-brake_... gated), from the agent's name (never its path)."""
+    gate = "".join(f"-{slug(v)}" for v in (spec.detector, spec.fallback) if v != "none")
+    parts = [slug(agent_name or spec.agent) + gate, spec.attack]
     if spec.attack == "snal":
         parts.append(f"eps{spec.epsilon}")
     if spec.attack == "esia":
@@ -66,6 +76,17 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds or any(v < 0 for v in seeds):
         raise UsageError(f"--seeds must be comma-separated non-negative integers, e.g. 0,1,2; got {text!r}")
     return seeds
+
+
+def parse_intervals(text: str) -> set[int]:
+    """'4,11' -> {4, 11}; UsageError naming --intervals on anything else."""
+    try:
+        keep = {int(v) for v in text.split(",") if v.strip()}
+    except ValueError:
+        keep = set()
+    if not keep or min(keep) < 1:
+        raise UsageError(f"--intervals must be comma-separated attack intervals >= 1, e.g. 4,11; got {text!r}")
+    return keep
 
 
 TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt)$")  # reports.io.atomic_path's names
@@ -100,7 +121,7 @@ def run_one(spec: RunSpec, folder: str) -> str:
     from testbed.route import write_run
     from testbed.runner import run_route
 
-    log = run_route(spec.make_agent(), spec.routes()[0], spec.seed, spec.sim_config(), progress=False)
+    log = run_route(spec.make_agent(), spec.routes()[0], spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector())
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     write_run(out, log)
@@ -114,11 +135,16 @@ def main(argv=None) -> int:
     p.add_argument("--route", default="town1/route0")
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
     p.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
+    p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--detector", default="none", help="attack detector: none, ad2 or path/to/file.py:Class (alone it only watches)")
+    p.add_argument("--fallback", default="none", choices=FALLBACK_MODES,
+                   help="with --detector: also run every configuration gated, and tabulate it beside the ungated runs")
     p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
     args = p.parse_args(argv)
     try:
         from agents.registry import AgentLoadError
+        from detectors import DetectorLoadError
 
         base = RunSpec(route=args.route, traffic=args.traffic)
         base.routes()
@@ -129,11 +155,22 @@ def main(argv=None) -> int:
         seeds = parse_seeds(args.seeds)
         if args.workers < 1:
             raise UsageError(f"--workers must be >= 1, got {args.workers}")
-        specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in PRESETS[args.preset]() for seed in seeds]
+        grid = PRESETS[args.preset]()
+        if args.intervals is not None:
+            keep = parse_intervals(args.intervals)
+            grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg["interval"] in keep]
+        specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in grid for seed in seeds]
+        watched = replace(base, detector=args.detector, fallback=args.fallback)
+        watched.check()
+        if args.detector != "none":
+            if watched.make_detector() is None:  # fail fast on a detector that does not load (the gate loads it itself)
+                watched.make_agent()
+            gated = [replace(spec, detector=args.detector, fallback=args.fallback) for spec in specs]
+            specs = gated if args.fallback == "none" else specs + gated
         for spec in specs:
             spec.check()
         out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
-    except (ValueError, UsageError, AgentLoadError) as e:
+    except (ValueError, UsageError, AgentLoadError, DetectorLoadError) as e:
         return fail(PROG, str(e))
     jobs = [(spec, str(out / run_name(spec, names[spec.agent]))) for spec in specs]
     todo = [j for j in jobs if not finished(Path(j[1]))]
@@ -161,18 +198,25 @@ def main(argv=None) -> int:
         results.append(r)
         with np.load(Path(folder) / "trace.npz") as z:
             with_traces.append((r, {k: z[k] for k in z.files}))
-    from reports.sweep import figure4, write_tables
+    from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
 
     if not results:
         print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
         return 1
-    written = write_tables(results, out)
-    figure4(with_traces, out / "figure4_lane_deviation.png")
+    plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # the paper's tables: the agents on their own
+    written = write_tables([r for r, _ in plain], out) if plain else []
+    if plain:
+        figure4(plain, out / "figure4_lane_deviation.png")
+        written.append(out / "figure4_lane_deviation.png")
+    if args.fallback != "none":
+        table = write_gate_table(results, args.fallback, out)
+        if table is not None:
+            gate_figure(results, args.fallback, out / f"gate_{args.fallback}_ds.png")
+            written += [table, out / f"gate_{args.fallback}_ds.png"]
     fresh = sum(r["sim_seconds"] for r, job in zip(results, jobs) if job in todo)
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
     for path in written:
         print(f"wrote {path}")
-    print(f"wrote {out / 'figure4_lane_deviation.png'}")
     if failed:
         print(f"{PROG}: {len(failed)} of {len(jobs)} runs failed and are left out of the tables; rerun the same command to redo them", file=sys.stderr)
         return 1

@@ -14,7 +14,7 @@ def obs(frame, speed=8.0, compass=0.0, lidar=None, cameras=None):
 
 
 class Alarms:
-    """Stub detector: attacked (P(benign) = 0.1) on the frames in `attacked`."""
+    """Stub detector: attacked (P(benign) = 0.005) on the frames in `attacked`."""
 
     name = "stub"
 
@@ -25,7 +25,7 @@ class Alarms:
         pass
 
     def observe(self, o):
-        return np.array([0.1, 0.0, 0.9, 0.0]) if o.frame in self.attacked else np.array([0.97, 0.01, 0.01, 0.01])
+        return np.array([0.005, 0.0, 0.995, 0.0]) if o.frame in self.attacked else np.array([0.97, 0.01, 0.01, 0.01])
 
 
 class Driver:
@@ -55,7 +55,7 @@ def drive(gate, frames):
 
 def test_brake_gate_hands_over_on_the_alarm_and_back_after_release():
     agent = Driver()
-    gate = GatedAgent(agent, Alarms(range(10, 15)), "brake", release=5)
+    gate = GatedAgent(agent, Alarms(range(10, 15)), "brake", confirm=1, release=5)
     out = drive(gate, range(30))
     fallback = [f for f, _ in out]
     # alarms on frames 10-14; benign again from 15; control returns after 5 benign frames (at 19)
@@ -64,8 +64,24 @@ def test_brake_gate_hands_over_on_the_alarm_and_back_after_release():
     assert agent.seen == list(range(10)) + list(range(19, 30))  # the agent never saw an attacked frame
 
 
+def test_confirm_lets_single_suspect_frames_pass_and_alarms_on_the_second_in_a_row():
+    agent = Driver()
+    gate = GatedAgent(agent, Alarms({5, 9, 10, 11}), "brake", confirm=2, release=3)
+    gate.reset(None, np.random.default_rng(0))
+    fallback, alarmed, suspect = [], [], []
+    for f in range(20):
+        gate.act(obs(f))
+        fallback.append(gate.in_fallback)
+        alarmed.append(gate.alarmed)
+        suspect.append(gate.suspect)
+    assert suspect == [f in (5, 9, 10, 11) for f in range(20)]
+    assert alarmed == [f in (10, 11) for f in range(20)]  # frame 5 alone, frame 9 the first of a run
+    assert fallback == [False] * 10 + [True] * 4 + [False] * 6  # braking 10-13; 12, 13, 14 unsuspected: back at 14
+    assert agent.seen == list(range(10)) + list(range(14, 20))
+
+
 def test_an_alarm_during_release_restarts_the_count():
-    gate = GatedAgent(Driver(), Alarms({5, 8}), "brake", release=4)
+    gate = GatedAgent(Driver(), Alarms({5, 8}), "brake", confirm=1, release=4)
     fallback = [f for f, _ in drive(gate, range(20))]
     assert fallback == [False] * 5 + [True] * 7 + [False] * 8  # 8 alarms again; release after 9, 10, 11, 12
 
@@ -81,13 +97,22 @@ def test_hold_drives_on_the_last_clean_frame_for_a_bounded_time_then_brakes():
     assert agent.seen[16:] == list(range(42, 50))  # 40, 41, 42 benign: back to the agent at frame 42
 
 
+def test_hold_drops_each_suspect_frame_without_braking():
+    agent = Driver()
+    gate = GatedAgent(agent, Alarms({4, 8, 12}), "hold")  # d = 4 from frame 4: never two suspect frames in a row
+    out = drive(gate, range(16))
+    assert [f for f, _ in out] == [f in (4, 8, 12) for f in range(16)]
+    assert agent.seen == [0, 1, 2, 3, 3, 5, 6, 7, 7, 9, 10, 11, 11, 13, 14, 15]  # suspect frames replaced by the one before
+    assert all(c.throttle == 1.0 for _, c in out) and not gate.alarmed
+
+
 def test_threshold_is_on_the_attack_probability():
     class Unsure(Alarms):
         def observe(self, o):
             return np.array([0.55, 0.15, 0.15, 0.15])  # argmax benign, attack probability 0.45
 
-    assert not any(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.5), range(5)))
-    assert all(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.4), range(5)))
+    assert not any(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.5, confirm=1), range(5)))
+    assert all(f for f, _ in drive(GatedAgent(Driver(), Unsure([]), "brake", threshold=0.4, confirm=1), range(5)))
 
 
 def test_bad_gate_settings_are_refused():
@@ -95,6 +120,8 @@ def test_bad_gate_settings_are_refused():
         GatedAgent(Driver(), Alarms([]), "coast")
     with pytest.raises(ValueError):
         GatedAgent(Driver(), Alarms([]), "brake", release=0)
+    with pytest.raises(ValueError):
+        GatedAgent(Driver(), Alarms([]), "brake", confirm=0)
 
 
 def test_brake_follows_the_plan_by_odometry_and_stops_hard_for_an_obstacle():
@@ -135,10 +162,11 @@ def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
     log = run_route(GatedAgent(Expert(), AlarmFrom(200), "brake"), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=400)
     r, t = log.result, log.trace
     assert r["fallback"] == "brake" and r["detector"] == "from" and r["status"] == "cut"
-    assert r["fallback_frames"] == 200 and t["fallback"][t["frame"] >= 200][:-1].all() and not t["fallback"][t["frame"] < 200].any()
-    assert r["alarms"][0] == {"frame": 200, "label": "snal", "score": 1.0}
+    # suspect from frame 200, alarmed (CONFIRM = 2) and braking from 201
+    assert r["fallback_frames"] == 199 and t["fallback"][t["frame"] >= 201][:-1].all() and not t["fallback"][t["frame"] < 201].any()
+    assert r["alarms"][0] == {"frame": 201, "label": "snal", "score": 1.0}
     assert r["false_alarms_per_km"] > 0 and r["detection_delay"]["bursts"] == 0  # nothing was attacked: the alarm is false
-    assert t["speed"][t["frame"] == 199][0] > 3.0 and t["speed"][-1] < 0.05  # it was driving, and it stopped
+    assert t["speed"][t["frame"] == 200][0] > 3.0 and t["speed"][-1] < 0.05  # it was driving, and it stopped
     assert np.abs(t["lane_deviation"][t["frame"] >= 200]).max() < 0.6  # in its lane
     assert not any(r["infractions"].values())
     assert "detector" in r["ms_per_stage"]
@@ -166,8 +194,6 @@ def test_gated_fuser_with_the_shipped_ad2_stops_under_attack():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 13: the shipped AD² raises false SNAL alarms in closed loop (6 on this route), "
-                   "and each one brakes the car; strict, so this turns into a failure to remove once it passes")
 def test_gated_fuser_with_the_shipped_ad2_never_alarms_unattacked():
     r = gated_smoke_run("none", None).result
     assert r["alarms"] == [] and r["fallback_frames"] == 0 and r["route_completion"] == 100.0

@@ -150,8 +150,8 @@ def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
 
 
 @pytest.mark.parametrize("args, mentions", [
-    (["--split", "train", "--scale", "0"], "(0, 1]"),
-    (["--split", "train", "--scale", "1.5"], "(0, 1]"),
+    (["--split", "train", "--scale", "0"], "(0, 4]"),
+    (["--split", "train", "--scale", "4.5"], "(0, 4]"),
     (["--split", "train", "--town", "town1"], "cannot make the train split"),
     (["--split", "test", "--town", "town2"], "cannot make the test split"),
     (["--split", "valid"], "invalid choice"),

@@ -24,9 +24,22 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
     (tmp_path / "expert_none_s0" / "result.json").unlink()
     proc = sweep(tmp_path)
     assert proc.returncode == 0 and "1 of 2 runs already finished" in proc.stdout and "running 1" in proc.stdout
+    # gated: the two ungated runs are reused, the two gated ones run, and the with/without table and chart appear
+    proc = cli("testbed.sweep", "--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", "--out", str(tmp_path),
+               "--detector", "tests/detectors/stub.py:LateAlarm", "--fallback", "brake")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "2 of 4 runs already finished" in proc.stdout and "running 2" in proc.stdout
+    g = json.loads((tmp_path / "expert-tests-detectors-stub.py-LateAlarm-brake_none_s0" / "result.json").read_text())
+    assert g["agent"] == "expert" and g["fallback"] == "brake" and g["fallback_frames"] > 40 and g["false_alarms_per_km"] > 0
+    rows = (tmp_path / "gate_brake.csv").read_text().splitlines()
+    assert rows[0].startswith("Agent,Config,DS,DS gated,P,P gated,R,R gated,Collisions,Collisions gated") and len(rows) == 3
+    assert "esia high d=4" in rows[2] and (tmp_path / "gate_brake_ds.png").stat().st_size > 10_000
+    assert (tmp_path / "table4_esia.md").read_text().count("\n") == table.count("\n")  # the paper's tables keep the agent on its own
 
 
-@pytest.mark.parametrize("args, mentions", [(["--seeds", "abc"], "--seeds"), (["--seeds", "-1"], "--seeds"), (["--agents", ","], "--agents names no agent")])
+@pytest.mark.parametrize("args, mentions", [(["--seeds", "abc"], "--seeds"), (["--seeds", "-1"], "--seeds"), (["--agents", ","], "--agents names no agent"),
+                                           (["--intervals", "0"], "--intervals"), (["--intervals", "x"], "--intervals"),
+                                           (["--fallback", "brake"], "--detector")])
 def test_sweep_bad_input_one_line_exit_2(capsys, tmp_path, args, mentions):
     from testbed.sweep import main
 
