@@ -5,7 +5,8 @@ suspect frames in a row raise an *alarm* (a debounce against single-frame false 
 Modes: `brake` hands control to a stop in lane along the agent's last clean plan (agents.fallback.Brake) on an
 alarm. `hold` drops every suspect frame from the first one on: the agent drives on the last unsuspected
 cameras (with the live lidar, speed and route inputs); once those are more than HOLD_FRAMES old, it brakes.
-Either way control returns to the agent after RELEASE unsuspected frames in a row.
+Either way control returns to the agent after RELEASE frames in a row without an alarm (so an attack on
+every 4th frame, whose single suspect frames hold drops, does not keep the car braking).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from testbed.contracts import Control, Observation
 FALLBACKS = ("brake", "hold")
 THRESHOLD = 0.99  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
 CONFIRM = 2  # suspect frames in a row that raise an alarm
-RELEASE = 10  # consecutive benign frames (0.5 s) before control returns to the agent
+RELEASE = 10  # frames in a row without an alarm (0.5 s) before control returns to the agent
 HOLD_FRAMES = 40  # hold: longest drive on the last clean frame (2 s) before braking
 
 
@@ -45,7 +46,7 @@ class GatedAgent:
 
     def reset_state(self) -> None:
         self.suspect = self.alarmed = self.braking = self.in_fallback = False
-        self.suspect_run = self.benign_run = 0
+        self.suspect_run = self.quiet = 0  # suspect frames in a row; frames in a row without an alarm
         self.stale = 0  # frames since the last unsuspected one
         self.last_clean: Observation | None = None
         self.scores: np.ndarray | None = None
@@ -70,11 +71,12 @@ class GatedAgent:
         self.suspect = self.is_suspect(self.scores)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
         self.alarmed = self.suspect_run >= self.confirm
+        self.quiet = 0 if self.alarmed else self.quiet + 1
         if self.suspect:
-            self.benign_run, self.stale = 0, self.stale + 1
+            self.stale += 1
         else:
-            self.benign_run, self.stale, self.last_clean = self.benign_run + 1, 0, obs
-        if self.braking and self.benign_run >= self.release:
+            self.stale, self.last_clean = 0, obs
+        if self.braking and self.quiet >= self.release:
             self.braking = False
         start = self.alarmed if self.mode == "brake" else self.stale > self.hold_frames or (self.suspect and self.last_clean is None)
         if start and not self.braking:  # the stop starts along the agent's latest plan

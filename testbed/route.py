@@ -37,7 +37,8 @@ def write_run(out: Path, log: RunLog) -> None:
     route = load_route(r["route"])
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
     ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if "agent_error" in r else ""
-    title = (f"{r['agent']} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
+    gate = f" gated by {r['detector']} ({r['fallback']})" if r.get("fallback", "none") != "none" else ""
+    title = (f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
              f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
@@ -45,7 +46,7 @@ def write_run(out: Path, log: RunLog) -> None:
     buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
     trajectory_png(out / "trajectory.png", [l.points for l in town.lanes if not l.in_junction], buildings, route.waypoints, driven, title, r["infractions"])
-    cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']} on {r['route']}")
+    cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']}{gate} on {r['route']}")
     atomic_write_json(out / "result.json", r)  # last: its presence means the run is complete
 
 

@@ -106,6 +106,15 @@ def test_hold_drops_each_suspect_frame_without_braking():
     assert all(c.throttle == 1.0 for _, c in out) and not gate.alarmed
 
 
+def test_hold_under_an_attack_from_frame_0_brakes_until_a_clean_frame_then_drops_the_attacked_ones():
+    agent = Driver()
+    gate = GatedAgent(agent, Alarms(range(0, 20, 4)), "hold", release=3)  # d = 4 from frame 0: no clean frame to hold yet
+    out = drive(gate, range(12))
+    assert [f for f, _ in out] == [True, True, False, False, True, False, False, False, True, False, False, False]
+    assert out[0][1].brake > 0 and out[1][1].brake > 0  # braking until 3 frames without an alarm (frames 0, 1, 2)
+    assert agent.seen == [2, 3, 3, 5, 6, 7, 7, 9, 10, 11]
+
+
 def test_threshold_is_on_the_attack_probability():
     class Unsure(Alarms):
         def observe(self, o):
