@@ -208,10 +208,11 @@ def main(argv=None) -> int:
     if plain:
         figure4(plain, out / "figure4_lane_deviation.png")
         written.append(out / "figure4_lane_deviation.png")
-    if args.fallback != "none":
-        table = write_gate_table(results, args.fallback, out)
+    if args.fallback != "none":  # every run in the folder, so sweeps over different grids or seeds add up
+        everything = [json.loads((f.parent / "result.json").read_text()) for f in sorted(out.glob("*/result.json")) if finished(f.parent)]
+        table = write_gate_table(everything, args.fallback, out)
         if table is not None:
-            gate_figure(results, args.fallback, out / f"gate_{args.fallback}_ds.png")
+            gate_figure(everything, args.fallback, out / f"gate_{args.fallback}_ds.png")
             written += [table, out / f"gate_{args.fallback}_ds.png"]
     fresh = sum(r["sim_seconds"] for r, job in zip(results, jobs) if job in todo)
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
