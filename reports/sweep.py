@@ -86,7 +86,7 @@ def _order(key: tuple) -> tuple:
 
 
 def gate_pairs(results: list[dict], fallback: str) -> list[tuple[tuple, list[dict], list[dict]]]:
-    """(configuration, ungated runs, runs gated with `fallback`) for every configuration that has both, in table order."""
+    """(configuration, ungated runs, runs gated with `fallback`) for every configuration and seed run both ways, in table order."""
     plain: dict[tuple, list[dict]] = {}
     gated: dict[tuple, list[dict]] = {}
     for r in results:
@@ -94,7 +94,12 @@ def gate_pairs(results: list[dict], fallback: str) -> list[tuple[tuple, list[dic
             plain.setdefault(config_key(r), []).append(r)
         elif r["fallback"] == fallback:
             gated.setdefault(config_key(r), []).append(r)
-    return [(k, plain[k], gated[k]) for k in sorted(set(plain) & set(gated), key=_order)]
+    pairs = []
+    for k in sorted(set(plain) & set(gated), key=_order):
+        seeds = {r["seed"] for r in plain[k]} & {r["seed"] for r in gated[k]}  # like for like: the seeds run both ways
+        if seeds:
+            pairs.append((k, [r for r in plain[k] if r["seed"] in seeds], [r for r in gated[k] if r["seed"] in seeds]))
+    return pairs
 
 
 def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
