@@ -46,8 +46,7 @@ class GatedAgent:
 
     def reset_state(self) -> None:
         self.suspect = self.alarmed = self.braking = self.in_fallback = False
-        self.suspect_run = self.quiet = 0  # suspect frames in a row; frames in a row without an alarm
-        self.stale = 0  # frames since the last unsuspected one
+        self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
         self.last_clean: Observation | None = None
         self.scores: np.ndarray | None = None
         self.detector_seconds = 0.0  # time spent in the detector, which the runner reports as its own stage
@@ -72,13 +71,11 @@ class GatedAgent:
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
         self.alarmed = self.suspect_run >= self.confirm
         self.quiet = 0 if self.alarmed else self.quiet + 1
-        if self.suspect:
-            self.stale += 1
-        else:
-            self.stale, self.last_clean = 0, obs
+        if not self.suspect:
+            self.last_clean = obs
         if self.braking and self.quiet >= self.release:
             self.braking = False
-        start = self.alarmed if self.mode == "brake" else self.stale > self.hold_frames or (self.suspect and self.last_clean is None)
+        start = self.alarmed if self.mode == "brake" else self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
         if start and not self.braking:  # the stop starts along the agent's latest plan
             self.braking = True
             self.brake.take_over(getattr(self.agent, "plan", None), obs.compass)
