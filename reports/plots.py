@@ -42,7 +42,7 @@ def _runs(frames: np.ndarray, mask: np.ndarray):
 def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None = None, attacked=None, alarms=None, fallback=None) -> None:
     """Signed L_dev against frame; attacked frames shaded, fallback periods hatched, alarms and infractions marked."""
     frames, ldev = np.asarray(frames), np.asarray(ldev)
-    fig, ax = plt.subplots(figsize=(9, 3.2))
+    fig, ax = plt.subplots(figsize=(10.5, 3.2))
     if fallback is not None and np.any(fallback):
         for a, b in _runs(frames, np.asarray(fallback, bool)):
             ax.axvspan(a - 0.5, b + 0.5, facecolor="none", edgecolor="tab:green", hatch="///", alpha=0.6, lw=0)
@@ -69,7 +69,7 @@ def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None 
     ax.set_ylabel("$L_{dev}$ (m, left +)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)  # beside the axes: it never hides the curve
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
     plt.close(fig)

@@ -138,7 +138,8 @@ def write_gate_table(results: list[dict], fallback: str, out: Path) -> Path | No
 
 
 def gate_figure(results: list[dict], fallback: str, path: Path) -> None:
-    """Bars of DS per configuration without and with the gate, one panel per agent."""
+    """Bars of mean DS per configuration without and with the gate, one panel per agent; where a configuration
+    ran on several seeds (n in its label), a whisker spans their lowest and highest DS."""
     pairs = gate_pairs(results, fallback)
     agents = sorted({k[0] for k, _, _ in pairs})
     if not agents:
@@ -150,10 +151,13 @@ def gate_figure(results: list[dict], fallback: str, path: Path) -> None:
         x = np.arange(len(mine))
         for dx, runs, color, label in ((-0.2, [p for _, p, _ in mine], "tab:gray", "without the gate"),
                                        (0.2, [g for _, _, g in mine], "tab:green", f"gated ({fallback})")):
-            ds = [np.mean([r["driving_score"] for r in rs]) for rs in runs]
-            bars = ax.bar(x + dx, ds, 0.4, color=color, label=label)
+            scores = [[r["driving_score"] for r in rs] for rs in runs]
+            ds = [float(np.mean(d)) for d in scores]
+            span = [[m - min(d) for m, d in zip(ds, scores)], [max(d) - m for m, d in zip(ds, scores)]]  # lowest to highest seed
+            bars = ax.bar(x + dx, ds, 0.4, color=color, label=label, yerr=span, error_kw={"lw": 0.8, "capsize": 2})
             ax.bar_label(bars, labels=[f"{v:.0f}" for v in ds], fontsize=6, padding=1)  # a 0 bar is seen as 0, not as missing
-        ax.set_xticks(x, [config_label(g[0]) for _, _, g in mine], rotation=45, ha="right", fontsize=8)
+        names = [config_label(g[0]) + (f" (n={len(g)})" if len(g) > 1 else "") for _, _, g in mine]
+        ax.set_xticks(x, names, rotation=45, ha="right", fontsize=8)
         ax.set_ylim(0, 112)
         ax.set_ylabel("DS")
         ax.set_title(f"{AGENT_NAMES.get(agent, agent)}: driving score with and without the {fallback} gate", fontsize=9)

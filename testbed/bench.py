@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import sys
+import time
 
 from testbed.cli import Parser, UsageError, fail
 from testbed.plugins import PluginLoadError
-from testbed.runner import run_route
+from testbed.runner import AGENT_STREAM, run_route
 from testbed.runspec import add_run_arguments, spec_from_args
 from testbed.vehicle import DT
 
@@ -17,6 +18,7 @@ def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Measure closed-loop speed: ticks/s, ms per stage, real-time factor.")
     add_run_arguments(p)
     p.add_argument("--frames", type=int, default=600, help="ticks to run (default 600 = 30 simulated s)")
+    p.add_argument("--env", action="store_true", help="also drive the same ticks through the Gymnasium env and compare a step with a tick")
     args = p.parse_args(argv)
     if args.frames < 1:
         return fail(PROG, f"--frames must be >= 1, got {args.frames}")
@@ -45,7 +47,38 @@ def main(argv=None) -> int:
     agent_ms = r["ms_per_stage"].get("agent", 0.0)
     print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   "
           f"agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)")
+    if args.env:
+        tick_ms = per_tick - agent_ms - r["ms_per_stage"].get("detector", 0.0)
+        step_ms = env_step_ms(spec, args.frames)
+        print(f"env step {step_ms:.2f} ms   route tick without the agent {tick_ms:.2f} ms   ratio {step_ms / tick_ms:.3f}")
     return 0
+
+
+def env_step_ms(spec, frames: int) -> float:
+    """Mean milliseconds of one TownDrive.step (the agent's own time left out) over the spec's first `frames` ticks."""
+    import numpy as np
+
+    from testbed.env import TownDrive
+
+    env = TownDrive(route=spec.route_names()[0], traffic=spec.traffic, width=spec.width, height=spec.height, attack=spec.attack,
+                    interval=spec.interval, attack_start=spec.attack_start, epsilon=spec.epsilon, severity=spec.severity, seed=spec.seed)
+    agent = spec.make_agent()
+    privileged = bool(getattr(agent, "privileged", False))
+    try:
+        env.reset(seed=spec.seed)
+        agent.reset(env.route, np.random.default_rng([spec.seed, AGENT_STREAM]))
+        total, n = 0.0, 0
+        for _ in range(frames):
+            c = agent.act(env.obs, env.sim.world_view()) if privileged else agent.act(env.obs)
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step([c.steer, c.throttle, c.brake])
+            total += time.perf_counter() - t0
+            n += 1
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    return 1000.0 * total / max(n, 1)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import numpy as np
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
+from reports.video import RunVideo, VideoError, check_encoder
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.plugins import PluginLoadError
 from testbed.runner import RunLog, run_route
@@ -27,14 +29,40 @@ def parser() -> Parser:
     add_run_arguments(p, multi_route=True)
     p.add_argument("--out", default=None, help="output folder (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_video_arguments(p)
     return p
+
+
+def add_video_arguments(p: Parser) -> None:
+    """--video and --video-every, shared by route and sweep."""
+    p.add_argument("--video", action="store_true", help="also write run.mp4: the cameras, a top-down view and the run's state")
+    p.add_argument("--video-every", type=int, default=2, metavar="N", help="with --video: record every N-th frame (2: 10 frames per simulated second)")
+
+
+def check_video_arguments(args, folder: Path) -> None:
+    """UsageError or VideoError (one line) before any run when --video cannot work."""
+    if args.video_every < 1:
+        raise UsageError(f"--video-every must be >= 1, got {args.video_every}")
+    if args.video:
+        check_encoder(folder)
+
+
+def town_layers(route_name: str, junctions: bool = False) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """The drawn layers of a route's town: lane centre lines (road lanes, and with `junctions` the connectors too),
+    building footprints and the route's waypoints."""
+    town = load_town(route_name.split("/")[0])
+    buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
+    return [l.points for l in town.lanes if junctions or not l.in_junction], buildings, load_route(route_name).waypoints
+
+
+def run_video(folder: Path, route_name: str, camera_shape: tuple[int, int], every: int) -> RunVideo:
+    """The video of one route run, to open (`with`) around the run: folder/run.mp4."""
+    return RunVideo(folder / "run.mp4", *town_layers(route_name, junctions=True), camera_shape, every=every)
 
 
 def write_run(out: Path, log: RunLog) -> None:
     """result.json, trace.npz and the three PNGs of one route run (each written atomically)."""
     r = log.result
-    town = load_town(r["route"].split("/")[0])
-    route = load_route(r["route"])
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
     ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if "agent_error" in r else ""
     gate = f" gated by {r['detector']} ({r['fallback']})" if r.get("fallback", "none") != "none" else ""
@@ -43,9 +71,9 @@ def write_run(out: Path, log: RunLog) -> None:
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
                        log.trace.get("attacked"), r["alarms"], log.trace.get("fallback"))
-    buildings = [box_corners(b.x, b.y, b.yaw, b.length, b.width) for b in town.buildings]
+    lanes, buildings, waypoints = town_layers(r["route"])
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
-    trajectory_png(out / "trajectory.png", [l.points for l in town.lanes if not l.in_junction], buildings, route.waypoints, driven, title, r["infractions"])
+    trajectory_png(out / "trajectory.png", lanes, buildings, waypoints, driven, title, r["infractions"])
     cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']}{gate} on {r['route']}")
     atomic_write_json(out / "result.json", r)  # last: its presence means the run is complete
 
@@ -104,12 +132,15 @@ def main(argv=None) -> int:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}"
         writable_dir(out)
-    except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:
+        check_video_arguments(args, out)
+    except (ValueError, UsageError, PluginLoadError, FileNotFoundError, VideoError) as e:
         return fail(PROG, str(e))
     results, status = [], 0
     for route in routes:
-        log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout)
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
+        with run_video(folder, route.name, (spec.height, spec.width), args.video_every) if args.video else nullcontext() as video:
+            log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector,
+                            agent_timeout=spec.agent_timeout, video=video)
         write_run(folder, log)
         results.append(log.result)
         print("\n".join(summary_lines(log.result)))

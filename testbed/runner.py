@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from reports.tables import criteria_row
+from reports.video import RunVideo, VideoFrame
 from testbed.alarms import detection_delays, false_alarms
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
@@ -20,6 +21,8 @@ from testbed.sim import SimConfig, Simulation
 from worlds.routes import Route, route_stops
 
 SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
+
+AGENT_STREAM = 0xA6E  # an agent's reset generator is default_rng([seed, AGENT_STREAM])
 
 
 @dataclass
@@ -106,30 +109,32 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
 
 
 def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
-              max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None) -> RunLog:
+              max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None,
+              video: RunVideo | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
     every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm.
     An agent that raises, returns something other than a Control, or (with `agent_timeout`, seconds) takes
     too long in one act() ends the route with status agent_error / agent_timeout, scored as driven.
+    A `video` (reports.video.RunVideo, open) receives every frame it wants; it only reads the simulation.
     """
     wall0 = time.perf_counter()
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
-        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout)
+        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout, video)
     finally:
         if own_sim:
             sim.close()
 
 
 def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
-           detector: Detector | None, agent_timeout: float | None) -> RunLog:
+           detector: Detector | None, agent_timeout: float | None, video: RunVideo | None) -> RunLog:
     criteria = Criteria(route, sim.town)
     fault = None  # the agent's error, as the Leaderboard's "Agent crashed": the route ends, scored as driven
     try:
-        agent.reset(route, np.random.default_rng([seed, 0xA6E]))
+        agent.reset(route, np.random.default_rng([seed, AGENT_STREAM]))
     except Exception as e:  # noqa: BLE001 - any fault of user code ends the route, never the testbed
         fault = (e, 0, user_traceback(e))
     if detector is not None:
@@ -157,6 +162,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
     criteria_time = 0.0
     detector_time = 0.0
     no_limit = nullcontext()  # reusable: the tick builds no timer when there is no --agent-timeout
+    pending: list[str] = []  # infractions not yet shown in the video
     loop0 = time.perf_counter()
     while fault is None:
         if detector is not None:
@@ -183,14 +189,20 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         if gate is not None:
             note(gate.scores, obs.frame, gate.alarmed)
             fallback_flags.append(bool(gate.in_fallback))
+        if video is not None and video.wants(obs.frame):
+            video.add(video_frame(sim, obs, alarm_labels[-1] if alarm_labels else 0, gate, pending))
+            pending = []
         obs = sim.step(control)
         t1 = time.perf_counter()
         tick = sim.tick()
-        n_events = sum(len(v) for v in criteria.infractions().values())
+        before = {key: len(events) for key, events in criteria.infractions().items()}
         criteria.update(tick)
         criteria_time += time.perf_counter() - t1
         rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, criteria.lane_dev.values[-1]))
-        if sum(len(v) for v in criteria.infractions().values()) > n_events:
+        new_events = [key for key, events in criteria.infractions().items() for _ in events[before[key] :]]
+        if video is not None:
+            pending += new_events
+        if new_events:
             snapshots.append((tick.frame, obs.cameras.copy(), "infraction"))
         elif lights_ahead and 0.0 < lights_ahead[0] - route.accum[criteria.completion.index] <= 16.0:
             snapshots.append((tick.frame, obs.cameras.copy(), "light"))  # a signal head in view
@@ -276,6 +288,18 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         result["agent_error"] = {"type": type(error).__name__, "message": str(error)[:500], "frame": int(frame)}
         return RunLog(result, trace, snapshots, tb)
     return RunLog(result, trace, snapshots)
+
+
+def video_frame(sim: Simulation, obs, alarm_label: int, gate, infractions: list[str]) -> VideoFrame:
+    """What the video shows of the frame the agent just answered: its cameras and the world at that moment."""
+    e, p = sim.ego, sim.cfg.vehicle
+    fallback = None
+    if gate is not None and gate.in_fallback:
+        fallback = "brake" if gate.braking else "hold (frame dropped)"
+    return VideoFrame(frame=obs.frame, time=obs.time, speed=obs.speed, command=obs.command, cameras=obs.cameras,
+                      ego=(e.x, e.y, e.yaw), ego_size=(p.length, p.width), vehicles=sim.traffic.vehicle_array(),
+                      walkers=sim.traffic.walker_array(), attacked=bool(sim.attacked[-1]),
+                      alarm=DETECTOR_LABELS[alarm_label] if alarm_label else None, fallback=fallback, infractions=infractions)
 
 
 WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")

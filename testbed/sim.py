@@ -22,6 +22,7 @@ from worlds.scene import Scene
 from worlds.town import Town
 
 TRAFFIC_PRESETS = tuple(PRESETS)
+ATTACK_STREAM = 0xA77  # the attack's generator is default_rng([seed, ATTACK_STREAM])
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class Simulation:
         self.collisions: list[tuple[int, str]] = []
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
-        self.attack_rng = np.random.default_rng([self.seed, 0xA77])
+        self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
         self.attacked: list[bool] = []
         self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
         self.traffic.reset(np.array([self.ego.x, self.ego.y]))

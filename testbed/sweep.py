@@ -7,21 +7,26 @@ paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus
 With `--detector ad2 --fallback brake|hold` every configuration is also run gated (SPEC 9), and
 gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
 bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
+`--video` records run.mp4 in the folder of every run the sweep runs (finished runs are not redone for it).
 """
 from __future__ import annotations
 
 import json
+import os
 import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.route import add_video_arguments, check_video_arguments
 from testbed.runspec import FALLBACK_MODES, RunSpec
 
 PROG = "python -m testbed.sweep"
@@ -89,7 +94,7 @@ def parse_intervals(text: str) -> set[int]:
     return keep
 
 
-TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt)$")  # reports.io.atomic_path's names
+TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt|\.mp4)$")  # reports.io.atomic_path's names
 
 
 def remove_stale_temporaries(folders: list[Path]) -> int:
@@ -113,19 +118,80 @@ def finished(folder: Path) -> bool:
         return False
 
 
-def run_one(spec: RunSpec, folder: str) -> str:
-    """One closed-loop run into `folder` (a worker process)."""
+def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
+    """One closed-loop run into `folder` (a worker process); with `video_every` > 0 also its run.mp4."""
     import torch
 
     torch.set_num_threads(1)
-    from testbed.route import write_run
+    from testbed.route import run_video, write_run
     from testbed.runner import run_route
 
-    log = run_route(spec.make_agent(), spec.routes()[0], spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector())
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
+    route = spec.routes()[0]
+    with run_video(out, route.name, (spec.height, spec.width), video_every) if video_every else nullcontext() as video:
+        log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video)
     write_run(out, log)
     return folder
+
+
+def run_local(todo: list[tuple[RunSpec, str]], workers: int, video_every: int) -> list[str]:
+    """The runs on a local process pool, with a progress bar; returns the folders of the runs that failed."""
+    failed = []
+    with ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
+        futs = {pool.submit(run_one, spec, f, video_every): f for spec, f in todo}
+        for fut in as_completed(futs):
+            try:
+                fut.result()
+            except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
+                failed.append(futs[fut])
+                tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
+            bar.update(1)
+    return failed
+
+
+def run_guarded(spec: RunSpec, folder: str, video_every: int) -> str | None:
+    """run_one, with its failure returned as a message instead of raised (so one ray.get gathers every run)."""
+    try:
+        run_one(spec, folder, video_every)
+        return None
+    except Exception as e:  # noqa: BLE001 - the sweep reports it and goes on
+        return f"{type(e).__name__}: {e}"
+
+
+def import_ray():
+    """Ray, an optional extra, or a UsageError saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("--backend ray needs Ray, an optional extra: pip install '.[ray]'") from None
+    return ray
+
+
+def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: int) -> list[str]:
+    """The runs as Ray tasks, one CPU each, gathered by one ray.get; returns the folders of the runs that failed.
+
+    Joins the cluster at `address`, or the Ray instance this process already started, or starts a local one."""
+    ray = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        if address is None:  # Ray runs its workers at nice 15, as background work; here they are the job
+            os.environ.setdefault("RAY_worker_niceness", "0")
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_guarded)
+        refs = [task.remote(spec, folder, video_every) for spec, folder in todo]
+        try:
+            errors = ray.get(refs)
+        except ray.exceptions.RayError as e:  # a worker died: the runs without a result are the failed ones
+            errors = [None if finished(Path(folder)) else f"{type(e).__name__}: {e}" for _, folder in todo]
+    finally:
+        if started:
+            ray.shutdown()
+    for (_, folder), error in zip(todo, errors):
+        if error is not None:
+            print(f"{PROG}: run {Path(folder).name} failed ({error.splitlines()[0]}); the other runs went on", file=sys.stderr)
+    return [folder for (_, folder), error in zip(todo, errors) if error is not None]
 
 
 def main(argv=None) -> int:
@@ -136,11 +202,14 @@ def main(argv=None) -> int:
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
     p.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"), help="local: a process pool here; ray: one Ray task per run")
+    p.add_argument("--address", default=None, help="with --backend ray: the cluster to join, e.g. HEAD_IP:6379 (default: a local instance)")
     p.add_argument("--detector", default="none", help="attack detector: none, ad2 or path/to/file.py:Class (alone it only watches)")
     p.add_argument("--fallback", default="none", choices=FALLBACK_MODES,
                    help="with --detector: also run every configuration gated, and tabulate it beside the ungated runs")
     p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
+    add_video_arguments(p)
     args = p.parse_args(argv)
     try:
         from agents.registry import AgentLoadError
@@ -155,6 +224,10 @@ def main(argv=None) -> int:
         seeds = parse_seeds(args.seeds)
         if args.workers < 1:
             raise UsageError(f"--workers must be >= 1, got {args.workers}")
+        if args.backend == "ray":
+            import_ray()
+        elif args.address is not None:
+            raise UsageError("--address is for --backend ray")
         grid = PRESETS[args.preset]()
         if args.intervals is not None:
             keep = parse_intervals(args.intervals)
@@ -170,7 +243,8 @@ def main(argv=None) -> int:
         for spec in specs:
             spec.check()
         out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
-    except (ValueError, UsageError, AgentLoadError, DetectorLoadError) as e:
+        check_video_arguments(args, out)
+    except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
     jobs = [(spec, str(out / run_name(spec, names[spec.agent]))) for spec in specs]
     todo = [j for j in jobs if not finished(Path(j[1]))]
@@ -179,23 +253,20 @@ def main(argv=None) -> int:
     removed = remove_stale_temporaries([out, *(Path(f) for _, f in jobs)])
     if removed:
         print(f"removed {removed} temporary files left by an interrupted run")
-    failed = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
-        futs = {pool.submit(run_one, spec, f): f for spec, f in todo}
-        for fut in as_completed(futs):
-            try:
-                fut.result()
-            except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
-                failed.append(futs[fut])
-                tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
-            bar.update(1)
+    video_every = args.video_every if args.video else 0
+    if args.backend == "ray":
+        print(f"{len(todo)} runs submitted to Ray ({args.address or 'a local instance'}); the tables follow when all are done")
+        failed = run_ray(todo, args.address, video_every)
+    else:
+        failed = run_local(todo, args.workers, video_every)
     wall = time.perf_counter() - t0
-    results, with_traces = [], []
+    results, with_traces, done = [], [], []
     for *_, folder in jobs:
         if not finished(Path(folder)):
             continue
         r = json.loads((Path(folder) / "result.json").read_text())
         results.append(r)
+        done.append(folder)
         with np.load(Path(folder) / "trace.npz") as z:
             with_traces.append((r, {k: z[k] for k in z.files}))
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
@@ -214,7 +285,7 @@ def main(argv=None) -> int:
         if table is not None:
             gate_figure(everything, args.fallback, out / f"gate_{args.fallback}_ds.png")
             written += [table, out / f"gate_{args.fallback}_ds.png"]
-    fresh = sum(r["sim_seconds"] for r, job in zip(results, jobs) if job in todo)
+    fresh = sum(r["sim_seconds"] for r, folder in zip(results, done) if folder in {f for _, f in todo})
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
     for path in written:
         print(f"wrote {path}")

@@ -1,0 +1,117 @@
+"""The Gymnasium environment: Gymnasium's own checker, vectorised copies, and scores equal to testbed.route's."""
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import testbed  # noqa: F401 - registers ad2testbed/TownDrive-v0
+from agents.expert import Expert
+from testbed.env import ENV_ID, CameraAttack, to_observation
+from testbed.runner import AGENT_STREAM, run_route
+from worlds.routes import load_route
+
+
+def test_gymnasium_env_checker_passes_without_warnings():
+    env = gym.make(ENV_ID)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped, skip_render_check=True)
+        assert not [str(w.message) for w in caught]
+    finally:
+        env.close()
+
+
+def drive(env, steps: int) -> list[dict]:
+    """Observations of `steps` steps of a fixed, seeded throttle-and-steer sequence."""
+    rng = np.random.default_rng(7)
+    actions = np.stack([rng.uniform(-0.2, 0.2, steps), rng.uniform(0.3, 0.8, steps), np.zeros(steps)], axis=1).astype(np.float32)
+    out = []
+    for a in actions:
+        obs, *_ = env.step(a)
+        out.append(obs)
+    return out
+
+
+@pytest.mark.slow
+def test_async_vector_env_matches_single_envs():
+    seeds, steps = [1, 2], 100
+    make = lambda: gym.make(ENV_ID, route="town1/smoke")  # noqa: E731
+    vec = gym.vector.AsyncVectorEnv([make, make])
+    try:
+        first, _ = vec.reset(seed=seeds)
+        rng = np.random.default_rng(7)
+        actions = np.stack([rng.uniform(-0.2, 0.2, steps), rng.uniform(0.3, 0.8, steps), np.zeros(steps)], axis=1).astype(np.float32)
+        stepped = [vec.step(np.stack([a, a]))[0] for a in actions]
+    finally:
+        vec.close()
+    for i, seed in enumerate(seeds):
+        env = gym.make(ENV_ID, route="town1/smoke")
+        try:
+            obs, _ = env.reset(seed=seed)
+            single = [obs] + drive(env, steps)
+        finally:
+            env.close()
+        for k in single[0]:
+            assert np.array_equal(first[k][i], single[0][k]), k
+            assert all(np.array_equal(v[k][i], s[k]) for v, s in zip(stepped, single[1:])), k
+    assert not np.array_equal(first["gnss"][0], first["gnss"][1])  # the two copies did run different seeds
+
+
+def test_reset_reuses_the_world_bit_for_bit():
+    """A reset with a seed gives the observations of a fresh env with that seed, whatever ran before."""
+    a = gym.make(ENV_ID, route="town1/smoke")
+    b = gym.make(ENV_ID, route="town1/smoke")
+    try:
+        a.reset(seed=5)
+        drive(a, 20)
+        x, _ = a.reset(seed=9)
+        y, _ = b.reset(seed=9)
+        assert all(np.array_equal(x[k], y[k]) for k in x)
+        assert all(np.array_equal(p[k], q[k]) for p, q in zip(drive(a, 15), drive(b, 15)) for k in p)
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.slow
+def test_expert_episode_scores_as_testbed_route():
+    seed, route = 3, load_route("town1/smoke")
+    env = gym.make(ENV_ID, route="town1/smoke")
+    expert = Expert()
+    try:
+        obs, info = env.reset(seed=seed)
+        expert.reset(route, np.random.default_rng([seed, AGENT_STREAM]))
+        u, total, done = env.unwrapped, 0.0, False
+        while not done:
+            assert to_observation(obs).command == u.obs.command
+            c = expert.act(u.obs, u.sim.world_view())
+            obs, reward, terminated, truncated, info = env.step([c.steer, c.throttle, c.brake])
+            total += reward
+            done = terminated or truncated
+    finally:
+        env.close()
+    r = run_route(Expert(), route, seed=seed, progress=False).result
+    assert info["status"] == r["status"] == "completed"
+    assert round(info["route_completion"], 4) == r["route_completion"]
+    assert round(info["infraction_penalty"], 6) == r["infraction_penalty"]
+    assert round(info["driving_score"], 4) == r["driving_score"]
+    assert info["frame"] == r["frames"]
+    assert total == pytest.approx(route.length_m, abs=1.0)  # no infraction: the reward is the route's length
+
+
+def test_camera_attack_wrapper_equals_the_attacked_env():
+    """The wrapper attacks the cameras exactly as the env built with the attack does, and touches nothing else."""
+    plain = CameraAttack(gym.make(ENV_ID, route="town1/smoke", traffic="none"), "snal", interval=2, epsilon=8)
+    built = gym.make(ENV_ID, route="town1/smoke", traffic="none", attack="snal", interval=2, epsilon=8)
+    try:
+        x, _ = plain.reset(seed=4)
+        y, info = built.reset(seed=4)
+        assert info["attacked"]
+        for p, q in zip([x] + drive(plain, 6), [y] + drive(built, 6)):
+            assert all(np.array_equal(p[k], q[k]) for k in p)
+    finally:
+        plain.close()
+        built.close()
