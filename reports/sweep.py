@@ -1,6 +1,7 @@
 """The paper's robustness tables (Tables 2-4, appendix Tables 6-8) and Figure 4 from sweep results."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -174,9 +175,16 @@ TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("
 
 
 def write_tables(results: list[dict], out: Path) -> list[Path]:
-    """Markdown and CSV of the six tables; returns the Markdown paths."""
+    """Markdown and CSV of the six tables, and of table_NAME / table_NAME_criteria for each attack that is not
+    one of the paper's three (a user's); returns the Markdown paths."""
     written = []
-    for name, (attack, fn) in TABLES.items():
+    paper = {attack for attack, _ in TABLES.values()}
+    extra = sorted({r["attack"]["name"] for r in results} - paper - {"none"})
+    tables = dict(TABLES)
+    for attack in extra:
+        name = re.sub(r"[^A-Za-z0-9]+", "_", attack).strip("_") or "attack"
+        tables |= {f"table_{name}": (attack, summary_rows), f"table_{name}_criteria": (attack, criteria_rows)}
+    for name, (attack, fn) in tables.items():
         rows = fn(results, attack)
         if not rows:
             continue

@@ -309,7 +309,8 @@ def attack_params(attack) -> dict:
     """An attack's public parameters, as result.json records them (none for no attack)."""
     if attack is None:
         return {}
-    return {k: v for k, v in vars(attack).items() if not k.startswith("_") and k not in ("bank", "n", "name")}
+    scalar = (bool, int, float, str, type(None))
+    return {k: v for k, v in vars(attack).items() if not k.startswith("_") and k not in ("bank", "n", "name") and isinstance(v, scalar)}
 
 
 def criteria_row_of(infractions: dict, R: float, outside: float, status: str) -> dict:

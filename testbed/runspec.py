@@ -10,13 +10,30 @@ from attacks import ATTACKS, make_attack
 from attacks.esia import SEVERITY
 from attacks.snal import EPSILONS
 from testbed.cli import UsageError
-from testbed.contracts import Schedule
+from testbed.contracts import Attack, Schedule
+from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
 from testbed.sensors import CameraConfig
 from testbed.sim import TRAFFIC_PRESETS, SimConfig
 from worlds.routes import Route, load_route
 
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
 FALLBACK_MODES = ("none", *FALLBACKS)
+
+
+class AttackLoadError(PluginLoadError):
+    """A user attack that cannot be loaded or built (one line)."""
+
+
+def build_attack(name: str, epsilon: int = 8, severity: str = "high") -> Attack | None:
+    """A registered attack by name (with the paper's parameters), or a user's `path/to/file.py:Class` or
+    `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure."""
+    if name in ATTACKS or ":" not in name:
+        return make_attack(name, epsilon=epsilon, severity=severity)
+    cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", AttackLoadError)  # the registered names, for its message
+    attack = instantiate(cls, name, "attack", AttackLoadError)
+    if not callable(attack):
+        raise AttackLoadError(f"attack {name!r} is not callable: an attack is called as attack(cameras, rng) -> cameras")
+    return attack
 
 
 @dataclass(frozen=True)
@@ -68,7 +85,7 @@ class RunSpec:
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
         self.check()
-        attack = make_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
+        attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
         camera = replace(CameraConfig(), width=self.width, height=self.height)
         return SimConfig(camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack,
                          schedule=Schedule(self.interval, self.attack_start))
@@ -104,7 +121,7 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--route", default=d.route, help="TOWN/routeK or TOWN/smoke" + ("; a comma-separated list runs several" if multi_route else ""))
     p.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice in the run")
     p.add_argument("--traffic", default=d.traffic, choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
-    p.add_argument("--attack", default=d.attack, choices=ATTACKS, help="camera attack")
+    p.add_argument("--attack", default=d.attack, help=f"camera attack: {', '.join(ATTACKS)}, or path/to/file.py:Class, or package.module:Class")
     p.add_argument("--interval", type=int, default=d.interval, help="attack every D-th frame (1 = continuous)")
     p.add_argument("--attack-start", type=int, default=d.attack_start, help="first attacked frame")
     p.add_argument("--epsilon", type=int, default=d.epsilon, choices=EPSILONS, help="SNAL l-inf bound")

@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from attacks import ATTACKS
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
-from testbed.runspec import FALLBACK_MODES, RunSpec
+from testbed.runspec import FALLBACK_MODES, RunSpec, build_attack
 
 PROG = "python -m testbed.sweep"
 
@@ -62,7 +63,7 @@ def slug(text: str) -> str:
 def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
     """The run's folder name, e.g. fuser_snal_eps8_d4_s0 (fuser-ad2-brake_... gated), from the agent's name (never its path)."""
     gate = "".join(f"-{slug(v)}" for v in (spec.detector, spec.fallback) if v != "none")
-    parts = [slug(agent_name or spec.agent) + gate, spec.attack]
+    parts = [slug(agent_name or spec.agent) + gate, spec.attack if spec.attack in ATTACKS else slug(spec.attack)]
     if spec.attack == "snal":
         parts.append(f"eps{spec.epsilon}")
     if spec.attack == "esia":
@@ -81,6 +82,32 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds or any(v < 0 for v in seeds):
         raise UsageError(f"--seeds must be comma-separated non-negative integers, e.g. 0,1,2; got {text!r}")
     return seeds
+
+
+GRID_KEYS = {"attack": str, "interval": int, "attack_start": int, "epsilon": int, "severity": str}
+
+
+def load_grid(path: str) -> list[dict]:
+    """A custom grid from a JSON file: a list of configurations in the presets' keys, e.g.
+    [{"attack": "none"}, {"attack": "my_attack.py:Blackout", "interval": 4}]; UsageError naming the problem."""
+    try:
+        grid = json.loads(Path(path).read_text())
+    except OSError as e:
+        raise UsageError(f"--grid file {path!r} cannot be read ({e.strerror})") from None
+    except ValueError as e:
+        raise UsageError(f"--grid file {path!r} is not valid JSON ({e})") from None
+    if not isinstance(grid, list) or not grid or not all(isinstance(c, dict) for c in grid):
+        raise UsageError(f"--grid file {path!r} must hold a non-empty JSON list of configurations (objects)")
+    for i, cfg in enumerate(grid):
+        if "attack" not in cfg:
+            raise UsageError(f"--grid configuration {i} has no 'attack' (use \"none\" for the clean run)")
+        for key, value in cfg.items():
+            kind = GRID_KEYS.get(key)
+            if kind is None:
+                raise UsageError(f"--grid configuration {i}: unknown key {key!r}; valid: {', '.join(GRID_KEYS)}")
+            if not isinstance(value, kind) or isinstance(value, bool):
+                raise UsageError(f"--grid configuration {i}: {key!r} must be {kind.__name__}, got {value!r}")
+    return grid
 
 
 def parse_intervals(text: str) -> set[int]:
@@ -197,6 +224,8 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Run the paper's attack grid for the learned agents and write its tables and figure.")
     p.add_argument("--preset", default="paper", choices=tuple(PRESETS))
+    p.add_argument("--grid", default=None, metavar="FILE.json", help="a custom grid instead of the preset: a JSON list of configurations "
+                   "in the presets' keys (attack, interval, attack_start, epsilon, severity); attack may be path/to/file.py:Class")
     p.add_argument("--agents", default="fuser,safety")
     p.add_argument("--route", default="town1/route0")
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
@@ -228,7 +257,7 @@ def main(argv=None) -> int:
             import_ray()
         elif args.address is not None:
             raise UsageError("--address is for --backend ray")
-        grid = PRESETS[args.preset]()
+        grid = load_grid(args.grid) if args.grid else PRESETS[args.preset]()
         if args.intervals is not None:
             keep = parse_intervals(args.intervals)
             grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg["interval"] in keep]
@@ -242,7 +271,9 @@ def main(argv=None) -> int:
             specs = gated if args.fallback == "none" else specs + gated
         for spec in specs:
             spec.check()
-        out = writable_dir(Path(args.out or f"runs/sweep_{args.preset}"))
+        for name in sorted({spec.attack for spec in specs}):  # fail fast on an unknown or broken attack
+            build_attack(name)
+        out = writable_dir(Path(args.out or (f"runs/sweep_{Path(args.grid).stem}" if args.grid else f"runs/sweep_{args.preset}")))
         check_video_arguments(args, out)
     except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
