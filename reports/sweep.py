@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from reports.io import atomic_savefig, atomic_write_text  # noqa: E402
+from reports.stats import format_ci  # noqa: E402
 from reports.tables import criteria_row, csv_text, markdown_table  # noqa: E402
 
 AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
@@ -34,7 +35,8 @@ def _faults(rs: list[dict]) -> str:
 
 
 def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
-    """One row per (agent, attack parameters, interval), means over seeds; the no-attack row first."""
+    """One row per (agent, attack parameters, interval): DS, P and R as means over seeds with 95 % bootstrap
+    intervals and n (reports.stats); the no-attack row first."""
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         if r["attack"]["name"] in ("none", attack):
@@ -49,9 +51,9 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
             "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "":
                 (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
             "Attack interval d": "-" if name == "none" else str(d),
-            "DS": _mean_std([r["driving_score"] for r in rs]) + _faults(rs),
-            "P": _mean_std([r["infraction_penalty"] for r in rs]),
-            "R": _mean_std([r["route_completion"] for r in rs]),
+            "DS": format_ci([r["driving_score"] for r in rs]) + _faults(rs),
+            "P": format_ci([r["infraction_penalty"] for r in rs], digits=3),
+            "R": format_ci([r["route_completion"] for r in rs]),
             "|L_dev| mean ± std (m)":
                 f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}",
             "runs": str(len(rs)),
