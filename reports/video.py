@@ -97,7 +97,7 @@ class RunVideo:
     Use as a context manager: the file appears under its name only when the run ends without an exception."""
 
     def __init__(self, path: str | Path, lanes: list[np.ndarray], buildings: list[np.ndarray], route: np.ndarray,
-                 camera_shape: tuple[int, int], lane_width: float = 3.5, every: int = 2) -> None:
+                 camera_shape: tuple[int, int], lane_width: float, every: int = 2) -> None:
         if every < 1:
             raise ValueError(f"--video-every must be >= 1, got {every}")
         self.path, self.every = Path(path), every
@@ -106,9 +106,9 @@ class RunVideo:
         self.cam_h, self.cam_w = h * self.scale, w * self.scale
         self.side = self.cam_h  # the top-down view is square, as tall as the cameras
         self.size = (3 * self.cam_w + self.side, self.cam_h + STRIP_PX)  # (width, height)
-        self.map, self.to_px = town_map(lanes, buildings, route, lane_width)
+        self.map, to_px = town_map(lanes, buildings, route, lane_width)
+        self.px_to_world = np.linalg.inv(np.vstack([to_px, [0, 0, 1]]))[:2]  # map-layer pixels -> metres
         self.recent: list[tuple[float, str]] = []  # (time, text) of infractions still shown
-        self.frames = 0
         self._stack = contextlib.ExitStack()
         self.writer: cv2.VideoWriter | None = None
 
@@ -133,7 +133,6 @@ class RunVideo:
         """Draw one frame and append it to the file."""
         self.recent = [(t, s) for t, s in self.recent if f.time - t < INFRACTION_SHOWN_S] + [(f.time, s) for s in f.infractions]
         self.writer.write(self.compose(f))
-        self.frames += 1
 
     def compose(self, f: VideoFrame) -> np.ndarray:
         """The BGR image of one video frame: cameras | top-down, over the status strip."""
@@ -157,9 +156,8 @@ class RunVideo:
         # map metres -> view pixels: forward is up, left is left
         world_to_view = np.array([[si * k, -c * k, 0.0], [-c * k, -si * k, 0.0]])
         world_to_view[:, 2] = centre - world_to_view[:, :2] @ [x, y]
-        px_to_world = np.linalg.inv(np.vstack([self.to_px, [0, 0, 1]]))[:2]
-        m = world_to_view[:, :2] @ px_to_world[:, :2]
-        warp = np.hstack([m, (world_to_view[:, :2] @ px_to_world[:, 2] + world_to_view[:, 2])[:, None]])
+        to_world = self.px_to_world
+        warp = np.hstack([world_to_view[:, :2] @ to_world[:, :2], (world_to_view[:, :2] @ to_world[:, 2] + world_to_view[:, 2])[:, None]])
         view = cv2.warpAffine(self.map, warp, (s, s), flags=cv2.INTER_NEAREST, borderValue=BGR["ground"])
 
         def box(cx, cy, heading, length, width, colour):

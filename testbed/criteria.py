@@ -366,12 +366,16 @@ class Criteria:
         self.timed_out = False
         self.time = 0.0
 
-    def update(self, t: Tick) -> None:
+    def update(self, t: Tick) -> list[str]:
+        """Advance every criterion by one tick; returns the infraction types (result.json keys) of the events this
+        tick added, one entry per event (usually none)."""
+        before = {kind: len(events) for kind, events in self.infractions().items()}
         self.time = t.time
         for c in (self.completion, self.outside, self.collisions, self.red_light, self.stop_sign, self.in_route, self.blocked, self.lane_dev):
             c.update(t)
         if t.time > self.timeout and not self.completion.completed:  # the Leaderboard's TimeOut fires at elapsed > budget
             self.timed_out = True
+        return [kind for kind, events in self.infractions().items() for _ in events[before[kind] :]]
 
     @property
     def done(self) -> str | None:

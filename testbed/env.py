@@ -95,16 +95,11 @@ class TownDrive(gym.Env):
         if self.sim is None or self.obs is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, np.float64).reshape(3)
-        before = {kind: len(events) for kind, events in self.criteria.infractions().items()}
         self.obs = self.sim.step(Control(float(a[0]), float(a[1]), float(a[2])))
-        self.criteria.update(self.sim.tick())
-        metres = float(self.route.accum[self.criteria.completion.index])
-        if self.criteria.completion.completed:
-            metres = float(self.route.accum[-1])
-        reward = metres - self.metres
+        new_events = self.criteria.update(self.sim.tick())
+        metres = self.criteria.completion.percentage / 100.0 * float(self.route.accum[-1])
+        reward = metres - self.metres - sum(COST_M[Infraction(kind)] for kind in new_events)
         self.metres = metres
-        for kind, events in self.criteria.infractions().items():
-            reward -= COST_M[Infraction(kind)] * (len(events) - before[kind])
         self.status = self.criteria.done
         terminated = self.status in TERMINAL
         truncated = self.status == "timeout"

@@ -20,6 +20,7 @@ from testbed.scoring import aggregate
 from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import load_route
+from worlds.town import LANE_WIDTH
 
 PROG = "python -m testbed.route"
 
@@ -57,7 +58,7 @@ def town_layers(route_name: str, junctions: bool = False) -> tuple[list[np.ndarr
 
 def run_video(folder: Path, route_name: str, camera_shape: tuple[int, int], every: int) -> RunVideo:
     """The video of one route run, to open (`with`) around the run: folder/run.mp4."""
-    return RunVideo(folder / "run.mp4", *town_layers(route_name, junctions=True), camera_shape, every=every)
+    return RunVideo(folder / "run.mp4", *town_layers(route_name, junctions=True), camera_shape, lane_width=LANE_WIDTH, every=every)
 
 
 def write_run(out: Path, log: RunLog) -> None:

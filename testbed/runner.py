@@ -195,11 +195,9 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         obs = sim.step(control)
         t1 = time.perf_counter()
         tick = sim.tick()
-        before = {key: len(events) for key, events in criteria.infractions().items()}
-        criteria.update(tick)
+        new_events = criteria.update(tick)
         criteria_time += time.perf_counter() - t1
         rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, criteria.lane_dev.values[-1]))
-        new_events = [key for key, events in criteria.infractions().items() for _ in events[before[key] :]]
         if video is not None:
             pending += new_events
         if new_events:

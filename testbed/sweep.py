@@ -70,6 +70,8 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append(spec.severity)
     if spec.attack != "none":
         parts.append(f"d{spec.interval}")
+        if spec.attack_start:  # a grid may start the attack mid-route
+            parts.append(f"from{spec.attack_start}")
     return "_".join(parts) + f"_s{spec.seed}"
 
 
@@ -260,7 +262,7 @@ def main(argv=None) -> int:
         grid = load_grid(args.grid) if args.grid else PRESETS[args.preset]()
         if args.intervals is not None:
             keep = parse_intervals(args.intervals)
-            grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg["interval"] in keep]
+            grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg.get("interval", 1) in keep]
         specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in grid for seed in seeds]
         watched = replace(base, detector=args.detector, fallback=args.fallback)
         watched.check()
@@ -316,7 +318,8 @@ def main(argv=None) -> int:
         if table is not None:
             gate_figure(everything, args.fallback, out / f"gate_{args.fallback}_ds.png")
             written += [table, out / f"gate_{args.fallback}_ds.png"]
-    fresh = sum(r["sim_seconds"] for r, folder in zip(results, done) if folder in {f for _, f in todo})
+    ran = {folder for _, folder in todo}
+    fresh = sum(r["sim_seconds"] for r, folder in zip(results, done) if folder in ran)
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
     for path in written:
         print(f"wrote {path}")
