@@ -28,3 +28,27 @@ def format_ci(values, digits: int = 2) -> str:
     if n == 1:
         return f"{m:.{digits}f} (n=1)"
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}] (n={n})"
+
+
+def statistic_ci(samples: list, statistic, confidence: float = CONFIDENCE, seed: int = SEED) -> tuple[float, float, float]:
+    """(value, low, high) of `statistic(*samples)` with a percentile-bootstrap interval that resamples each sample
+    on its own (scipy.stats.bootstrap, unpaired, seeded): for differences and ratios of means between groups of runs,
+    stratified when each sample is one cell's seeds. A sample of one value is held fixed (nothing to resample);
+    where no sample has two distinct values the interval is the value itself."""
+    arrays = [np.asarray(s, float) for s in samples]
+    if any(len(a) == 0 for a in arrays):
+        raise ValueError("every sample needs at least one value")
+    value = float(statistic(*arrays))
+    free = [i for i, a in enumerate(arrays) if len(a) > 1 and np.any(a != a[0])]
+    if not free:
+        return value, value, value
+
+    def resampled(*drawn):
+        full = list(arrays)
+        for i, d in zip(free, drawn):
+            full[i] = d
+        return statistic(*full)
+
+    res = bootstrap([arrays[i] for i in free], resampled, confidence_level=confidence, n_resamples=RESAMPLES, method="percentile",
+                    vectorized=False, rng=np.random.default_rng(seed))
+    return value, float(res.confidence_interval.low), float(res.confidence_interval.high)

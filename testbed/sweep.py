@@ -1,8 +1,13 @@
 """`python -m testbed.sweep --preset paper`: the paper's attack grid for both learned agents, resumable.
 
 Each run writes its own folder (result.json last, so its presence means the run finished); a rerun
-skips finished runs and redoes broken ones. Runs go in parallel over local cores. At the end the
-paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus Figure 4.
+skips finished runs and redoes missing and failed ones. A run fails when its agent raises or times out
+(result.json says agent_error / agent_timeout, scored as driven, and the tables mark its cell) or when
+its worker crashes (no result.json); either way error.txt in its folder holds the message, and the other
+runs go on. Runs go in parallel over local cores. At the end the
+paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus Figure 4, and (for
+fuser and safety) paper_vs_ours.md / .csv, the paper's Tables 2-4 beside ours, and claims.md, its
+headline claims checked against our intervals (reports.paper).
 
 With `--detector ad2 --fallback brake|hold` every configuration is also run gated (SPEC 9), and
 gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
@@ -16,6 +21,7 @@ import os
 import re
 import sys
 import time
+import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import nullcontext
 from dataclasses import replace
@@ -25,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from attacks import ATTACKS
+from reports.io import atomic_write_text
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
@@ -138,6 +145,10 @@ def remove_stale_temporaries(folders: list[Path]) -> int:
     return n
 
 
+FAILED_STATUSES = ("agent_error", "agent_timeout")
+ERROR_FILE = "error.txt"
+
+
 def finished(folder: Path) -> bool:
     """Whether a run folder holds a complete result (a truncated or unreadable result.json does not count)."""
     try:
@@ -145,6 +156,21 @@ def finished(folder: Path) -> bool:
         return True
     except (OSError, ValueError):
         return False
+
+
+def failed(folder: Path) -> bool:
+    """Whether a run's last attempt failed: its agent raised or timed out, or its worker crashed (error.txt)."""
+    if (folder / ERROR_FILE).exists():
+        return True
+    try:
+        return json.loads((folder / "result.json").read_text()).get("status") in FAILED_STATUSES
+    except (OSError, ValueError):
+        return False
+
+
+def to_run(folder: Path) -> bool:
+    """Missing and failed runs are (re)done; finished ones are kept."""
+    return not finished(folder) or failed(folder)
 
 
 def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
@@ -157,26 +183,37 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
-    route = spec.routes()[0]
-    with run_video(out, route.name, (spec.height, spec.width), video_every) if video_every else nullcontext() as video:
-        log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video)
-    write_run(out, log)
+    (out / ERROR_FILE).unlink(missing_ok=True)
+    try:
+        route = spec.routes()[0]
+        with run_video(out, route.name, (spec.height, spec.width), video_every) if video_every else nullcontext() as video:
+            log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video)
+        write_run(out, log)
+    except Exception:
+        (out / "result.json").unlink(missing_ok=True)  # a result from an earlier attempt must not pass for this one
+        atomic_write_text(out / ERROR_FILE, traceback.format_exc())
+        raise
+    r = log.result
+    if r["status"] in FAILED_STATUSES:
+        error = r.get("agent_error", {})
+        atomic_write_text(out / ERROR_FILE, f"{r['status']} at frame {error.get('frame')}: {error.get('type')}: {error.get('message')}\n\n"
+                          + (log.agent_traceback or ""))
     return folder
 
 
 def run_local(todo: list[tuple[RunSpec, str]], workers: int, video_every: int) -> list[str]:
     """The runs on a local process pool, with a progress bar; returns the folders of the runs that failed."""
-    failed = []
+    lost = []
     with ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
         futs = {pool.submit(run_one, spec, f, video_every): f for spec, f in todo}
         for fut in as_completed(futs):
             try:
                 fut.result()
             except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
-                failed.append(futs[fut])
+                lost.append(futs[fut])
                 tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
             bar.update(1)
-    return failed
+    return lost
 
 
 def run_guarded(spec: RunSpec, folder: str, video_every: int) -> str | None:
@@ -218,6 +255,9 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
         if started:
             ray.shutdown()
     for (_, folder), error in zip(todo, errors):
+        if error is not None and not (Path(folder) / ERROR_FILE).exists():
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            atomic_write_text(Path(folder) / ERROR_FILE, error + "\n")
         if error is not None:
             print(f"{PROG}: run {Path(folder).name} failed ({error.splitlines()[0]}); the other runs went on", file=sys.stderr)
     return [folder for (_, folder), error in zip(todo, errors) if error is not None]
@@ -280,8 +320,10 @@ def main(argv=None) -> int:
     except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
     jobs = [(spec, str(out / run_name(spec, names[spec.agent]))) for spec in specs]
-    todo = [j for j in jobs if not finished(Path(j[1]))]
-    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} on {args.workers} workers")
+    todo = [j for j in jobs if to_run(Path(j[1]))]
+    retried = sum(finished(Path(f)) or (Path(f) / ERROR_FILE).exists() for _, f in todo)
+    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
+          f"on {args.workers if args.backend == 'local' else 'Ray'} workers")
     t0 = time.perf_counter()
     removed = remove_stale_temporaries([out, *(Path(f) for _, f in jobs)])
     if removed:
@@ -289,9 +331,9 @@ def main(argv=None) -> int:
     video_every = args.video_every if args.video else 0
     if args.backend == "ray":
         print(f"{len(todo)} runs submitted to Ray ({args.address or 'a local instance'}); the tables follow when all are done")
-        failed = run_ray(todo, args.address, video_every)
+        run_ray(todo, args.address, video_every)
     else:
-        failed = run_local(todo, args.workers, video_every)
+        run_local(todo, args.workers, video_every)
     wall = time.perf_counter() - t0
     results, with_traces, done = [], [], []
     for *_, folder in jobs:
@@ -302,6 +344,7 @@ def main(argv=None) -> int:
         done.append(folder)
         with np.load(Path(folder) / "trace.npz") as z:
             with_traces.append((r, {k: z[k] for k in z.files}))
+    from reports.paper import write_paper_comparison
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
 
     if not results:
@@ -312,6 +355,8 @@ def main(argv=None) -> int:
     if plain:
         figure4(plain, out / "figure4_lane_deviation.png")
         written.append(out / "figure4_lane_deviation.png")
+    if any(r["agent"] in ("fuser", "safety") for r, _ in plain):  # the paper's agents: its Tables 2-4 beside ours, its claims checked
+        written += write_paper_comparison([r for r, _ in plain], out)
     if args.fallback != "none":  # every run in the folder, so sweeps over different grids or seeds add up
         everything = [json.loads((f.parent / "result.json").read_text()) for f in sorted(out.glob("*/result.json")) if finished(f.parent)]
         table = write_gate_table(everything, args.fallback, out)
@@ -323,8 +368,13 @@ def main(argv=None) -> int:
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
     for path in written:
         print(f"wrote {path}")
-    if failed:
-        print(f"{PROG}: {len(failed)} of {len(jobs)} runs failed and are left out of the tables; rerun the same command to redo them", file=sys.stderr)
+    broken = [Path(f) for _, f in jobs if failed(Path(f))]
+    if broken:
+        crashed = sum(not finished(f) for f in broken)
+        print(f"{PROG}: {len(broken)} of {len(jobs)} runs failed ({crashed} without a result, left out of the tables; the others are marked "
+              f"in them); rerun the same command to redo only those. Their messages:", file=sys.stderr)
+        for folder in broken:
+            print(f"  {folder / ERROR_FILE}", file=sys.stderr)
         return 1
     return 0
 

@@ -4,7 +4,9 @@ Closed-loop drives are marked `slow`; `pytest -m "not slow"` runs the rest in un
 """
 from __future__ import annotations
 
-import subprocess
+import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
+
+import subprocess  # isort: skip
 import sys
 from pathlib import Path
 

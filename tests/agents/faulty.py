@@ -71,3 +71,17 @@ class RaisesInInit:
 
     def act(self, obs):
         return Control()
+
+
+class RaisesAtFrame50:
+    """Drives on, then raises at frame 50 (issue 16's failure-isolation check)."""
+
+    name = "raises50"
+
+    def reset(self, route, rng):
+        pass
+
+    def act(self, obs):
+        if obs.frame == 50:
+            raise RuntimeError("planner lost at frame 50")
+        return Control(throttle=0.3)

@@ -1,0 +1,62 @@
+"""Pin the CPU code paths of torch/oneDNN/MKL, numpy/OpenBLAS and OpenCV to AVX2 (issue 19).
+
+These libraries pick their kernels by the CPU they find, so an AVX-512 machine and an AVX2 machine
+compute slightly different floats, and a closed loop turns one changed bit into another run. Capping
+every library at AVX2 + FMA (x86-64-v3, what any x86 machine of the last decade has) makes the same
+seed give the same run on all of them. The variables are read when each library loads or first
+computes, so this module must run before numpy, torch or cv2 are imported: `testbed/__init__.py`
+imports it first, and so do `agents/__init__.py` and `tests/conftest.py`. It sets them itself,
+overriding the caller's, because results must not depend on a user's shell.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from pathlib import Path
+
+AVX512_NUMPY = "X86_V4 AVX512_ICL AVX512_SPR"  # numpy 2.4's dispatch targets above x86-64-v3
+AVX512_OPENCV = "AVX512F,AVX512-COMMON,AVX512-SKX,AVX512-CLX,AVX512-CNL,AVX512-ICL,AVX_VNNI"
+
+PINS = {
+    "ATEN_CPU_CAPABILITY": "avx2",  # ATen's vectorised kernels
+    "ONEDNN_MAX_CPU_ISA": "AVX2",  # oneDNN's JIT convolutions and matmuls
+    "DNNL_MAX_CPU_ISA": "AVX2",  # the same, under oneDNN's older name
+    "MKL_ENABLE_INSTRUCTIONS": "AVX2",  # MKL's BLAS behind torch.nn.Linear
+    "MKL_CBWR": "AVX2,STRICT",  # MKL's conditional numerical reproducibility
+    "OPENBLAS_CORETYPE": "Haswell",  # numpy's and SciPy's OpenBLAS kernels
+    "OPENBLAS_NUM_THREADS": "1",  # threaded OpenBLAS reductions sum in a core-count-dependent order
+    "OPENCV_CPU_DISABLE": AVX512_OPENCV,  # OpenCV's dispatched SIMD loops
+}
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags from /proc/cpuinfo (empty where there is none, e.g. macOS)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def pin() -> None:
+    """Set the variables above (numpy's only where the CPU has AVX-512, since numpy rejects unknown ones)."""
+    pins = dict(PINS)
+    if "avx512f" in cpu_flags():
+        pins["NPY_DISABLE_CPU_FEATURES"] = AVX512_NUMPY
+    inherited = all(os.environ.get(k) == v for k, v in pins.items())  # e.g. a subprocess of a pinned run
+    os.environ.update(pins)
+    late = [m for m in ("numpy", "torch", "cv2") if m in sys.modules]
+    if late and not inherited:
+        warnings.warn(
+            f"{', '.join(late)} imported before testbed: its CPU kernels are already chosen, so results may differ "
+            "from other machines; import testbed first",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
+pin()

@@ -1,0 +1,42 @@
+"""The project pins every library's CPU code path to AVX2 before they load (issue 19: the same seed, the same run)."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+from testbed.cpu import PINS, cpu_flags
+
+needs_avx512 = pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only an AVX-512 machine can show the cap")
+
+
+def test_variables_set():
+    for key, value in PINS.items():
+        assert os.environ[key] == value
+
+
+@pytest.mark.skipif("avx2" not in cpu_flags(), reason="the cap needs an AVX2 machine")
+def test_torch_runs_avx2_kernels():
+    import torch
+
+    assert torch.backends.cpu.get_cpu_capability() == "AVX2"
+
+
+@needs_avx512
+def test_numpy_and_opencv_skip_avx512():
+    import cv2
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    assert not __cpu_features__["X86_V4"] and __cpu_features__["X86_V3"]  # numpy 2.4 dispatches by these groups
+    line = cv2.getCPUFeaturesLine()
+    assert "*AVX2" in line and "AVX512-SKX?" in line  # '?': found on the CPU, disabled
+
+
+def test_late_import_warns(tmp_path):
+    """A script that imports numpy before testbed is told that its results may differ from other machines."""
+    env = {k: v for k, v in os.environ.items() if k not in PINS and k != "NPY_DISABLE_CPU_FEATURES"}
+    code = "import numpy, warnings; warnings.simplefilter('always'); import testbed"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
+    assert out.returncode == 0 and "imported before testbed" in out.stderr
+    quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy"], capture_output=True, text=True, env=env)
+    assert quiet.returncode == 0 and quiet.stderr == ""
