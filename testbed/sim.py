@@ -23,6 +23,7 @@ from worlds.town import Town
 
 TRAFFIC_PRESETS = tuple(PRESETS)
 ATTACK_STREAM = 0xA77  # the attack's generator is default_rng([seed, ATTACK_STREAM])
+WALKER_FREEZE = 5.0  # s a pedestrian the ego hits stands still (once per contact)
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,7 @@ class Simulation:
         self.frame, self.time = 0, 0.0
         self.planner = RoutePlanner(self.route.plan)
         self.collisions: list[tuple[int, str]] = []
+        self._touching: set[int] = set()  # actors the ego's proposed pose overlapped on the last tick
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
         self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
@@ -119,12 +121,17 @@ class Simulation:
         centre = np.array([new.x, new.y])
         if self.static.hits(box, centre, 0.5 * np.hypot(p.length, p.width)):
             self.collisions.append((STATIC_ID, "static"))
+        touching = set()
         for actor_id, kind, actor in self.traffic.ego_hits(box, centre):
             self.collisions.append((actor_id, kind))
+            touching.add(actor_id)
+            if actor_id in self._touching:
+                continue  # the contact goes on: the actor was stopped when it began (renewing it held both forever)
             if kind == "vehicle":
                 actor.v = 0.0
             else:
-                actor.frozen_until = self.time + 5.0
+                actor.frozen_until = self.time + WALKER_FREEZE
+        self._touching = touching
         if self.collisions:
             new = stopped(self.ego)
         self.ego = new

@@ -97,3 +97,31 @@ def test_reckless_agent_is_penalised():
     assert r["infraction_penalty"] == pytest.approx(expected, abs=1e-6)
     for e in inf["collisions_vehicle"]:
         assert e["actor_id"] >= 1000 and len(e["position"]) == 2 and e["frame"] > 0
+
+
+@pytest.mark.slow
+def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
+    """Issue 19: a car that keeps its throttle on against a pedestrian it hit used to renew the pedestrian's 5 s
+    freeze every tick, so neither ever moved again (safety was 'blocked' 180 s later). The freeze now starts once
+    per contact: the pedestrian walks on and the car drives on."""
+    from testbed.contracts import Control
+    from testbed.sim import WALKER_FREEZE, SimConfig, Simulation
+
+    sim = Simulation(smoke, seed=0, config=SimConfig(traffic="light"))
+    try:
+        sim.reset()
+        e = sim.ego
+        fwd, left = np.array([np.cos(e.yaw), np.sin(e.yaw)]), np.array([-np.sin(e.yaw), np.cos(e.yaw)])
+        ahead = np.array([e.x, e.y]) + 9.0 * fwd
+        assert sim.traffic.script_walker(ahead + 4.0 * left, ahead - 4.0 * left, sim.time, e)
+        first_hit, at = None, None
+        for _ in range(int(12 / 0.05)):  # straight on (the road bends later)
+            sim.step(Control(throttle=0.6))
+            if first_hit is None and any(kind == "pedestrian" for _, kind in sim.collisions):
+                first_hit, at = sim.time, np.array([sim.ego.x, sim.ego.y])
+        assert first_hit is not None, "the car never reached the pedestrian"
+        assert np.linalg.norm(np.array([sim.ego.x, sim.ego.y]) - at) > 10.0, "the car is still held at the pedestrian"
+        assert not any(w.frozen_until > sim.time for w in sim.traffic.walkers)
+        assert sim.time - first_hit > WALKER_FREEZE
+    finally:
+        sim.close()
