@@ -59,7 +59,11 @@ def clean_grid() -> list[dict]:
     return [{"attack": "none", "interval": 1}]
 
 
-PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid}
+PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid, "leaderboard": clean_grid}
+LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + [f"seed{n}/route0" for n in (1000, 1001, 1002)])
+# what a preset runs unless --agents / --routes / --seeds say otherwise
+PRESET_DEFAULTS = {"leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"}}
+DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0"}
 
 
 def slug(text: str) -> str:
@@ -80,6 +84,11 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         if spec.attack_start:  # a grid may start the attack mid-route
             parts.append(f"from{spec.attack_start}")
     return "_".join(parts) + f"_s{spec.seed}"
+
+
+def run_folder(out: Path, spec: RunSpec, agent_name: str, per_route: bool) -> Path:
+    """out/NAME, or out/TOWN-ROUTE/NAME when the sweep drives several routes."""
+    return out / slug(spec.route.replace("/", "-")) / run_name(spec, agent_name) if per_route else out / run_name(spec, agent_name)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -268,10 +277,12 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="paper", choices=tuple(PRESETS))
     p.add_argument("--grid", default=None, metavar="FILE.json", help="a custom grid instead of the preset: a JSON list of configurations "
                    "in the presets' keys (attack, interval, attack_start, epsilon, severity); attack may be path/to/file.py:Class")
-    p.add_argument("--agents", default="fuser,safety")
-    p.add_argument("--route", default="town1/route0")
+    p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard preset adds expert)")
+    p.add_argument("--routes", "--route", dest="routes", default=None,
+                   help="comma-separated routes, e.g. town1/route0,town1/route1 (default town1/route0; the leaderboard preset: town1/route0-9 "
+                        "and route0 of the held-out towns seed1000-1002); tables aggregate over routes and seeds")
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
-    p.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2)")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="local: a process pool here; ray: one Ray task per run")
@@ -282,12 +293,16 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
     add_video_arguments(p)
     args = p.parse_args(argv)
+    for key, value in (DEFAULTS | PRESET_DEFAULTS.get(args.preset, {})).items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     try:
         from agents.registry import AgentLoadError
         from detectors import DetectorLoadError
 
-        base = RunSpec(route=args.route, traffic=args.traffic)
+        base = RunSpec(route=args.routes, traffic=args.traffic)
         base.routes()
+        routes = base.route_names()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         if not agents:
             raise UsageError(f"--agents names no agent (got {args.agents!r}); valid: fuser, safety, expert or path/to/file.py:Class")
@@ -303,7 +318,7 @@ def main(argv=None) -> int:
         if args.intervals is not None:
             keep = parse_intervals(args.intervals)
             grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg.get("interval", 1) in keep]
-        specs = [replace(base, agent=agent, seed=seed, **cfg) for agent in agents for cfg in grid for seed in seeds]
+        specs = [replace(base, agent=agent, route=route, seed=seed, **cfg) for agent in agents for route in routes for cfg in grid for seed in seeds]
         watched = replace(base, detector=args.detector, fallback=args.fallback)
         watched.check()
         if args.detector != "none":
@@ -319,7 +334,7 @@ def main(argv=None) -> int:
         check_video_arguments(args, out)
     except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
-    jobs = [(spec, str(out / run_name(spec, names[spec.agent]))) for spec in specs]
+    jobs = [(spec, str(run_folder(out, spec, names[spec.agent], len(routes) > 1))) for spec in specs]
     todo = [j for j in jobs if to_run(Path(j[1]))]
     retried = sum(finished(Path(f)) or (Path(f) / ERROR_FILE).exists() for _, f in todo)
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
@@ -344,6 +359,7 @@ def main(argv=None) -> int:
         done.append(folder)
         with np.load(Path(folder) / "trace.npz") as z:
             with_traces.append((r, {k: z[k] for k in z.files}))
+    from reports.leaderboard import write_leaderboard
     from reports.paper import write_paper_comparison
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
 
@@ -351,14 +367,20 @@ def main(argv=None) -> int:
         print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
         return 1
     plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # the paper's tables: the agents on their own
-    written = write_tables([r for r, _ in plain], out) if plain else []
-    if plain:
-        figure4(plain, out / "figure4_lane_deviation.png")
-        written.append(out / "figure4_lane_deviation.png")
-    if any(r["agent"] in ("fuser", "safety") for r, _ in plain):  # the paper's agents: its Tables 2-4 beside ours, its claims checked
-        written += write_paper_comparison([r for r, _ in plain], out)
+    plain_results = [r for r, _ in plain]
+    if args.preset == "leaderboard" and not args.grid:
+        written = [write_leaderboard(plain_results, out)] if plain else []
+    else:
+        written = write_tables(plain_results, out) if plain else []
+        if plain:
+            figure4(plain, out / "figure4_lane_deviation.png")
+            written.append(out / "figure4_lane_deviation.png")
+        if len(routes) > 1 and plain:
+            written.append(write_leaderboard(plain_results, out))
+        if any(r["agent"] in ("fuser", "safety") for r in plain_results):  # the paper's agents: its Tables 2-4 beside ours, its claims
+            written += write_paper_comparison(plain_results, out)
     if args.fallback != "none":  # every run in the folder, so sweeps over different grids or seeds add up
-        everything = [json.loads((f.parent / "result.json").read_text()) for f in sorted(out.glob("*/result.json")) if finished(f.parent)]
+        everything = [json.loads((f.parent / "result.json").read_text()) for f in sorted(out.glob("**/result.json")) if finished(f.parent)]
         table = write_gate_table(everything, args.fallback, out)
         if table is not None:
             gate_figure(everything, args.fallback, out / f"gate_{args.fallback}_ds.png")

@@ -108,3 +108,19 @@ def test_stale_temporaries_are_removed(tmp_path):
     open(tmp_path / ".figure.png.abcd1234.png", "wb").close()  # what a kill -9 leaves (atomic_path could not clean up)
     assert not os.path.exists(leftover)
     assert remove_stale_temporaries([tmp_path]) == 1 and sorted(os.listdir(tmp_path)) == ["keep.png"]
+
+
+@pytest.mark.slow
+def test_leaderboard_preset_over_routes(cli, tmp_path):
+    """The leaderboard preset on two short routes, one of a held-out town: a folder per route, one leaderboard row per
+    agent and town group, and a rerun that finds everything done."""
+    args = ("testbed.sweep", "--preset", "leaderboard", "--agents", "expert", "--routes", "town1/smoke,seed1000/smoke", "--seeds", "0",
+            "--traffic", "none", "--out", str(tmp_path))
+    proc = cli(*args)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert sorted(p.parent.relative_to(tmp_path).as_posix() for p in tmp_path.glob("*/*/result.json")) == [
+        "seed1000-smoke/expert_none_s0", "town1-smoke/expert_none_s0"]
+    board = (tmp_path / "leaderboard.md").read_text()
+    assert "| expert | town1 | 1 | 1 |" in board and "| expert | held-out | 1 | 1 |" in board
+    assert not (tmp_path / "table2_poltergeist.md").exists()
+    assert "2 of 2 runs already finished" in cli(*args).stdout

@@ -1,0 +1,64 @@
+"""The clean-driving leaderboard of a multi-route sweep: per agent and town group, the Leaderboard's mean DS, R
+and P over runs (with 95 % bootstrap intervals) and its infractions per driven km by type (issue 19)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from reports.io import atomic_write_text
+from reports.stats import format_ci
+from reports.tables import csv_text, markdown_table
+from testbed.infractions import Infraction
+
+TEST_TOWN = "town1"
+HELD_OUT_FROM = 1000  # procedural towns seedN with N >= this are used by no training or tuning
+ENDINGS = ("route_deviation", "blocked", "timeout", "agent_error", "agent_timeout")
+
+
+def town_group(route: str) -> str:
+    """'town1' (the test town), 'held-out' (seedN, N >= 1000) or the town's own name."""
+    town = route.split("/")[0]
+    m = re.fullmatch(r"seed(\d+)", town)
+    if m and int(m.group(1)) >= HELD_OUT_FROM:
+        return "held-out"
+    return town
+
+
+def per_km(results: list[dict]) -> dict[str, float]:
+    """Events of each infraction type per driven km, over all the runs together (events / the km driven)."""
+    km = sum(r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0 for r in results)
+    return {k.value: (sum(len(r["infractions"][k.value]) for r in results) / km if km > 0 else float("nan")) for k in Infraction}
+
+
+def leaderboard_rows(results: list[dict]) -> list[dict[str, str]]:
+    """One row per (agent, town group), the test town first: runs, DS, R, P as mean [interval] (n), the km driven,
+    infractions per km by type, and how many runs ended otherwise than completed, by ending."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["agent"], town_group(r["route"])), []).append(r)
+    rows = []
+    for agent, group in sorted(groups, key=lambda k: (k[1] != TEST_TOWN, k[1], k[0])):
+        rs = groups[(agent, group)]
+        km = sum(r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0 for r in rs)
+        rates = per_km(rs)
+        endings = {e: sum(r["status"] == e for r in rs) for e in ENDINGS}
+        rows.append({
+            "Agent": agent, "Towns": group, "Routes": str(len({r["route"] for r in rs})), "Runs": str(len(rs)),
+            "DS": format_ci([r["driving_score"] for r in rs]), "R": format_ci([r["route_completion"] for r in rs]),
+            "P": format_ci([r["infraction_penalty"] for r in rs], digits=3), "km": f"{km:.1f}",
+            **{f"{k.label} /km": f"{rates[k.value]:.2f}" for k in Infraction},
+            "not completed": ", ".join(f"{e} {n}" for e, n in endings.items() if n) or "-",
+        })
+    return rows
+
+
+def write_leaderboard(results: list[dict], out: Path) -> Path:
+    """leaderboard.md / .csv in `out`; returns the Markdown path."""
+    rows = leaderboard_rows(results)
+    head = ("# Clean-driving leaderboard\n\nDS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n), as the Leaderboard 1.0 "
+            "averages routes. Infractions: events per driven km over all the runs of the row. "
+            f"Towns: {TEST_TOWN} is the test town; held-out are procedural towns seedN, N >= {HELD_OUT_FROM}, that no training used.\n\n")
+    atomic_write_text(out / "leaderboard.md", head + markdown_table(rows, list(rows[0])) + "\n")
+    atomic_write_text(out / "leaderboard.csv", csv_text(rows))
+    return out / "leaderboard.md"
+
