@@ -131,7 +131,7 @@ class Lidar:
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         origin = np.array([x, y, self.cfg.mount_height])
         ends = origin + (dirs @ rot.T) * length[:, None]
-        hits = pb.rayTestBatch(np.broadcast_to(origin, ends.shape).tolist(), ends.tolist(), numThreads=1, physicsClientId=self.client)
+        hits = pb.rayTestBatch(np.broadcast_to(origin, ends.shape), ends, numThreads=1, physicsClientId=self.client)  # arrays: no list round trip
         frac = np.fromiter((h[2] if h[0] >= 0 else 1.0 for h in hits), np.float64, len(hits))
         hit = frac < 1.0
         keep = hit | to_ground
