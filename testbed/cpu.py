@@ -11,6 +11,7 @@ overriding the caller's, because results must not depend on a user's shell.
 from __future__ import annotations
 
 import os
+import platform
 import sys
 import warnings
 from pathlib import Path
@@ -43,7 +44,10 @@ def cpu_flags() -> set[str]:
 
 
 def pin() -> None:
-    """Set the variables above (numpy's only where the CPU has AVX-512, since numpy rejects unknown ones)."""
+    """Set the variables above on x86-64 (numpy's only where the CPU has AVX-512: elsewhere those kernels never run,
+    and numpy objects to disabling what the CPU lacks). Other machines (ARM) run other kernels anyway: nothing to pin."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return
     pins = dict(PINS)
     if "avx512f" in cpu_flags():
         pins["NPY_DISABLE_CPU_FEATURES"] = AVX512_NUMPY

@@ -182,6 +182,13 @@ def to_run(folder: Path) -> bool:
     return not finished(folder) or failed(folder)
 
 
+def note_failure(folder: Path, message: str) -> None:
+    """error.txt for a run whose worker died before it could write one (a worker that raised wrote its traceback)."""
+    if not (folder / ERROR_FILE).exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / ERROR_FILE, message + "\n")
+
+
 def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     """One closed-loop run into `folder` (a worker process); with `video_every` > 0 also its run.mp4."""
     import torch
@@ -220,6 +227,7 @@ def run_local(todo: list[tuple[RunSpec, str]], workers: int, video_every: int) -
                 fut.result()
             except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
                 lost.append(futs[fut])
+                note_failure(Path(futs[fut]), f"{type(e).__name__}: {e}")  # a dead worker could not write it itself
                 tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
             bar.update(1)
     return lost
@@ -264,10 +272,8 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
         if started:
             ray.shutdown()
     for (_, folder), error in zip(todo, errors):
-        if error is not None and not (Path(folder) / ERROR_FILE).exists():
-            Path(folder).mkdir(parents=True, exist_ok=True)
-            atomic_write_text(Path(folder) / ERROR_FILE, error + "\n")
         if error is not None:
+            note_failure(Path(folder), error)
             print(f"{PROG}: run {Path(folder).name} failed ({error.splitlines()[0]}); the other runs went on", file=sys.stderr)
     return [folder for (_, folder), error in zip(todo, errors) if error is not None]
 
