@@ -216,7 +216,8 @@ def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:
                 if "attacked" in t and t["attacked"].any() and d and d > 1:
                     ax.fill_between(t["frame"], -1e3, 1e3, where=t["attacked"], color="tab:red", alpha=0.08, lw=0)
                 ax.plot(t["frame"], t["lane_deviation"], lw=0.7, color="tab:blue" if name == "none" else "tab:red")
-                ax.text(0.02, 0.95, f"DS {r['driving_score']:.1f}  R {r['route_completion']:.0f}", transform=ax.transAxes, va="top", fontsize=8)
+                label = f"seed {r['seed']}: DS {r['driving_score']:.1f}  R {r['route_completion']:.0f}"  # the lowest seed's run
+                ax.text(0.02, 0.95, label, transform=ax.transAxes, va="top", fontsize=8)
             else:
                 ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
             ax.axhline(0, color="k", lw=0.4)
