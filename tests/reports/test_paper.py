@@ -9,7 +9,7 @@ from scipy.stats import bootstrap
 from reports.paper import check_claims, paper_driving, paper_vs_ours_rows, write_paper_comparison
 from reports.stats import RESAMPLES, statistic_ci
 
-EXCERPT = Path(__file__).with_name("data") / "paper_tables_2_4.tex"  # the three tables' LaTeX, verbatim from the seed paper
+EXCERPT = Path(__file__).with_name("paper_tables_2_4.tex")  # the three tables' LaTeX, verbatim from the seed paper
 SEED_PAPER = sorted((Path(__file__).resolve().parents[3] / "shared" / "seed").glob("000_*.txt"))
 
 
