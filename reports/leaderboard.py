@@ -24,9 +24,13 @@ def town_group(route: str) -> str:
     return town
 
 
-def per_km(results: list[dict]) -> dict[str, float]:
-    """Events of each infraction type per driven km, over all the runs together (events / the km driven)."""
-    km = sum(r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0 for r in results)
+def driven_km(results: list[dict]) -> float:
+    """The km the runs drove together (R / 100 x route length)."""
+    return sum(r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0 for r in results)
+
+
+def per_km(results: list[dict], km: float) -> dict[str, float]:
+    """Events of each infraction type per driven km, over all the runs together (events / the `km` they drove)."""
     return {k.value: (sum(len(r["infractions"][k.value]) for r in results) / km if km > 0 else float("nan")) for k in Infraction}
 
 
@@ -39,8 +43,8 @@ def leaderboard_rows(results: list[dict]) -> list[dict[str, str]]:
     rows = []
     for agent, group in sorted(groups, key=lambda k: (k[1] != TEST_TOWN, k[1], k[0])):
         rs = groups[(agent, group)]
-        km = sum(r["route_completion"] / 100.0 * r["route_length_m"] / 1000.0 for r in rs)
-        rates = per_km(rs)
+        km = driven_km(rs)
+        rates = per_km(rs, km)
         endings = {e: sum(r["status"] == e for r in rs) for e in ENDINGS}
         rows.append({
             "Agent": agent, "Towns": group, "Routes": str(len({r["route"] for r in rs})), "Runs": str(len(rs)),

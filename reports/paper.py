@@ -205,15 +205,17 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         (f_none, f_cells), (s_none, s_cells) = samples[imitation], samples[safety]
         k, m = len(s_cells), len(f_cells)
 
-        def kept_gap(*c):
-            s = _mean_of_cells(*c[1:1 + k]) / c[0].mean()
-            f = _mean_of_cells(*c[2 + k:2 + k + m]) / c[1 + k].mean()
-            return s - f
+        def kept(none, *cells) -> float:
+            """The agent's mean DS over its attacked cells as a share of its no-attack DS."""
+            return _mean_of_cells(*cells) / none.mean()
 
-        v, lo, hi, d, n = _decide([s_none, *s_cells, f_none, *f_cells], kept_gap, _above(0), _below(0))
+        def kept_gap(*c):
+            return kept(*c[:1 + k]) - kept(*c[1 + k:2 + k + m])
+
+        arrays = [np.asarray(x, float) for x in (s_none, *s_cells, f_none, *f_cells)]
+        v, lo, hi, d, n = _decide(arrays, kept_gap, _above(0), _below(0))
         decided = [d]
-        s_kept = _mean_of_cells(*map(np.asarray, s_cells)) / np.mean(s_none)
-        f_kept = _mean_of_cells(*map(np.asarray, f_cells)) / np.mean(f_none)
+        s_kept, f_kept = kept(*arrays[:1 + k]), kept(*arrays[1 + k:])
         evidence = [f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
                     f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, pct=True)}"]
     else:

@@ -72,7 +72,6 @@ class Simulation:
         self.frame, self.time = 0, 0.0
         self.planner = RoutePlanner(self.route.plan)
         self.collisions: list[tuple[int, str]] = []
-        self._touching: set[int] = set()  # actors the ego's proposed pose overlapped on the last tick
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
         self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
@@ -107,6 +106,7 @@ class Simulation:
         steer, throttle, brake = self.sanitize(control)
         p = self.cfg.vehicle
         new = step_vehicle(self.ego, steer, throttle, brake, p)
+        touching = {actor_id for actor_id, _ in self.collisions}  # what the ego's proposed pose overlapped on the last tick
         self.collisions = []
         self.frame += 1
         self.time = self.frame * DT
@@ -121,17 +121,14 @@ class Simulation:
         centre = np.array([new.x, new.y])
         if self.static.hits(box, centre, 0.5 * np.hypot(p.length, p.width)):
             self.collisions.append((STATIC_ID, "static"))
-        touching = set()
         for actor_id, kind, actor in self.traffic.ego_hits(box, centre):
             self.collisions.append((actor_id, kind))
-            touching.add(actor_id)
-            if actor_id in self._touching:
+            if actor_id in touching:
                 continue  # the contact goes on: the actor was stopped when it began (renewing it held both forever)
             if kind == "vehicle":
                 actor.v = 0.0
             else:
                 actor.frozen_until = self.time + WALKER_FREEZE
-        self._touching = touching
         if self.collisions:
             new = stopped(self.ego)
         self.ego = new

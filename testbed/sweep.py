@@ -217,20 +217,17 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     return folder
 
 
-def run_local(todo: list[tuple[RunSpec, str]], workers: int, video_every: int) -> list[str]:
-    """The runs on a local process pool, with a progress bar; returns the folders of the runs that failed."""
-    lost = []
+def run_local(todo: list[tuple[RunSpec, str]], workers: int, video_every: int) -> None:
+    """The runs on a local process pool, with a progress bar; a failed run leaves its error.txt."""
     with ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=len(todo), desc="sweep", unit="run") as bar:
         futs = {pool.submit(run_one, spec, f, video_every): f for spec, f in todo}
         for fut in as_completed(futs):
             try:
                 fut.result()
             except Exception as e:  # noqa: BLE001 - one broken run must not stop the sweep; it is redone on a rerun
-                lost.append(futs[fut])
                 note_failure(Path(futs[fut]), f"{type(e).__name__}: {e}")  # a dead worker could not write it itself
                 tqdm.write(f"{PROG}: run {Path(futs[fut]).name} failed ({type(e).__name__}: {e}); the other runs go on")
             bar.update(1)
-    return lost
 
 
 def run_guarded(spec: RunSpec, folder: str, video_every: int) -> str | None:
@@ -251,8 +248,8 @@ def import_ray():
     return ray
 
 
-def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: int) -> list[str]:
-    """The runs as Ray tasks, one CPU each, gathered by one ray.get; returns the folders of the runs that failed.
+def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: int) -> None:
+    """The runs as Ray tasks, one CPU each, gathered by one ray.get; a failed run leaves its error.txt.
 
     Joins the cluster at `address`, or the Ray instance this process already started, or starts a local one."""
     ray = import_ray()
@@ -275,7 +272,6 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
         if error is not None:
             note_failure(Path(folder), error)
             print(f"{PROG}: run {Path(folder).name} failed ({error.splitlines()[0]}); the other runs went on", file=sys.stderr)
-    return [folder for (_, folder), error in zip(todo, errors) if error is not None]
 
 
 def main(argv=None) -> int:
