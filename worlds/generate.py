@@ -22,6 +22,8 @@ from worlds.town import (
 ROAD_HALF = LANE_WIDTH  # one lane each way: centre line to kerb
 RASTER = 1.0  # m per cell of the placement raster
 N_FACADES = 10
+STRAIGHT = 0.5  # rad: a connector that turns less than this is straight on
+U_TURN = 2.6  # rad: a connector that turns more than this would double back, and is not built
 
 
 def _grid_graph(rng: np.random.Generator):
@@ -113,6 +115,18 @@ def _trim(line: np.ndarray, start: float, end: float) -> np.ndarray:
     return np.vstack([a, line[keep], b])
 
 
+def turn_labels(angles: list[float]) -> list[str]:
+    """Commands for one approach's connectors from their turn angles (rad, left positive).
+
+    By the angle alone (|a| < 0.5 rad: straight); where that gives two connectors one label and none is
+    straight (a road that jogs through the junction), the one nearest straight on is the straight one,
+    so that a route's command never names two ways out of one approach."""
+    labels = ["straight" if abs(a) < STRAIGHT else ("left" if a > 0 else "right") for a in angles]
+    if "straight" not in labels and len(set(labels)) < len(labels):
+        labels[int(np.argmin(np.abs(angles)))] = "straight"
+    return labels
+
+
 def _network(rng: np.random.Generator):
     nodes, edges = _grid_graph(rng)
     jnodes, chains = _chains(nodes, edges)
@@ -139,15 +153,18 @@ def _network(rng: np.random.Generator):
     for j in junctions:
         for li in j.incoming:
             a = lanes[li]
+            h0 = a.heading[-1]
+            exits = []
             for lo in j.outgoing:
                 b = lanes[lo]
-                if b.road == a.road and len(j.incoming) > 1:
+                turn_angle = float(wrap_angle(b.heading[0] - h0))
+                if (b.road == a.road and len(j.incoming) > 1) or abs(turn_angle) > U_TURN:
                     continue  # no U-turns
-                h0, h3 = a.heading[-1], b.heading[0]
+                exits.append((b, turn_angle))
+            for (b, _), turn in zip(exits, turn_labels([t for _, t in exits])):
+                h3 = b.heading[0]
                 d0 = np.array([np.cos(h0), np.sin(h0)])
                 d3 = np.array([np.cos(h3), np.sin(h3)])
-                turn_angle = float(wrap_angle(h3 - h0))
-                turn = "straight" if abs(turn_angle) < 0.5 else ("left" if turn_angle > 0 else "right")
                 pts = resample(bezier(a.points[-1], d0, b.points[0], d3, n=60), 0.5)
                 c = Lane(id=len(lanes), points=pts, road=-1, junction=j.id, turn=turn)
                 c.predecessors.append(a.id)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from worlds.catalog import is_training_town, load_town, town_seed
-from worlds.generate import generate_town
+from worlds.generate import generate_town, turn_labels
 from worlds.routes import load_route, route_names
 
 
@@ -59,3 +59,24 @@ def test_names():
         town_seed("town9")
     with pytest.raises(ValueError, match="valid"):
         load_route("town1/route99")
+
+
+def test_turn_labels_name_each_way_out_once():
+    """A road that jogs through a junction (its straight-on connector turns 0.78 rad) gets a straight, not two rights."""
+    assert turn_labels([1.55, 0.02, -1.57]) == ["left", "straight", "right"]
+    assert turn_labels([-0.78, -1.54]) == ["straight", "right"]
+    assert turn_labels([1.55, -0.78, -1.54]) == ["left", "straight", "right"]
+    assert turn_labels([-1.57]) == ["right"]
+
+
+@pytest.mark.parametrize("name", ["seed1", "seed17"])
+def test_no_approach_has_two_connectors_with_one_command(name):
+    """seed1 and seed17 have jogged junctions; every approach's connectors must carry distinct commands."""
+    town = load_town(name)
+    for j in town.junctions:
+        for li in j.incoming:
+            turns = [town.lanes[c].turn for c in town.lanes[li].successors]
+            assert len(turns) == len(set(turns)), (j.id, li, turns)
+            for c in town.lanes[li].successors:
+                lane = town.lanes[c]
+                assert abs(float(np.angle(np.exp(1j * (lane.heading[-1] - lane.heading[0]))))) <= 2.6  # no doubling back
