@@ -112,6 +112,11 @@ def _verdict(decided: list[bool | None], n: int) -> str:
     return f"not resolved at n = {n}"
 
 
+def _judged(line: str, decision: bool | None) -> str:
+    """An evidence line with what its own comparison decides, so a mixed verdict shows which agent decides it."""
+    return f"{line}: {'supports the claim' if decision else 'contradicts it' if decision is False else 'undecided'}"
+
+
 def _decide(samples: list, statistic, supports, contradicts) -> tuple[float, float, float, bool | None, int]:
     """(value, low, high, decision, n): the statistic's interval and whether it supports (True) or contradicts (False)
     the claim; undecided (None) when neither, or when a cell has one run, which gives no interval at all."""
@@ -148,8 +153,8 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         v, lo, hi, d, k = _decide([_ds(groups, worst), none], lambda w, c: 1.0 - w.mean() / c.mean(), lambda lo, hi: lo >= 0.9, _below(0.9))
         decided.append(d)
         ns.append(k)
-        evidence.append(f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack {format_ci(none)}: "
-                        f"cut {_fmt(v, lo, hi, pct=True)}")
+        evidence.append(_judged(f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
+                                f"{format_ci(none)}: cut {_fmt(v, lo, hi, pct=True)}", d))
     claims.append(Claim("a", "The worst attack cuts the driving score by at least 90 %.",
                         "per agent, the attacked cell of lowest mean DS: 1 - DS/DS(no attack); supported when the interval's low end is >= 90 %, "
                         "contradicted when its high end is < 90 %", _verdict(decided, min(ns, default=0)), tuple(evidence)))
@@ -167,8 +172,8 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             v, lo, hi, d, k = _decide(polt + rest, _split_diff(len(polt)), _below(0), _above(0))
             decided.append(d)
             ns.append(k)
-            evidence.append(f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {_fmt(v, lo, hi)} "
-                            f"({len(polt)} and {len(rest)} cells)")
+            evidence.append(_judged(f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {_fmt(v, lo, hi)} "
+                                    f"({len(polt)} and {len(rest)} cells)", d))
     claims.append(Claim("b", "Poltergeist is the strongest of the three attacks.",
                         "per agent, the mean DS over Poltergeist's cells minus that over SNAL's (and ESIA's); supported when every difference's "
                         "interval is below 0, contradicted when one is above 0", _verdict(decided, min(ns, default=0)), tuple(evidence)))
@@ -189,7 +194,7 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         if pc and pi:
             pv, plo, phi = statistic_ci(pc + pi, _split_diff(len(pc)))
             line += f"; Poltergeist alone {_fmt(pv, plo, phi)}"
-        evidence.append(line)
+        evidence.append(_judged(line, d))
     claims.append(Claim("c", "Continuous attacks (d = 1) hurt more than intermittent ones (d = 4, 11).",
                         "per agent, the mean DS over all attacked cells at d = 1 minus that over the cells at d = 4 and 11; supported when the "
                         "interval is below 0 for both agents, contradicted when it is above 0 for one", _verdict(decided, min(ns, default=0)), tuple(evidence)))

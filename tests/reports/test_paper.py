@@ -113,3 +113,13 @@ def test_claims_decided_from_the_intervals():
     assert claims["d"].verdict == "contradicted", claims["d"].evidence
     one_seed = [r for r in fuser + safety if r["seed"] == 0]
     assert all(c.verdict == "not resolved at n = 1" for c in check_claims(one_seed))
+
+
+def test_a_mixed_verdict_says_which_agent_decides_it():
+    """fuser's worst cell keeps 20-30 % of its DS (contradicts (a)); safety's keeps under 1 % (supports it)."""
+    fuser = grid("fuser", [100, 100, 100], [[20, 25, 30], [40, 45, 50], [60, 65, 70]], [[50, 60, 55]] * 3, [[70, 65, 60], [80, 85, 90], [75, 80, 85]])
+    safety = grid("safety", [100, 95, 90], [[0, 0, 1], [5, 10, 8], [20, 25, 30]], [[30, 35, 40]] * 3, [[20, 30, 25], [40, 45, 50], [40, 30, 35]])
+    a = next(c for c in check_claims(fuser + safety) if c.label == "a")
+    assert a.verdict == "contradicted"
+    assert a.evidence[0].startswith("fuser:") and a.evidence[0].endswith(": contradicts it"), a.evidence
+    assert a.evidence[1].startswith("safety:") and a.evidence[1].endswith(": supports the claim"), a.evidence
