@@ -9,7 +9,7 @@ apart from a better head (which a miss that lasts seconds needs)."""
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +38,8 @@ def path_free(path: np.ndarray, density: np.ndarray) -> float:
 
 
 class SafetyProbe(Safety):
-    """`safety` unchanged, plus a record per frame of (speed, true free path, seen free path): privileged only
-    to read the truth, which the driving never uses."""
+    """`safety` unchanged, plus a record per frame of (speed, true free path, seen free path, true free path of
+    pedestrians alone): privileged only to read the truth, which the driving never uses."""
 
     privileged = True
 
@@ -53,10 +53,17 @@ class SafetyProbe(Safety):
 
     def act(self, obs, world=None):
         control = super().act(obs)
-        truth = density_grid(world).astype(np.float32)
-        truth[0] = np.where(truth[0] > 0, 10.0, -10.0)  # labels as logits: objects() thresholds the sigmoid
-        self.rows.append((obs.speed, path_free(self.last["path"], truth), path_free(self.last["path"], self.last["density"])))
+        path = self.last["path"]
+        truth, people = (true_density(w) for w in (world, replace(world, vehicles=world.vehicles[:0])))
+        self.rows.append((obs.speed, path_free(path, truth), path_free(path, self.last["density"]), path_free(path, people)))
         return control
+
+
+def true_density(world) -> np.ndarray:
+    """The density label of the world as logits (objects() thresholds their sigmoid)."""
+    g = density_grid(world).astype(np.float32)
+    g[0] = np.where(g[0] > 0, 10.0, -10.0)
+    return g
 
 
 @dataclass
@@ -69,19 +76,20 @@ class Misses:
     near: int  # frames with a true object on the path within NEAR m
     missed: int  # ... that the map showed free for GAP m more
     missed_moving: int  # ... while the car moved faster than MOVING
+    missed_pedestrian: int  # ... where the nearest thing on the path was a pedestrian
     longest_miss: int  # frames of the longest unbroken miss
     phantom: int  # frames with the path truly free to the horizon but a mapped object within NEAR m
 
 
 def count_misses(route: str, seed: int, rows: np.ndarray) -> Misses:
-    """Tally (speed, true free, seen free) rows into a Misses record."""
-    speed, truth, seen = rows.T if len(rows) else (np.zeros(0),) * 3
+    """Tally (speed, true free, seen free, true free of pedestrians) rows into a Misses record."""
+    speed, truth, seen, people = rows.T if len(rows) else (np.zeros(0),) * 4
     near = truth <= NEAR
     miss = near & (seen >= truth + GAP)
     edges = np.diff(np.concatenate([[0], miss.astype(int), [0]]))
     runs = np.nonzero(edges == -1)[0] - np.nonzero(edges == 1)[0]
     return Misses(route, seed, len(rows), int(near.sum()), int(miss.sum()), int((miss & (speed > MOVING)).sum()),
-                  int(runs.max()) if len(runs) else 0, int(((truth >= HORIZON) & (seen <= NEAR)).sum()))
+                  int((miss & (people <= truth)).sum()), int(runs.max()) if len(runs) else 0, int(((truth >= HORIZON) & (seen <= NEAR)).sum()))
 
 
 def probe(route_name: str, seed: int, traffic: str = "dense", max_frames: int | None = None) -> tuple[Misses, dict]:
