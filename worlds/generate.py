@@ -24,6 +24,7 @@ RASTER = 1.0  # m per cell of the placement raster
 N_FACADES = 10
 STRAIGHT = 0.5  # rad: a connector that turns less than this is straight on
 U_TURN = 2.6  # rad: a connector that turns more than this would double back, and is not built
+POST_CLEARANCE = 2.5  # m from any lane centre line to a sign post or light mast (2.75 beside a plain junction)
 
 
 def _grid_graph(rng: np.random.Generator):
@@ -175,8 +176,19 @@ def _network(rng: np.random.Generator):
     return nodes, lanes, roads, junctions
 
 
+def _clear_post(post: np.ndarray, back: np.ndarray, lane_points: np.ndarray) -> np.ndarray:
+    """The post moved back along its lane until it stands POST_CLEARANCE from every lane's centre line: where a
+    road jogs through a junction, the spot beside one lane's stop line can be in the middle of another's connector."""
+    for k in range(41):
+        moved = post + back * 0.5 * k
+        if np.min(np.linalg.norm(lane_points - moved, axis=1)) >= POST_CLEARANCE:
+            return moved
+    return post
+
+
 def _traffic_control(lanes, junctions):
     lights, signs, props = [], [], []
+    lane_points = np.concatenate([lane.points for lane in lanes])
     for j in junctions:
         for li in j.incoming:
             lane = lanes[li]
@@ -184,7 +196,7 @@ def _traffic_control(lanes, junctions):
             d = np.array([np.cos(h), np.sin(h)])
             right = np.array([d[1], -d[0]])
             line = np.stack([end - right * LANE_WIDTH / 2, end + right * LANE_WIDTH / 2])
-            post = end + right * (LANE_WIDTH / 2 + 1.0)
+            post = _clear_post(end + right * (LANE_WIDTH / 2 + 1.0), -d, lane_points)
             if j.kind == "signal":
                 phase = 0 if abs(d[0]) >= abs(d[1]) else 1
                 head = np.array([*(end + d * 3.0 + right * 0.6), 5.0])

@@ -80,3 +80,13 @@ def test_no_approach_has_two_connectors_with_one_command(name):
             for c in town.lanes[li].successors:
                 lane = town.lanes[c]
                 assert abs(float(np.angle(np.exp(1j * (lane.heading[-1] - lane.heading[0]))))) <= 2.6  # no doubling back
+
+
+@pytest.mark.parametrize("name", ["seed1", "seed5", "seed17"])
+def test_no_sign_post_or_light_mast_stands_on_a_lane(name):
+    """At a jogged junction the spot beside one stop line can lie on another approach's connector: the expert hit
+    a mast 0.3 m from seed17/route0's straight connector. Every post keeps 2.5 m from every lane centre line."""
+    town = load_town(name)
+    pts = np.concatenate([lane.points for lane in town.lanes])
+    posts = [p for p in town.props if p.kind in ("sign", "mast")]
+    assert posts and min(float(np.min(np.hypot(pts[:, 0] - p.x, pts[:, 1] - p.y))) for p in posts) >= 2.5
