@@ -19,7 +19,7 @@ from agents.safety.agent import Safety
 from agents.safety.controller import HORIZON, densify, free_distance, objects
 from reports.io import atomic_write_json
 from reports.tables import markdown_table
-from testbed.cli import Parser, UsageError, fail
+from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.runner import run_route
 from testbed.sim import SimConfig
 from worlds.routes import load_route
@@ -45,7 +45,7 @@ class SafetyProbe(Safety):
 
     def reset(self, route, rng: np.random.Generator) -> None:
         super().reset(route, rng)
-        self.rows: list[tuple[float, float, float]] = []
+        self.rows: list[tuple[float, float, float, float]] = []
 
     def predict(self, obs):
         self.last = super().predict(obs)
@@ -107,14 +107,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="also write the records to this JSON file")
     args = p.parse_args(argv)
     try:
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except ValueError:
+        return fail(PROG, f"--seeds must be integers, got {args.seeds!r}")
+    try:
         routes = [r.strip() for r in args.routes.split(",") if r.strip()]
         for name in routes:
             load_route(name)
-        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
         if not routes or not seeds or min(seeds) < 0:
             raise UsageError("--routes and --seeds need at least one route and one non-negative seed")
+        if args.out:
+            writable_dir(Path(args.out).parent)
     except (ValueError, UsageError) as e:
-        return fail(PROG, str(e) if not str(e).startswith("invalid literal") else f"--seeds must be integers, got {args.seeds!r}")
+        return fail(PROG, str(e))
     records = []
     for name in routes:
         for seed in seeds:
