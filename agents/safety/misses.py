@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.collect import density_grid
+from agents.fuser.agent import WeightsError
 from agents.safety.agent import Safety
 from agents.safety.controller import HORIZON, densify, free_distance, objects
 from reports.io import atomic_write_json
@@ -92,9 +93,9 @@ def count_misses(route: str, seed: int, rows: np.ndarray) -> Misses:
                   int((miss & (people <= truth)).sum()), int(runs.max()) if len(runs) else 0, int(((truth >= HORIZON) & (seen <= NEAR)).sum()))
 
 
-def probe(route_name: str, seed: int, traffic: str = "dense", max_frames: int | None = None) -> tuple[Misses, dict]:
-    """Drive `safety` on one route and seed; its misses and the run's result (as testbed.route's)."""
-    agent = SafetyProbe()
+def probe(route_name: str, seed: int, traffic: str = "dense", max_frames: int | None = None, weights: Path | None = None) -> tuple[Misses, dict]:
+    """Drive `safety` (the shipped weights, or `weights`) on one route and seed; its misses and the run's result."""
+    agent = SafetyProbe(weights)
     log = run_route(agent, load_route(route_name), seed, SimConfig(traffic=traffic), progress=True, max_frames=max_frames)
     return count_misses(route_name, seed, np.array(agent.rows, float)), log.result
 
@@ -104,6 +105,7 @@ def main(argv=None) -> int:
     p.add_argument("--routes", default="seed2/route3,town2/route3,seed17/route0,seed18/route0", help="comma-separated routes (validation routes by default)")
     p.add_argument("--seeds", default="0", help="comma-separated seeds")
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
+    p.add_argument("--weights", default=None, help="safety weights to judge (default: the shipped ones), e.g. a retrain's")
     p.add_argument("--out", default=None, help="also write the records to this JSON file")
     args = p.parse_args(argv)
     try:
@@ -118,12 +120,16 @@ def main(argv=None) -> int:
             raise UsageError("--routes and --seeds need at least one route and one non-negative seed")
         if args.out:
             writable_dir(Path(args.out).parent)
-    except (ValueError, UsageError) as e:
+        weights = Path(args.weights) if args.weights else None
+        if weights is not None and not weights.is_file():
+            raise UsageError(f"--weights {args.weights!r} is not a file")
+        SafetyProbe(weights)  # bad weights fail here, in one line, before any drive
+    except (ValueError, UsageError, WeightsError) as e:
         return fail(PROG, str(e))
     records = []
     for name in routes:
         for seed in seeds:
-            m, result = probe(name, seed, args.traffic)
+            m, result = probe(name, seed, args.traffic, weights=weights)
             records.append(asdict(m) | {"DS": result["driving_score"], "status": result["status"]})
     print(markdown_table(records, list(records[0])))
     if args.out:

@@ -260,7 +260,8 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
     cases = [(("agents.fuser.train", "--data", str(data), "--work", str(tmp_path / "w"), "--weights", str(tmp_path / "w.safetensors")), "is corrupt"),
              (("agents.ghost_bank", "--every", "0", "--out", str(tmp_path / "bank.npz")), "--every must be >= 1"),
              (("agents.safety.misses", "--routes", "town9/route0"), "unknown town"),
-             (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers")]
+             (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers"),
+             (("agents.safety.misses", "--weights", str(tmp_path / "none.safetensors")), "is not a file")]
     for args, mentions in cases:
         proc = cli(*args)
         lines = [l for l in proc.stderr.splitlines() if l.strip()]
