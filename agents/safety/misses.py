@@ -19,7 +19,6 @@ from agents.fuser.agent import WeightsError
 from agents.safety.agent import Safety
 from agents.safety.controller import HORIZON, densify, free_distance, objects
 from reports.io import atomic_write_json
-from reports.tables import markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.runner import run_route
 from testbed.sim import SimConfig
@@ -131,7 +130,8 @@ def main(argv=None) -> int:
         for seed in seeds:
             m, result = probe(name, seed, args.traffic, weights=weights)
             records.append(asdict(m) | {"DS": result["driving_score"], "status": result["status"]})
-    print(markdown_table(records, list(records[0])))
+    for row in [list(records[0]), *(r.values() for r in records)]:
+        print("| " + " | ".join(str(v) for v in row) + " |")
     if args.out:
         atomic_write_json(Path(args.out), records)
     return 0
