@@ -155,16 +155,17 @@ def _network(rng: np.random.Generator):
         for li in j.incoming:
             a = lanes[li]
             h0 = a.heading[-1]
-            exits = []
+            d0 = np.array([np.cos(h0), np.sin(h0)])
+            exits, angles = [], []
             for lo in j.outgoing:
                 b = lanes[lo]
                 turn_angle = float(wrap_angle(b.heading[0] - h0))
                 if (b.road == a.road and len(j.incoming) > 1) or abs(turn_angle) > U_TURN:
                     continue  # no U-turns
-                exits.append((b, turn_angle))
-            for (b, _), turn in zip(exits, turn_labels([t for _, t in exits])):
+                exits.append(b)
+                angles.append(turn_angle)
+            for b, turn in zip(exits, turn_labels(angles)):
                 h3 = b.heading[0]
-                d0 = np.array([np.cos(h0), np.sin(h0)])
                 d3 = np.array([np.cos(h3), np.sin(h3)])
                 pts = resample(bezier(a.points[-1], d0, b.points[0], d3, n=60), 0.5)
                 c = Lane(id=len(lanes), points=pts, road=-1, junction=j.id, turn=turn)

@@ -30,11 +30,10 @@ GAP = 4.0  # m: the map's free distance must be this much longer than the truth'
 MOVING = 1.0  # m/s
 
 
-def path_free(path: np.ndarray, density: np.ndarray) -> float:
-    """Metres of the predicted `path` (ego frame) free of the `density` map's objects now (t = 0)."""
-    pts, heading = densify(path)
-    pos, vel = objects(density)
-    return free_distance(pts, heading, pos, vel, 0.0)
+def path_free(path: tuple[np.ndarray, np.ndarray], density: np.ndarray) -> float:
+    """Metres of the densified path (points and headings, ego frame) free of the `density` map's objects now (t = 0);
+    a label grid works as it is (occupancy 1 passes the controller's sigmoid threshold, 0 does not)."""
+    return free_distance(*path, *objects(density), 0.0)
 
 
 class SafetyProbe(Safety):
@@ -53,17 +52,10 @@ class SafetyProbe(Safety):
 
     def act(self, obs, world=None):
         control = super().act(obs)
-        path = self.last["path"]
-        truth, people = (true_density(w) for w in (world, replace(world, vehicles=world.vehicles[:0])))
+        path = densify(self.last["path"])  # once: the three sweeps share it
+        truth, people = (density_grid(w).astype(np.float32) for w in (world, replace(world, vehicles=world.vehicles[:0])))
         self.rows.append((obs.speed, path_free(path, truth), path_free(path, self.last["density"]), path_free(path, people)))
         return control
-
-
-def true_density(world) -> np.ndarray:
-    """The density label of the world as logits (objects() thresholds their sigmoid)."""
-    g = density_grid(world).astype(np.float32)
-    g[0] = np.where(g[0] > 0, 10.0, -10.0)
-    return g
 
 
 @dataclass

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from worlds.catalog import is_training_town, load_town, town_seed
-from worlds.generate import generate_town, turn_labels
+from worlds.generate import U_TURN, generate_town, turn_labels
+from worlds.geometry import wrap_angle
 from worlds.routes import load_route, route_names
 
 
@@ -79,7 +80,7 @@ def test_no_approach_has_two_connectors_with_one_command(name):
             assert len(turns) == len(set(turns)), (j.id, li, turns)
             for c in town.lanes[li].successors:
                 lane = town.lanes[c]
-                assert abs(float(np.angle(np.exp(1j * (lane.heading[-1] - lane.heading[0]))))) <= 2.6  # no doubling back
+                assert abs(float(wrap_angle(lane.heading[-1] - lane.heading[0]))) <= U_TURN  # no doubling back
 
 
 @pytest.mark.parametrize("name", ["seed1", "seed5", "seed17"])
