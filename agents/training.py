@@ -62,18 +62,24 @@ TURN_WEIGHT = 3.0  # turning at a junction: rare next to straight road, and wher
 TURN_OFFSET = 2.0  # m: a sample turns when its path 10 m ahead is this far to the side
 SHARP_WEIGHT = 3.0  # a sharp turn (mostly right turns, the tight ones) counts TURN_WEIGHT x SHARP_WEIGHT:
 SHARP_OFFSET = 4.0  # m to the side at 10 m; 2 % of the samples, where the fuser under-curved into buildings
+BLOCKER_WEIGHT = 3.0  # something (a pedestrian, a queue) stands in the corridor ahead: where both agents have hit people
+BLOCKER_REACH, BLOCKER_HALF_WIDTH = 12, 3  # density cells: 0-12 m ahead, the 6 cells (m) around the centre line
 
 
 def sample_weights(data: dict) -> np.ndarray:
-    """Relative draw probability per sample: departures and turns are oversampled.
+    """Relative draw probability per sample: departures, turns and objects in the way ahead are oversampled.
 
     Turns are judged on the path (10 m ahead, whatever the speed), not on the 2-s waypoint: a car
-    waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends."""
+    waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends. An object in
+    the way is an occupied density-label cell up to 12 m ahead within 3 m of the centre line."""
     speed, wps = data["meas"][:, 0], data["waypoints"]
     departure = (speed < 0.5) & (np.linalg.norm(wps[:, -1], axis=1) > 1.0)
     side = np.where(data["path_valid"], np.abs(data["path"][:, -1, 1]), 0.0)
     turn = np.where(side > SHARP_OFFSET, TURN_WEIGHT * SHARP_WEIGHT, np.where(side > TURN_OFFSET, TURN_WEIGHT, 1.0))
-    return np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
+    w = np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
+    if "density" in data:
+        w = w * np.where((corridor(data["density"][:, 0]) > 0.5).any(axis=(1, 2)), BLOCKER_WEIGHT, 1.0)
+    return w
 
 
 def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
@@ -101,9 +107,10 @@ def batch_tensors(data: dict, idx: np.ndarray, rng: np.random.Generator | None =
     }
 
 
-def losses(model: FuserNet, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """L1 on waypoints and on the path (where the drive ahead gives one); with extra heads also BCE on the rule state and on occupancy, L1 on velocities."""
-    out = model(b["cams"], b["bev"], b["meas"])
+def losses(model: FuserNet, b: dict[str, torch.Tensor], out: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """L1 on waypoints and on the path (where the drive ahead gives one); with extra heads also BCE on the rule state
+    and on occupancy (all cells, and again the corridor ahead), L1 on velocities. `out`: the model's output on `b`."""
+    out = model(b["cams"], b["bev"], b["meas"]) if out is None else out
     res = {"waypoints": (out["waypoints"] - b["waypoints"]).abs().mean()}
     per_sample = (out["path"] - b["path"]).abs().mean(dim=(1, 2))
     res["path"] = (per_sample * b["path_valid"]).sum() / b["path_valid"].sum().clamp(min=1.0)
@@ -112,6 +119,8 @@ def losses(model: FuserNet, b: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
         occ = b["density"][:, 0]
         res["occupancy"] = nn.functional.binary_cross_entropy_with_logits(out["density"][:, 0], occ, pos_weight=torch.tensor(5.0))
         res["velocity"] = ((out["density"][:, 1:] - b["density"][:, 1:]).abs().mean(1) * occ).sum() / occ.sum().clamp(min=1.0)
+        # the cells the safety controller sweeps: a missed pedestrian there is one cell of 400 in the term above
+        res["corridor"] = nn.functional.binary_cross_entropy_with_logits(corridor(out["density"][:, 0]), corridor(occ), pos_weight=torch.tensor(5.0))
     res["total"] = sum(res.values())
     return res
 
@@ -127,15 +136,32 @@ def train_step(model: FuserNet, opt: torch.optim.Optimizer, b: dict[str, torch.T
     return {k: float(v.detach()) for k, v in ls.items()}
 
 
+def corridor(grid):
+    """The density cells in the way ahead (0-12 m, within 3 m of the centre line) of (..., 20, 20) grids."""
+    mid = grid.shape[-1] // 2
+    return grid[..., :BLOCKER_REACH, mid - BLOCKER_HALF_WIDTH : mid + BLOCKER_HALF_WIDTH]
+
+
 @torch.no_grad()
 def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[str, float]:
+    """Mean loss terms over `idx`; with extra heads also the recall and precision of occupied corridor cells."""
     model.eval()
     sums: dict[str, float] = {}
+    hits = np.zeros(3)  # true positives, occupied cells, predicted cells
     for i in range(0, len(idx), batch):
-        ls = losses(model, batch_tensors(data, idx[i : i + batch]))
+        b = batch_tensors(data, idx[i : i + batch])
+        out = model(b["cams"], b["bev"], b["meas"])
+        ls = losses(model, b, out)
         for k, v in ls.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(idx[i : i + batch])
-    return {k: v / max(len(idx), 1) for k, v in sums.items()}
+        if model.extra_heads:
+            seen = corridor(out["density"][:, 0]) > 0.0
+            there = corridor(b["density"][:, 0]) > 0.5
+            hits += [float((seen & there).sum()), float(there.sum()), float(seen.sum())]
+    res = {k: v / max(len(idx), 1) for k, v in sums.items()}
+    if model.extra_heads:
+        res["corridor_recall"], res["corridor_precision"] = hits[0] / max(hits[1], 1.0), hits[0] / max(hits[2], 1.0)
+    return res
 
 
 def export(model: FuserNet, path: Path, card: dict) -> None:
@@ -193,7 +219,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         entry = {"epoch": state["epoch"], "minutes": round(state["elapsed"] / 60, 2), "train": {k: v / max(n, 1) for k, v in sums.items()}, "val": val}
         state["log"].append(entry)
         print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
-              f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min")
+              f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
+              + (f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}" if "corridor_recall" in val else ""))
         if val["total"] < state["best"]:
             state["best"] = val["total"]
             card = {
@@ -202,7 +229,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                          "val_episodes": sorted(int(e) for e in val_eps)},
                 "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
                              "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
-                             "sharp_offset_m": SHARP_OFFSET, "augment": "contrast 0.8-1.2, brightness +-0.06"},
+                             "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT, "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
+                             "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card},
             }

@@ -130,7 +130,7 @@ def test_lidar_bev_counts_obstacles_only():
 
 
 def test_sample_weights_oversample_departures_and_turns():
-    from agents.training import DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
+    from agents.training import BLOCKER_WEIGHT, DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
 
     wps = np.zeros((5, 4, 2), np.float32)
     wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
@@ -147,6 +147,11 @@ def test_sample_weights_oversample_departures_and_turns():
     valid[[2, 4]] = False
     w = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": valid})
     assert w[2] == 1.0 and w[4] == 1.0  # no path label, no turn
+    density = np.zeros((5, 3, 20, 20), np.float16)
+    density[1, 0, 6, 9] = 1.0  # a pedestrian 6 m ahead, half a metre left of the centre line
+    density[2, 0, 6, 2] = 1.0  # ... and one 8 m to the side: not in the way
+    w2 = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": valid, "density": density})
+    assert w2[1] == BLOCKER_WEIGHT * w[1] and w2[2] == w[2] and w2[0] == w[0]
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
@@ -265,3 +270,23 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
         proc = cli(*args)
         lines = [l for l in proc.stderr.splitlines() if l.strip()]
         assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+
+
+
+def test_validation_reports_the_corridor_recall_of_the_density_head(shards):
+    """A head that marks every cell occupied finds every object in the corridor (recall 1) at the label's own
+    occupancy rate as precision; one that marks none finds none."""
+    from agents.training import corridor, evaluate
+
+    data = load_shards(shards)
+    model = FuserNet(extra_heads=True)
+    idx = np.arange(len(data["density"]))
+    there = corridor(data["density"][idx, 0].astype(np.float32)) > 0.5
+    with torch.no_grad():
+        model.density.weight.zero_()
+        model.density.bias.fill_(10.0)
+        full = evaluate(model, data, idx, 4)
+        model.density.bias.fill_(-10.0)
+        empty = evaluate(model, data, idx, 4)
+    assert full["corridor_recall"] == 1.0 and np.isclose(full["corridor_precision"], there.mean())
+    assert empty["corridor_recall"] == 0.0 and "corridor" in empty and np.isfinite(empty["total"])
