@@ -197,6 +197,9 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
     print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
           f"{sum(p.numel() for p in model.parameters())} parameters")
+    if init is not None and resumed is None:  # the baseline a fine-tune must beat, on the same validation samples
+        state["init_val"] = evaluate(model, data, val_idx, 256)
+        print("init weights: val " + "  ".join(f"{k} {v:.4f}" for k, v in state["init_val"].items()))
     t_start = time.perf_counter() - state["elapsed"]
     weights_p = sample_weights(data)[train_idx]
     weights_p /= weights_p.sum()
@@ -232,7 +235,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                              "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT, "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
                              "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
-                "init": None if init is None else {"weights": str(init), "card": init_card},
+                "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
             }
             export(model, weights, card)
         save_checkpoint(ckpt, model, opt, state)

@@ -68,6 +68,7 @@ def test_training_exports_loadable_safetensors(shards, tmp_path):
     run_training("safety", True, shards, sw, tmp_path / "work_s", minutes=5, max_epochs=1, batch=4, lr=1e-3, seed=0, command="test", init=weights)
     safety = Safety(sw)
     assert safety.card["init"]["card"]["agent"] == "fuser" and "rule.weight" in safety.net.state_dict()
+    assert "corridor_recall" in safety.card["init"]["val"]  # the init weights' validation: the baseline to beat
 
 
 def test_missing_and_corrupt_weights(tmp_path):
