@@ -66,8 +66,9 @@ BLOCKER_WEIGHT = 3.0  # something (a pedestrian, a queue) stands in the corridor
 BLOCKER_REACH, BLOCKER_HALF_WIDTH = 12, 3  # density cells: 0-12 m ahead, the 6 cells (m) around the centre line
 
 
-def sample_weights(data: dict) -> np.ndarray:
-    """Relative draw probability per sample: departures, turns and objects in the way ahead are oversampled.
+def sample_weights(data: dict, blockers: bool = False) -> np.ndarray:
+    """Relative draw probability per sample: departures and turns are oversampled, and with `blockers` (the safety
+    network, whose density head must see them) objects in the way ahead.
 
     Turns are judged on the path (10 m ahead, whatever the speed), not on the 2-s waypoint: a car
     waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends. An object in
@@ -77,7 +78,7 @@ def sample_weights(data: dict) -> np.ndarray:
     side = np.where(data["path_valid"], np.abs(data["path"][:, -1, 1]), 0.0)
     turn = np.where(side > SHARP_OFFSET, TURN_WEIGHT * SHARP_WEIGHT, np.where(side > TURN_OFFSET, TURN_WEIGHT, 1.0))
     w = np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
-    if "density" in data:
+    if blockers:
         w = w * np.where((corridor(data["density"][:, 0]) > 0.5).any(axis=(1, 2)), BLOCKER_WEIGHT, 1.0)
     return w
 
@@ -201,7 +202,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         state["init_val"] = evaluate(model, data, val_idx, 256)
         print("init weights: val " + "  ".join(f"{k} {v:.4f}" for k, v in state["init_val"].items()))
     t_start = time.perf_counter() - state["elapsed"]
-    weights_p = sample_weights(data)[train_idx]
+    weights_p = sample_weights(data, blockers=extra_heads)[train_idx]
     weights_p /= weights_p.sum()
     while state["epoch"] < max_epochs and (time.perf_counter() - t_start) < minutes * 60:
         epoch_rng = np.random.default_rng([seed, state["epoch"]])
@@ -232,7 +233,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                          "val_episodes": sorted(int(e) for e in val_eps)},
                 "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
                              "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
-                             "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT, "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
+                             "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
+                             "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
                              "augment": "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},

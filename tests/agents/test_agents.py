@@ -151,8 +151,10 @@ def test_sample_weights_oversample_departures_and_turns():
     density = np.zeros((5, 3, 20, 20), np.float16)
     density[1, 0, 6, 9] = 1.0  # a pedestrian 6 m ahead, half a metre left of the centre line
     density[2, 0, 6, 2] = 1.0  # ... and one 8 m to the side: not in the way
-    w2 = sample_weights({"meas": meas, "waypoints": wps, "path": path, "path_valid": valid, "density": density})
+    with_density = {"meas": meas, "waypoints": wps, "path": path, "path_valid": valid, "density": density}
+    w2 = sample_weights(with_density, blockers=True)
     assert w2[1] == BLOCKER_WEIGHT * w[1] and w2[2] == w[2] and w2[0] == w[0]
+    assert np.array_equal(sample_weights(with_density), w)  # the fuser's recipe is unchanged
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
