@@ -13,7 +13,8 @@ from torch import nn
 from tqdm import tqdm
 
 from agents.fuser.agent import load_weights
-from agents.fuser.model import FuserNet, normalise
+from agents.fuser.model import FuserNet
+from agents.fuser.numpy_net import normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
 from reports.io import atomic_write_json
@@ -93,7 +94,7 @@ def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
 
 def batch_tensors(data: dict, idx: np.ndarray, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
     """Network inputs and labels for samples `idx`; with `rng`, the cameras are photometrically augmented."""
-    cams, bev, meas = normalise(torch.from_numpy(data["cameras"][idx]), torch.from_numpy(data["bev"][idx]), torch.from_numpy(data["meas"][idx]))
+    cams, bev, meas = map(torch.from_numpy, normalise(data["cameras"][idx], data["bev"][idx], data["meas"][idx]))
     if rng is not None:
         cams = augment(cams, rng)
     return {

@@ -7,6 +7,11 @@ seed give the same run on all of them. The variables are read when each library 
 computes, so this module must run before numpy, torch or cv2 are imported: `testbed/__init__.py`
 imports it first, and so do `agents/__init__.py` and `tests/conftest.py`. It sets them itself,
 overriding the caller's, because results must not depend on a user's shell.
+
+The caps do not make torch agree across CPU vendors: MKL honours `MKL_CBWR=AVX2` only on Intel CPUs
+(on AMD it runs its AUTO branch) and oneDNN is bitwise reproducible only on one platform. So the
+learned agents drive on a numpy copy of their network (agents/fuser/numpy_net.py), whose matmuls run
+in OpenBLAS's Haswell kernels; torch is left to training and the detectors.
 """
 from __future__ import annotations
 
@@ -27,6 +32,9 @@ PINS = {
     "MKL_CBWR": "AVX2,STRICT",  # MKL's conditional numerical reproducibility
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's and SciPy's OpenBLAS kernels
     "OPENBLAS_NUM_THREADS": "1",  # threaded OpenBLAS reductions sum in a core-count-dependent order
+}
+AVX512_PINS = {  # only where the CPU has AVX-512: elsewhere those kernels never run, and numpy and OpenCV object
+    "NPY_DISABLE_CPU_FEATURES": AVX512_NUMPY,  # to disabling what the CPU lacks (OpenCV prints a warning per feature)
     "OPENCV_CPU_DISABLE": AVX512_OPENCV,  # OpenCV's dispatched SIMD loops
 }
 
@@ -44,13 +52,14 @@ def cpu_flags() -> set[str]:
 
 
 def pin() -> None:
-    """Set the variables above on x86-64 (numpy's only where the CPU has AVX-512: elsewhere those kernels never run,
-    and numpy objects to disabling what the CPU lacks). Other machines (ARM) run other kernels anyway: nothing to pin."""
+    """Set the variables above on x86-64 (AVX512_PINS where the CPU has AVX-512; OpenCV's AVX-VNNI kernels off
+    wherever the CPU has them). Other machines (ARM) run other kernels anyway: nothing to pin."""
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return
-    pins = dict(PINS)
-    if "avx512f" in cpu_flags():
-        pins["NPY_DISABLE_CPU_FEATURES"] = AVX512_NUMPY
+    flags = cpu_flags()
+    pins = {**PINS, **(AVX512_PINS if "avx512f" in flags else {})}
+    if "avx512f" not in flags and "avx_vnni" in flags:  # AVX-VNNI without AVX-512 (Intel's client cores)
+        pins["OPENCV_CPU_DISABLE"] = "AVX_VNNI"
     inherited = all(os.environ.get(k) == v for k, v in pins.items())  # e.g. a subprocess of a pinned run
     os.environ.update(pins)
     late = [m for m in ("numpy", "torch", "cv2") if m in sys.modules]

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents.fuser.model import FuserNet, normalise
+from agents.fuser.model import FuserNet
+from agents.fuser.numpy_net import NumpyFuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements, obstacle_ahead
 from agents.registry import AgentLoadError
 from testbed.contracts import Control, Observation
@@ -105,6 +106,7 @@ class Fuser:
         self.net = FuserNet(extra_heads=self.extra_heads)
         self.card = load_weights(self.net, Path(weights) if weights else self.default_weights(), self.train_command)
         self.net.eval()
+        self.infer = NumpyFuserNet(self.net)  # drives in numpy: the same bits on any x86-64 CPU (numpy_net)
 
     @classmethod
     def default_weights(cls) -> Path:
@@ -129,12 +131,11 @@ class Fuser:
                 return Control(steer=ctrl.steer, throttle=CREEP_THROTTLE, brake=0.0)
         return ctrl
 
-    @torch.no_grad()
     def predict(self, obs: Observation) -> dict[str, np.ndarray]:
-        cams = torch.from_numpy(camera_input(obs.cameras)[None])
-        bev = torch.from_numpy(lidar_bev(obs.lidar)[None])
-        meas = torch.from_numpy(measurements(obs, self.clock(obs.speed, obs.time))[None])
-        out = {k: v[0].numpy() for k, v in self.net(*normalise(cams, bev, meas)).items()}
+        """The network's outputs for one observation (waypoints, path; safety's rule and density too)."""
+        cams, bev = camera_input(obs.cameras)[None], lidar_bev(obs.lidar)[None]
+        meas = measurements(obs, self.clock(obs.speed, obs.time))[None]
+        out = {k: v[0] for k, v in self.infer(*normalise(cams, bev, meas)).items()}
         self.plan = out["path"]  # the latest planned path (ego frame): a detector gate's fallback follows it
         return out
 

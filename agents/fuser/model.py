@@ -91,13 +91,3 @@ class FuserNet(nn.Module):
 
 WP_SCALE = 10.0  # the decoder works in tens of metres
 
-
-def normalise(cams_u8: torch.Tensor, bev_u8: torch.Tensor, meas: torch.Tensor):
-    """uint8 cameras (B, 3, H, W, 3) and BEV counts, raw measurements -> network inputs."""
-    cams = cams_u8.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5
-    bev = torch.clamp(bev_u8.float(), 0, 10) / 10.0
-    m = meas.clone()
-    m[:, 0] = m[:, 0] / 10.0
-    m[:, 1:3] = torch.clamp(m[:, 1:3] / WP_SCALE / 3.0, -2.0, 2.0)
-    m[:, 7] = m[:, 7] / 5.0
-    return cams, bev, m

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from testbed.cpu import PINS, cpu_flags
+from testbed.cpu import AVX512_PINS, PINS, cpu_flags
 
 needs_avx512 = pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only an AVX-512 machine can show the cap")
 
@@ -34,9 +34,9 @@ def test_numpy_and_opencv_skip_avx512():
 
 def test_late_import_warns(tmp_path):
     """A script that imports numpy before testbed is told that its results may differ from other machines."""
-    env = {k: v for k, v in os.environ.items() if k not in PINS and k != "NPY_DISABLE_CPU_FEATURES"}
+    env = {k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS}
     code = "import numpy, warnings; warnings.simplefilter('always'); import testbed"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
     assert out.returncode == 0 and "imported before testbed" in out.stderr
-    quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy"], capture_output=True, text=True, env=env)
-    assert quiet.returncode == 0 and quiet.stderr == ""
+    quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy, cv2, torch"], capture_output=True, text=True, env=env)
+    assert quiet.returncode == 0 and quiet.stderr == ""  # no library objects to its cap (OpenCV warns per missing feature)
