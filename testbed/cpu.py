@@ -51,15 +51,25 @@ def cpu_flags() -> set[str]:
     return set()
 
 
-def pin() -> None:
-    """Set the variables above on x86-64 (AVX512_PINS where the CPU has AVX-512; OpenCV's AVX-VNNI kernels off
-    wherever the CPU has them). Other machines (ARM) run other kernels anyway: nothing to pin."""
-    if platform.machine().lower() not in ("x86_64", "amd64"):
-        return
-    flags = cpu_flags()
+def pins_for(machine: str, flags: set[str]) -> dict[str, str]:
+    """The variables to set on a machine of this architecture with these CPU flags: none off x86-64, and none on an
+    x86-64 CPU without AVX2 and FMA, where the Haswell and AVX2 kernels the pins ask for would be illegal instructions."""
+    if machine.lower() not in ("x86_64", "amd64") or not {"avx2", "fma"} <= flags:
+        return {}
     pins = {**PINS, **(AVX512_PINS if "avx512f" in flags else {})}
     if "avx512f" not in flags and "avx_vnni" in flags:  # AVX-VNNI without AVX-512 (Intel's client cores)
         pins["OPENCV_CPU_DISABLE"] = "AVX_VNNI"
+    return pins
+
+
+def pin() -> None:
+    """Set pins_for(this machine) before the libraries load; warn where there are none on x86-64 or they come too late."""
+    flags = cpu_flags()
+    pins = pins_for(platform.machine(), flags)
+    if not pins:
+        if platform.machine().lower() in ("x86_64", "amd64") and flags:
+            warnings.warn("this CPU lacks AVX2 or FMA: its kernels are unpinned, so runs differ from other machines'", RuntimeWarning, stacklevel=3)
+        return  # ARM machines (Apple silicon) run other kernels anyway
     inherited = all(os.environ.get(k) == v for k, v in pins.items())  # e.g. a subprocess of a pinned run
     os.environ.update(pins)
     late = [m for m in ("numpy", "torch", "cv2") if m in sys.modules]
@@ -70,6 +80,5 @@ def pin() -> None:
             RuntimeWarning,
             stacklevel=3,
         )
-
 
 pin()

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from testbed.cpu import AVX512_PINS, PINS, cpu_flags
+from testbed.cpu import AVX512_PINS, PINS, cpu_flags, pins_for
 
 needs_avx512 = pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only an AVX-512 machine can show the cap")
 
@@ -40,3 +40,14 @@ def test_late_import_warns(tmp_path):
     assert out.returncode == 0 and "imported before testbed" in out.stderr
     quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy, cv2, torch"], capture_output=True, text=True, env=env)
     assert quiet.returncode == 0 and quiet.stderr == ""  # no library objects to its cap (OpenCV warns per missing feature)
+
+
+def test_no_pins_where_the_kernels_cannot_run():
+    """An x86-64 CPU without AVX2 or FMA would die on the Haswell kernels (seen under qemu -cpu Westmere): no pins there;
+    an AVX2 CPU gets no AVX-512 caps (numpy and OpenCV object to them), an AVX-512 one does."""
+    avx2 = {"sse4_2", "avx", "avx2", "fma"}
+    assert pins_for("x86_64", {"sse4_2", "avx"}) == {} and pins_for("x86_64", {"avx2"}) == {}
+    assert pins_for("aarch64", avx2) == {}
+    assert pins_for("x86_64", avx2) == PINS
+    assert pins_for("x86_64", avx2 | {"avx512f"}) == {**PINS, **AVX512_PINS}
+    assert pins_for("x86_64", avx2 | {"avx_vnni"})["OPENCV_CPU_DISABLE"] == "AVX_VNNI"
