@@ -4,6 +4,8 @@ head that classifies frame t as benign, Poltergeist, SNAL or ESIA. 1.10 M parame
 
 `AD2` is the detector plugin: batched `predict(prev, cur)` offline, and `reset` / `observe` in closed
 loop, where it caches the encoder features of frame t-1 so each tick encodes only the three new images.
+Training runs the torch `AD2Net`; the plugin infers with `NumpyAD2Net`, its copy in numpy, so that a
+gated run gives the same bits on any x86-64 CPU (testbed.numpy_nn).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+import testbed.numpy_nn as npnn
 from detectors import DetectorLoadError
 from testbed.contracts import DETECTOR_LABELS, Observation
 from testbed.weights import load_weights
@@ -104,14 +107,61 @@ class AD2Net(nn.Module):
         return self.classify(feats[: len(prev)], feats[len(prev) :])
 
 
-def to_input(cameras: np.ndarray, size: tuple[int, int] | None = None) -> torch.Tensor:
-    """uint8 (..., 3 cameras, H, W, 3) -> float (..., 3, 3, h, w) normalised; resized by area averaging to `size` (h, w)."""
-    x = torch.from_numpy(np.ascontiguousarray(cameras)).float().div_(255.0)
-    x = x.movedim(-1, -3)  # (..., 3, 3, H, W)
-    if size is not None and tuple(x.shape[-2:]) != tuple(size):
+def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
+    """uint8 (..., 3 cameras, H, W, 3) -> float32 (..., 3, h, w, 3) normalised, channels-last; resized by area
+    averaging (the mean of equal blocks) to `size` (h, w)."""
+    x = cameras.astype(np.float32) / np.float32(255.0)
+    if size is not None and tuple(x.shape[-3:-1]) != tuple(size):
         lead = x.shape[:-3]
-        x = nn.functional.interpolate(x.reshape(-1, 3, *x.shape[-2:]), size=size, mode="area").reshape(*lead, 3, *size)
-    return x.sub_(MEAN).div_(STD)
+        x = npnn.block_mean(x.reshape(-1, *x.shape[-3:]), size).reshape(*lead, *size, 3)
+    return (x - np.float32(MEAN)) / np.float32(STD)
+
+
+def to_input(cameras: np.ndarray, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """`to_array` as AD2Net's channels-first tensor (..., 3, 3, h, w), for training."""
+    return torch.from_numpy(to_array(cameras, size)).movedim(-1, -3).contiguous()
+
+
+class NumpyTransformerBlock:
+    """TransformerBlock's forward in numpy: (B, n, dim) tokens -> (B, dim) CLS output."""
+
+    def __init__(self, block: TransformerBlock) -> None:
+        self.cls, self.pos = block.cls.detach().numpy()[0], block.pos.detach().numpy()
+        self.norm1, self.attn, self.norm2 = npnn.LayerNorm(block.norm1), npnn.SelfAttention(block.attn), npnn.LayerNorm(block.norm2)
+        self.fc1, self.fc2 = npnn.linear(block.mlp[0]), npnn.linear(block.mlp[2])
+
+    def __call__(self, tokens: np.ndarray) -> np.ndarray:
+        x = np.concatenate([np.broadcast_to(self.cls, (len(tokens), *self.cls.shape)), tokens], axis=1) + self.pos
+        x = x + self.attn(self.norm1(x))
+        x = x + self.fc2(npnn.gelu(self.fc1(self.norm2(x))))
+        return x[:, 0]
+
+
+class NumpyAD2Net:
+    """Inference-only copy of an eval-mode AD2Net (BatchNorm folded into the convolutions), on channels-last arrays."""
+
+    def __init__(self, net: AD2Net) -> None:
+        assert not net.training, "copy an eval-mode network (BatchNorm's running statistics)"
+        enc = net.encoder
+        self.stem = npnn.Conv(enc.stem[0], enc.stem[1])
+        self.blocks = [npnn.BasicBlock(b) for b in (*enc.layer1, *enc.layer2)]
+        self.fc = npnn.linear(enc.fc)
+        self.spatial, self.temporal = NumpyTransformerBlock(net.spatial), NumpyTransformerBlock(net.temporal)
+        self.temporal_proj = npnn.linear(net.temporal_proj)
+        self.head_norm, self.head = npnn.LayerNorm(net.head[0]), npnn.linear(net.head[1])
+
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        """(B, 3 cameras, h, w, 3) normalised images (`to_array`) -> (B, 3, 64) features."""
+        x = npnn.max_pool(self.stem(images.reshape(-1, *images.shape[2:])), 3, 2, 1)
+        for block in self.blocks:
+            x = block(x)
+        return self.fc(x.mean(axis=(1, 2))).reshape(len(images), N_CAMERAS, FEATURE)
+
+    def classify(self, prev_feat: np.ndarray, cur_feat: np.ndarray) -> np.ndarray:
+        """(B, 3, 64) features of t-1 and t -> (B, 4) logits."""
+        spatial = self.spatial(cur_feat)
+        temporal = self.temporal(np.stack([prev_feat.reshape(len(prev_feat), -1), cur_feat.reshape(len(cur_feat), -1)], axis=1))
+        return self.head(self.head_norm(np.concatenate([self.temporal_proj(temporal), spatial], axis=1)))
 
 
 def parameter_count(model: nn.Module) -> int:
@@ -120,33 +170,34 @@ def parameter_count(model: nn.Module) -> int:
 
 
 class AD2:
-    """The AD² detector plugin (SPEC 2 `Detector`): loads the shipped weights and their input size."""
+    """The AD² detector plugin (SPEC 2 `Detector`): loads the shipped weights and their input size; infers in numpy."""
 
     name = "ad2"
+    chunk = 4  # pairs per numpy pass in `predict`: small batches keep im2col's columns in cache
 
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = AD2Net()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
         self.size = tuple(self.card.get("input_size", (96, 160)))
         self.net.eval()
-        self._prev: torch.Tensor | None = None
+        self.infer = NumpyAD2Net(self.net)
+        self._prev: np.ndarray | None = None
 
-    @torch.no_grad()
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched pairs (B, 3, H, W, 3) uint8 -> (labels (B,) int, scores (B, 4) probabilities)."""
-        logits = self.net(to_input(prev_cameras, self.size), to_input(cameras, self.size))
-        scores = torch.softmax(logits, dim=1).numpy()
+        logits = [self.infer.classify(self.infer.encode(to_array(prev_cameras[i:i + self.chunk], self.size)),
+                                      self.infer.encode(to_array(cameras[i:i + self.chunk], self.size)))
+                  for i in range(0, len(cameras), self.chunk)]
+        scores = npnn.softmax(np.concatenate(logits))
         return scores.argmax(1), scores
 
     def reset(self, route, rng: np.random.Generator) -> None:
         """Forget frame t-1 (a new route)."""
         self._prev = None
 
-    @torch.no_grad()
     def observe(self, obs: Observation) -> np.ndarray:
         """Scores (4,) for the current frame; encodes only its three images (t-1's features are cached)."""
-        cur = self.net.encode(to_input(obs.cameras[None], self.size))
+        cur = self.infer.encode(to_array(obs.cameras[None], self.size))
         prev = cur if self._prev is None else self._prev
         self._prev = cur
-        return torch.softmax(self.net.classify(prev, cur), dim=1)[0].numpy()
-
+        return npnn.softmax(self.infer.classify(prev, cur))[0]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import torch
 from sklearn.decomposition import PCA
 from sklearn.kernel_approximation import RBFSampler
 from sklearn.linear_model import LogisticRegression
@@ -63,20 +62,20 @@ class FuserFeatures:
     def __init__(self) -> None:
         from agents.fuser.agent import WEIGHTS, load_weights
         from agents.fuser.model import FuserNet
+        from agents.fuser.numpy_net import NumpyFuserNet
 
         net = FuserNet()
         load_weights(net, WEIGHTS, "python -m agents.fuser.train")
-        self.encoder = net.camera.eval()
+        self.encoder = NumpyFuserNet(net.eval())  # numpy, as the agent drives: the same bits on any x86-64 CPU
 
-    def __call__(self, cameras: np.ndarray, batch: int = 64) -> np.ndarray:
+    def __call__(self, cameras: np.ndarray, batch: int = 8) -> np.ndarray:
         from agents.inputs import camera_input
 
         out = []
-        with torch.no_grad():
-            for i in range(0, len(cameras), batch):
-                x = np.stack([camera_input(f) for f in cameras[i : i + batch]])  # (B, 3, 48, 80, 3)
-                t = torch.from_numpy(x).permute(0, 1, 4, 2, 3).float().div(255.0).sub(0.5)
-                out.append(self.encoder(t.flatten(0, 1)).view(len(x), 3, -1).numpy())
+        for i in range(0, len(cameras), batch):
+            x = np.stack([camera_input(f) for f in cameras[i : i + batch]])  # (B, 3, 48, 80, 3)
+            x = x.astype(np.float32) / np.float32(255.0) - np.float32(0.5)
+            out.append(self.encoder.camera_features(x.reshape(-1, *x.shape[2:])).reshape(len(x), 3, -1))
         return np.concatenate(out).astype(np.float64)
 
 

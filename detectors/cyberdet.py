@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+import testbed.numpy_nn as npnn
 from detectors import DetectorLoadError
 from detectors.ad2 import BasicBlock
 from testbed.contracts import DETECTOR_LABELS, Observation
@@ -24,15 +25,21 @@ TRAIN_COMMAND = "python -m detectors.train --model cyberdet"
 ORDER = 1  # k
 
 
-def differences(cameras: np.ndarray, k: int = ORDER) -> torch.Tensor:
-    """uint8 (B, 3 cameras, H, W, 3) -> float (B, 3 cameras x 3 colours x 2 directions, H, W): k-th order differences
-    along x and y, zero-padded at the far edge, scaled to about [-1, 1]."""
-    x = torch.from_numpy(np.ascontiguousarray(cameras)).float().div_(255.0).movedim(-1, 2).flatten(1, 2)  # (B, 9, H, W)
+def differences_array(cameras: np.ndarray, k: int = ORDER) -> np.ndarray:
+    """uint8 (B, 3 cameras, H, W, 3) -> float32 (B, H, W, 3 cameras x 3 colours x 2 directions), channels-last: k-th
+    order differences along x and y, zero-padded at the far edge, scaled to about [-1, 1]."""
+    b, c, h, w, _ = cameras.shape
+    x = (cameras.astype(np.float32) / np.float32(255.0)).transpose(0, 2, 3, 1, 4).reshape(b, h, w, c * 3)
     dx, dy = x, x
     for _ in range(k):
-        dx = nn.functional.pad(dx[..., 1:] - dx[..., :-1], (0, 1))
-        dy = nn.functional.pad(dy[..., 1:, :] - dy[..., :-1, :], (0, 0, 0, 1))
-    return torch.cat([dx, dy], dim=1) * 4.0
+        dx = np.pad(dx[:, :, 1:] - dx[:, :, :-1], ((0, 0), (0, 0), (0, 1), (0, 0)))
+        dy = np.pad(dy[:, 1:] - dy[:, :-1], ((0, 0), (0, 1), (0, 0), (0, 0)))
+    return np.concatenate([dx, dy], axis=3) * np.float32(4.0)
+
+
+def differences(cameras: np.ndarray, k: int = ORDER) -> torch.Tensor:
+    """`differences_array` as CyberDetNet's channels-first tensor (B, 18, H, W), for training."""
+    return torch.from_numpy(differences_array(cameras, k)).permute(0, 3, 1, 2).contiguous()
 
 
 class CyberDetNet(nn.Module):
@@ -52,21 +59,39 @@ class CyberDetNet(nn.Module):
         return self.fc(self.layers(self.stem(x)).mean(dim=(2, 3)))
 
 
+class NumpyCyberDetNet:
+    """Inference-only copy of an eval-mode CyberDetNet (testbed.numpy_nn): (B, H, W, 18) -> (B, 4) logits."""
+
+    def __init__(self, net: CyberDetNet) -> None:
+        assert not net.training, "copy an eval-mode network (BatchNorm's running statistics)"
+        self.stem = npnn.Conv(net.stem[0], net.stem[1])
+        self.blocks = [npnn.BasicBlock(b) for b in net.layers]
+        self.fc = npnn.linear(net.fc)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = npnn.max_pool(self.stem(x), 3, 2, 1)
+        for block in self.blocks:
+            x = block(x)
+        return self.fc(x.mean(axis=(1, 2)))
+
+
 class CyberDet:
-    """The CyberDet detector plugin (SPEC 2 `Detector`); it reads frame t only."""
+    """The CyberDet detector plugin (SPEC 2 `Detector`); it reads frame t only and infers in numpy."""
 
     name = "cyberdet"
+    chunk = 4  # frames per numpy pass in `predict`
 
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = CyberDetNet()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
         self.order = int(self.card.get("order", ORDER))
         self.net.eval()
+        self.infer = NumpyCyberDetNet(self.net)
 
-    @torch.no_grad()
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Batched (B, 3, H, W, 3) uint8 frames (t-1 is unused) -> (labels (B,), scores (B, 4))."""
-        scores = torch.softmax(self.net(differences(cameras, self.order)), dim=1).numpy()
+        """Batched (B, 3, H, W, 3) uint8 frames (t-1 is unused) -> (labels (B,), scores (B, 4)); infers in numpy."""
+        logits = [self.infer(differences_array(cameras[i:i + self.chunk], self.order)) for i in range(0, len(cameras), self.chunk)]
+        scores = npnn.softmax(np.concatenate(logits))
         return scores.argmax(1), scores
 
     def reset(self, route, rng: np.random.Generator) -> None:

@@ -14,7 +14,7 @@ ALLOWED = {
     "worlds": {"worlds", "reports.io"},
     "attacks": {"attacks"},
     "reports": {"reports", "testbed.infractions", "testbed.contracts"},
-    "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights"},
+    "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
 }

@@ -63,6 +63,70 @@ def test_streaming_equals_the_batch_form(ad2):
     assert np.array_equal(labels, scores.argmax(1))
 
 
+def _eval_with_running_stats(net: torch.nn.Module) -> torch.nn.Module:
+    """A fresh network in eval mode with BatchNorm statistics far from the identity (so folding them is tested)."""
+    g = torch.Generator().manual_seed(3)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=g) * 0.4 - 0.2)
+            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
+            m.weight.data.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
+            m.bias.data.copy_(torch.rand(m.bias.shape, generator=g) * 0.2 - 0.1)
+    return net.eval()
+
+
+def test_numpy_ad2_computes_the_torch_network():
+    """The plugin's numpy copy gives the shipped torch network's logits, to float rounding."""
+    from detectors.ad2 import NumpyAD2Net, to_array
+
+    det = AD2()
+    rng = np.random.default_rng(2)
+    prev, cur = random_cameras(rng, 3), random_cameras(rng, 3)
+    with torch.no_grad():
+        ref = det.net(to_input(prev, det.size), to_input(cur, det.size)).numpy()
+    copy = NumpyAD2Net(det.net)
+    out = copy.classify(copy.encode(to_array(prev, det.size)), copy.encode(to_array(cur, det.size)))
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4 * float(np.abs(ref).max()))
+    assert np.array_equal(det.predict(prev, cur)[0], ref.argmax(1))
+
+
+def test_numpy_cyberdet_computes_the_torch_network():
+    from detectors.cyberdet import CyberDetNet, NumpyCyberDetNet, differences, differences_array
+
+    torch.manual_seed(1)
+    net = _eval_with_running_stats(CyberDetNet())
+    cams = random_cameras(np.random.default_rng(4), 2)
+    with torch.no_grad():
+        ref = net(differences(cams)).numpy()
+    out = NumpyCyberDetNet(net)(differences_array(cams))
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4 * float(np.abs(ref).max()))
+
+
+def test_detectors_infer_without_torchs_kernels(monkeypatch, tmp_path):
+    """Closed loop and offline, the detectors never call torch's convolution or matmul kernels (they differ by CPU
+    vendor, issue 19): with those replaced by a function that raises, both still score frames."""
+    from detectors.cyberdet import CyberDet, CyberDetNet
+
+    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, "model")
+    dets = [AD2(), CyberDet(tmp_path / "cyberdet.safetensors")]
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("torch kernel called at inference")
+
+    for name in ("conv2d", "linear", "layer_norm", "multi_head_attention_forward"):
+        monkeypatch.setattr(torch.nn.functional, name, forbidden)
+    with pytest.raises(AssertionError, match="torch kernel"):
+        dets[0].net.encoder.fc(torch.zeros(1, 128))  # the patch bites where torch would run
+    rng = np.random.default_rng(0)
+    frames = random_cameras(rng, 2)
+    for det in dets:
+        det.reset(None, rng)
+        obs = Observation(frames[0], np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", 0, 0.0)
+        assert np.isclose(det.observe(obs).sum(), 1.0, atol=1e-5)
+        assert det.predict(frames, frames)[1].shape == (2, len(DETECTOR_LABELS))
+
+
 def test_missing_weights_one_line(tmp_path):
     with pytest.raises(DetectorLoadError, match="python -m detectors.train --model ad2"):
         AD2(tmp_path / "none.safetensors")

@@ -1,0 +1,154 @@
+"""Inference layers in numpy, copied from trained torch modules: the same bits on any x86-64 CPU with AVX2 and FMA.
+
+torch's CPU kernels differ between machines in ways the project cannot pin: MKL honours `MKL_CBWR=AVX2`
+only on Intel CPUs (on AMD it silently runs its AUTO branch, `MKL_VERBOSE` prints `CNR:AUTO`), and
+oneDNN promises bit-identical results only on the same platform. numpy's OpenBLAS, held at its Haswell
+kernels (`OPENBLAS_CORETYPE`, one thread, testbed.cpu), uses compile-time block sizes for that core type,
+so every such CPU runs the same instructions in the same order. Training stays in torch; the agents
+(agents/fuser/numpy_net.py) and the detectors drive on these copies. Images are channels-last (B, H, W, C).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.special import erf
+from torch import nn
+
+
+def f64(t: torch.Tensor) -> np.ndarray:
+    """A tensor's values as a float64 array (for folding constants before rounding them to float32 once)."""
+    return t.detach().numpy().astype(np.float64)
+
+
+class Conv:
+    """Conv2d (+ eval BatchNorm folded in) (+ ReLU) as one im2col matmul on channels-last images."""
+
+    def __init__(self, conv: nn.Conv2d, bn: nn.BatchNorm2d | None = None, relu: bool = True) -> None:
+        w = f64(conv.weight)
+        shift = np.zeros(w.shape[0]) if conv.bias is None else -f64(conv.bias)
+        if bn is None:
+            b = -shift
+        else:
+            scale = f64(bn.weight) / np.sqrt(f64(bn.running_var) + bn.eps)  # in numpy: torch's sqrt is MKL's
+            w = w * scale[:, None, None, None]
+            shift = f64(bn.running_mean) if conv.bias is None else f64(bn.running_mean) + shift
+            b = f64(bn.bias) - shift * scale
+        self.k, self.stride, self.pad, self.relu = conv.kernel_size[0], conv.stride[0], conv.padding[0], relu
+        self.w = np.ascontiguousarray(w.transpose(2, 3, 1, 0).reshape(-1, w.shape[0]), dtype=np.float32)  # (k*k*Cin, Cout)
+        self.b = b.astype(np.float32)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """(B, H, W, Cin) -> (B, H', W', Cout)."""
+        p, k, s = self.pad, self.k, self.stride
+        b, h, w = x.shape[0], (x.shape[1] + 2 * p - k) // s + 1, (x.shape[2] + 2 * p - k) // s + 1
+        xp = np.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
+        cols = np.concatenate([xp[:, i:i + s * h:s, j:j + s * w:s] for i in range(k) for j in range(k)], axis=3)  # (B, H', W', k*k*Cin)
+        y = cols.reshape(b * h * w, -1) @ self.w + self.b
+        return (np.maximum(y, 0.0) if self.relu else y).reshape(b, h, w, -1)
+
+
+class BasicBlock:
+    """ResNet's basic block (detectors.ad2.BasicBlock): relu(bn2(conv2(relu(bn1(conv1 x)))) + shortcut)."""
+
+    def __init__(self, block: nn.Module) -> None:
+        self.conv1 = Conv(block.conv1, block.bn1)
+        self.conv2 = Conv(block.conv2, block.bn2, relu=False)
+        self.down = None if block.down is None else Conv(block.down[0], block.down[1], relu=False)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        out = self.conv2(self.conv1(x))
+        return np.maximum(out + (x if self.down is None else self.down(x)), 0.0)
+
+
+def max_pool(x: np.ndarray, k: int, stride: int, pad: int) -> np.ndarray:
+    """MaxPool2d(k, stride, pad) on (B, H, W, C): the maximum over the window, padding counts as -inf."""
+    h, w = (x.shape[1] + 2 * pad - k) // stride + 1, (x.shape[2] + 2 * pad - k) // stride + 1
+    xp = np.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-np.inf)
+    out = xp[:, 0:stride * h:stride, 0:stride * w:stride]
+    for i in range(k):
+        for j in range(k):
+            out = np.maximum(out, xp[:, i:i + stride * h:stride, j:j + stride * w:stride])
+    return out
+
+
+def block_mean(x: np.ndarray, out: tuple[int, int]) -> np.ndarray:
+    """AdaptiveAvgPool2d (or area interpolation) where the output divides the input: the mean of equal blocks;
+    (B, H, W, C) -> (B, oh, ow, C)."""
+    b, h, w, c = x.shape
+    assert h % out[0] == 0 and w % out[1] == 0, (x.shape, out)
+    return x.reshape(b, out[0], h // out[0], out[1], w // out[1], c).mean(axis=(2, 4))
+
+
+class Linear:
+    """x @ W.T + b, from an nn.Linear's (or a GRU gate block's) weight and bias."""
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor) -> None:
+        self.w = np.ascontiguousarray(weight.detach().numpy().T)
+        self.b = bias.detach().numpy().copy()
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return x @ self.w + self.b
+
+
+def linear(layer: nn.Linear) -> Linear:
+    """A copy of an nn.Linear."""
+    return Linear(layer.weight, layer.bias)
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """The logistic function."""
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def gelu(x: np.ndarray) -> np.ndarray:
+    """nn.GELU() (the exact, erf form)."""
+    return x * np.float32(0.5) * (np.float32(1.0) + erf(x * np.float32(1.0 / np.sqrt(2.0))).astype(x.dtype))
+
+
+def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Softmax along `axis`, shifted by the maximum."""
+    e = np.exp(x - x.max(axis=axis, keepdims=True))
+    return e / e.sum(axis=axis, keepdims=True)
+
+
+class GRUCell:
+    """torch.nn.GRUCell's update (gates r, z, n in that order)."""
+
+    def __init__(self, cell: nn.GRUCell) -> None:
+        self.ih, self.hh = Linear(cell.weight_ih, cell.bias_ih), Linear(cell.weight_hh, cell.bias_hh)
+
+    def __call__(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
+        gi, gh = self.ih(x), self.hh(h)
+        n_h = h.shape[1]
+        r = sigmoid(gi[:, :n_h] + gh[:, :n_h])
+        z = sigmoid(gi[:, n_h:2 * n_h] + gh[:, n_h:2 * n_h])
+        n = np.tanh(gi[:, 2 * n_h:] + r * gh[:, 2 * n_h:])
+        return (1.0 - z) * n + z * h
+
+
+class LayerNorm:
+    """nn.LayerNorm over the last axis (biased variance, as torch)."""
+
+    def __init__(self, norm: nn.LayerNorm) -> None:
+        self.w, self.b, self.eps = norm.weight.detach().numpy().copy(), norm.bias.detach().numpy().copy(), np.float32(norm.eps)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        d = x - x.mean(axis=-1, keepdims=True)
+        return d / np.sqrt((d * d).mean(axis=-1, keepdims=True) + self.eps) * self.w + self.b
+
+
+class SelfAttention:
+    """nn.MultiheadAttention(batch_first=True) called as attn(x, x, x): (B, N, E) -> (B, N, E)."""
+
+    def __init__(self, attn: nn.MultiheadAttention) -> None:
+        assert attn.batch_first and attn._qkv_same_embed_dim and attn.bias_k is None, "only plain batch-first self-attention"
+        self.heads = attn.num_heads
+        self.qkv = Linear(attn.in_proj_weight, attn.in_proj_bias)
+        self.out = linear(attn.out_proj)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        b, n, e = x.shape
+        d = e // self.heads
+        q, k, v = self.qkv(x).reshape(b, n, 3, self.heads, d).transpose(2, 0, 3, 1, 4)  # each (B, heads, N, d)
+        att = softmax((q * np.float32(1.0 / np.sqrt(d))) @ k.transpose(0, 1, 3, 2))
+        return self.out((att @ v).transpose(0, 2, 1, 3).reshape(b, n, e))
