@@ -109,11 +109,16 @@ class AD2Net(nn.Module):
 
 def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
     """uint8 (..., 3 cameras, H, W, 3) -> float32 (..., 3, h, w, 3) normalised, channels-last; resized by area
-    averaging (the mean of equal blocks) to `size` (h, w)."""
-    x = cameras.astype(np.float32) / np.float32(255.0)
-    if size is not None and tuple(x.shape[-3:-1]) != tuple(size):
-        lead = x.shape[:-3]
-        x = npnn.block_mean(x.reshape(-1, *x.shape[-3:]), size).reshape(*lead, *size, 3)
+    averaging to `size` (h, w), which must divide (H, W): each pixel the mean of its block, summed exactly in integers."""
+    h, w = cameras.shape[-3:-1]
+    if size is None or (h, w) == tuple(size):
+        x = cameras.astype(np.float32) / np.float32(255.0)
+    else:
+        fh, fw = h // size[0], w // size[1]
+        if (fh * size[0], fw * size[1]) != (h, w) or fh * fw > 256:
+            raise ValueError(f"cannot area-resize {h}x{w} images to {size[0]}x{size[1]}: the size must divide them")
+        total = sum(cameras[..., i::fh, j::fw, :].astype(np.uint16) for i in range(fh) for j in range(fw))
+        x = total.astype(np.float32) / np.float32(255.0 * fh * fw)
     return (x - np.float32(MEAN)) / np.float32(STD)
 
 

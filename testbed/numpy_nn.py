@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import erf
 from torch import nn
 
@@ -42,8 +43,8 @@ class Conv:
         p, k, s = self.pad, self.k, self.stride
         b, h, w = x.shape[0], (x.shape[1] + 2 * p - k) // s + 1, (x.shape[2] + 2 * p - k) // s + 1
         xp = np.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
-        cols = np.concatenate([xp[:, i:i + s * h:s, j:j + s * w:s] for i in range(k) for j in range(k)], axis=3)  # (B, H', W', k*k*Cin)
-        y = cols.reshape(b * h * w, -1) @ self.w + self.b
+        windows = sliding_window_view(xp, (k, k), axis=(1, 2))[:, :s * h:s, :s * w:s]  # (B, H', W', Cin, k, k), a view
+        y = windows.transpose(0, 1, 2, 4, 5, 3).reshape(b * h * w, -1) @ self.w + self.b  # columns in (i, j, Cin) order
         return (np.maximum(y, 0.0) if self.relu else y).reshape(b, h, w, -1)
 
 
