@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
 
-import subprocess  # isort: skip
+import hashlib  # isort: skip
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -18,6 +21,7 @@ from worlds.catalog import load_town
 from worlds.routes import load_route
 
 REPO = Path(__file__).resolve().parents[1]
+GOLDEN = REPO / "tests" / "testbed" / "golden.json"
 
 
 @pytest.fixture(scope="session")
@@ -66,3 +70,25 @@ def cli():
         return subprocess.run([sys.executable, "-m", module, *args], cwd=REPO, capture_output=True, text=True, env=env)
 
     return run
+
+
+
+@pytest.fixture
+def golden():
+    """`check(key, about, *parts)`: the SHA-256 of `parts` (dicts as canonical JSON, arrays as their bytes) must equal
+    tests/testbed/golden.json's for `key` (issue 19: the same bits on any x86-64 machine set up with the README's
+    command). Refresh on purpose, in one process: `AD2_REFRESH_GOLDEN=1 pytest -n 0 -m golden`; say why in the commit."""
+
+    def check(key: str, about: str, *parts) -> None:
+        h = hashlib.sha256()
+        for part in parts:
+            h.update(json.dumps(part, sort_keys=True).encode() if isinstance(part, dict) else np.ascontiguousarray(part).tobytes())
+        table = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
+        if os.environ.get("AD2_REFRESH_GOLDEN") == "1":
+            from reports.io import atomic_write_json
+
+            atomic_write_json(GOLDEN, {**table, key: h.hexdigest()})
+            return
+        assert table.get(key) == h.hexdigest(), f"{key} changed ({about}); if intended, refresh tests/testbed/golden.json (tests/conftest.py: golden)"
+
+    return check

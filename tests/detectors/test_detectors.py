@@ -127,6 +127,19 @@ def test_detectors_infer_without_torchs_kernels(monkeypatch, tmp_path):
         assert det.predict(frames, frames)[1].shape == (2, len(DETECTOR_LABELS))
 
 
+@pytest.mark.golden
+def test_shipped_ad2_scores_are_the_golden_bits(golden):
+    """The shipped AD²'s scores on fixed frames, streamed and batched, are the committed bits on any x86-64 CPU
+    (issue 19: it infers in numpy; the torch network would give other bits on another CPU vendor)."""
+    det = AD2()
+    rng = np.random.default_rng(7)
+    frames = random_cameras(rng, 4)
+    det.reset(None, rng)
+    streamed = [det.observe(Observation(c, np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", k, 0.05 * k))
+                for k, c in enumerate(frames)]
+    golden("ad2 scores", "4 random frames, seed 7", *streamed, det.predict(frames[:-1], frames[1:])[1])
+
+
 def test_missing_weights_one_line(tmp_path):
     with pytest.raises(DetectorLoadError, match="python -m detectors.train --model ad2"):
         AD2(tmp_path / "none.safetensors")

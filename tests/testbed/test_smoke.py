@@ -1,24 +1,11 @@
 """Closed-loop smoke in dense traffic: the expert finishes town1/smoke cleanly, deterministically."""
-import hashlib
-import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agents.expert import Expert
-from reports.io import atomic_write_json
 from testbed.runner import WALL_CLOCK_KEYS, run_route
 from worlds.routes import load_route
-
-GOLDEN = Path(__file__).with_name("golden.json")
-
-
-def result_digest(result: dict) -> str:
-    """SHA-256 of a result dict without its wall-clock keys, as canonical JSON."""
-    kept = {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
-    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
 @pytest.fixture(scope="module")
@@ -85,15 +72,11 @@ def test_learned_agent_completes_smoke(name, learned_runs):
 
 
 @pytest.mark.slow
+@pytest.mark.golden
 @pytest.mark.parametrize("name", ["fuser", "safety"])
-def test_golden_result(name, learned_runs):
+def test_golden_result(name, learned_runs, golden):
     """The run's result.json (minus wall-clock keys) hashes to the committed digest, on any x86-64 machine set up
-    with the README's command (issue 19). Refresh on purpose: `AD2_REFRESH_GOLDEN=1 pytest tests/testbed/test_smoke.py`."""
-    digest = result_digest(learned_runs[name])
-    golden = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
-    if os.environ.get("AD2_REFRESH_GOLDEN") == "1":
-        atomic_write_json(GOLDEN, {**golden, name: digest})
-        return
+    with the README's command (issue 19)."""
     r = learned_runs[name]
-    assert golden.get(name) == digest, (f"{name} on town1/smoke seed 0 changed: frames {r['frames']}, DS {r['driving_score']}, "
-                                        f"sim {r['sim_seconds']} s; if intended, refresh tests/testbed/golden.json (see the docstring)")
+    kept = {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}
+    golden(name, f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", kept)
