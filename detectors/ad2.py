@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -109,16 +110,18 @@ class AD2Net(nn.Module):
 
 def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
     """uint8 (..., 3 cameras, H, W, 3) -> float32 (..., 3, h, w, 3) normalised, channels-last; resized by area
-    averaging to `size` (h, w), which must divide (H, W): each pixel the mean of its block, summed exactly in integers."""
+    averaging to `size` (h, w): where it divides (H, W), each pixel is the mean of its block, summed exactly in
+    integers; otherwise OpenCV's INTER_AREA on float images."""
     h, w = cameras.shape[-3:-1]
+    fh, fw = h // size[0] if size else 1, w // size[1] if size else 1
     if size is None or (h, w) == tuple(size):
         x = cameras.astype(np.float32) / np.float32(255.0)
-    else:
-        fh, fw = h // size[0], w // size[1]
-        if (fh * size[0], fw * size[1]) != (h, w) or fh * fw > 256:
-            raise ValueError(f"cannot area-resize {h}x{w} images to {size[0]}x{size[1]}: the size must divide them")
+    elif (fh * size[0], fw * size[1]) == (h, w) and fh * fw <= 256:
         total = sum(cameras[..., i::fh, j::fw, :].astype(np.uint16) for i in range(fh) for j in range(fw))
         x = total.astype(np.float32) / np.float32(255.0 * fh * fw)
+    else:
+        flat = cameras.reshape(-1, h, w, 3).astype(np.float32) / np.float32(255.0)
+        x = np.stack([cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in flat]).reshape(*cameras.shape[:-3], *size, 3)
     return (x - np.float32(MEAN)) / np.float32(STD)
 
 

@@ -152,6 +152,17 @@ def test_to_input_area_resize_keeps_the_mean():
     full, half = to_input(x), to_input(x, (48, 80))
     assert half.shape == (2, 3, 3, 48, 80)
     assert torch.allclose(full.mean(dim=(-1, -2)), half.mean(dim=(-1, -2)), atol=1e-5)
+    odd = to_input(x, (40, 72))  # a size that does not divide the cameras' (other --width / --height): OpenCV's area
+    assert odd.shape == (2, 3, 3, 40, 72) and torch.allclose(full.mean(dim=(-1, -2)), odd.mean(dim=(-1, -2)), atol=1e-2)
+
+
+def test_ad2_watches_cameras_of_another_size():
+    """Cameras of another size than AD²'s input (e.g. --width 128 --height 72) are resized, not refused."""
+    det = AD2()
+    cams = random_cameras(np.random.default_rng(3), 2, h=72, w=128)
+    det.reset(None, None)
+    obs = Observation(cams[0], np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", 0, 0.0)
+    assert np.isclose(det.observe(obs).sum(), 1.0, atol=1e-5) and det.predict(cams, cams)[1].shape == (2, 4)
 
 
 def test_sample_layout_is_the_papers():
