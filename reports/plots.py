@@ -99,15 +99,21 @@ def trajectory_png(path, lanes, buildings, route, driven, title: str, infraction
     plt.close(fig)
 
 
+def _spread(items: list, k: int) -> list:
+    """Up to k of `items`, evenly spread (the first and the last included)."""
+    if not items or k <= 0:
+        return []
+    return [items[i] for i in np.unique(np.linspace(0, len(items) - 1, min(k, len(items))).round().astype(int))]
+
+
 def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list[tuple[int, np.ndarray, str]]:
-    """Up to n snapshots: infractions, lights and busy traffic first (at most half), the rest evenly spread."""
-    special = [s for s in snapshots if s[2] in ("infraction", "light", "traffic")]
-    special = [special[i] for i in np.unique(np.linspace(0, len(special) - 1, min(n // 2, len(special))).round().astype(int))] if special else []
-    taken = {id(s) for s in special}
-    rest = [s for s in snapshots if id(s) not in taken]
-    k = n - len(special)
-    chosen = special + ([rest[i] for i in np.unique(np.linspace(0, len(rest) - 1, min(k, len(rest))).round().astype(int))] if rest and k > 0 else [])
-    return sorted(chosen, key=lambda s: s[0])
+    """Up to n snapshots: every infraction first (up to n - 1 of them), then lights and busy traffic (with the
+    infractions at most half), then the rest of the run evenly spread; in frame order."""
+    hits = _spread([s for s in snapshots if s[2] == "infraction"], n - 1)
+    scenes = _spread([s for s in snapshots if s[2] in ("light", "traffic")], n // 2 - len(hits))
+    taken = {id(s) for s in hits + scenes}
+    rest = _spread([s for s in snapshots if id(s) not in taken and s[2] != "infraction"], n - len(hits) - len(scenes))
+    return sorted(hits + scenes + rest, key=lambda s: s[0])
 
 
 def cameras_png(path, snapshots: list[tuple[int, np.ndarray, str]], title: str, n: int = 4) -> None:
