@@ -109,10 +109,10 @@ def _spread(items: list, k: int) -> list:
 def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list[tuple[int, np.ndarray, str]]:
     """Up to n snapshots: every infraction first (up to n - 1 of them), then lights and busy traffic (with the
     infractions at most half), then the rest of the run evenly spread; in frame order."""
-    hits = _spread([s for s in snapshots if s[2] == "infraction"], n - 1)
+    hits = _spread([s for s in snapshots if s[2].startswith("infraction")], n - 1)
     scenes = _spread([s for s in snapshots if s[2] in ("light", "traffic")], n // 2 - len(hits))
     taken = {id(s) for s in hits + scenes}
-    rest = _spread([s for s in snapshots if id(s) not in taken and s[2] != "infraction"], n - len(hits) - len(scenes))
+    rest = _spread([s for s in snapshots if id(s) not in taken and not s[2].startswith("infraction")], n - len(hits) - len(scenes))
     return sorted(hits + scenes + rest, key=lambda s: s[0])
 
 

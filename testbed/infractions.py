@@ -34,3 +34,8 @@ LABELS = {
 # The other actor decides the collision class (SPEC 5): the actor kinds the simulator reports.
 COLLISION_OF_ACTOR = {"pedestrian": Infraction.COLLISION_PEDESTRIAN, "vehicle": Infraction.COLLISION_VEHICLE, "static": Infraction.COLLISION_LAYOUT}
 
+
+def infraction_name(key: str) -> str:
+    """What a person calls the event of result.json key `key`: 'pedestrian collision', 'red light', ..."""
+    kind = Infraction(key)
+    return f"{kind.label} collision" if kind in COLLISIONS else kind.label

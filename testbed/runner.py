@@ -16,6 +16,7 @@ from reports.video import RunVideo, VideoFrame
 from testbed.alarms import detection_delays, false_alarms
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
+from testbed.infractions import infraction_name
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
 from worlds.routes import Route, route_stops
@@ -201,7 +202,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         if video is not None:
             pending += new_events
         if new_events:
-            snapshots.append((tick.frame, obs.cameras.copy(), "infraction"))
+            snapshots.append((tick.frame, obs.cameras.copy(), "infraction:\n" + ", ".join(infraction_name(k) for k in new_events)))
         elif lights_ahead and 0.0 < lights_ahead[0] - route.accum[criteria.completion.index] <= 16.0:
             snapshots.append((tick.frame, obs.cameras.copy(), "light"))  # a signal head in view
             lights_ahead.pop(0)
