@@ -113,15 +113,14 @@ def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.nda
     averaging to `size` (h, w): where it divides (H, W), each pixel is the mean of its block, summed exactly in
     integers; otherwise OpenCV's INTER_AREA on float images."""
     h, w = cameras.shape[-3:-1]
-    fh, fw = h // size[0] if size else 1, w // size[1] if size else 1
-    if size is None or (h, w) == tuple(size):
-        x = cameras.astype(np.float32) / np.float32(255.0)
-    elif (fh * size[0], fw * size[1]) == (h, w) and fh * fw <= 256:
-        total = sum(cameras[..., i::fh, j::fw, :].astype(np.uint16) for i in range(fh) for j in range(fw))
-        x = total.astype(np.float32) / np.float32(255.0 * fh * fw)
-    else:
+    size = (h, w) if size is None else tuple(size)
+    fh, fw = h // size[0], w // size[1]
+    if fh * fw == 0 or fh * fw > 256 or (fh * size[0], fw * size[1]) != (h, w):
         flat = cameras.reshape(-1, h, w, 3).astype(np.float32) / np.float32(255.0)
         x = np.stack([cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in flat]).reshape(*cameras.shape[:-3], *size, 3)
+    else:  # equal blocks (1 x 1 where the size is the cameras'): their sums are exact in uint16
+        total = sum(cameras[..., i::fh, j::fw, :].astype(np.uint16) for i in range(fh) for j in range(fw))
+        x = total.astype(np.float32) / np.float32(255.0 * fh * fw)
     return (x - np.float32(MEAN)) / np.float32(STD)
 
 
@@ -151,19 +150,14 @@ class NumpyAD2Net:
     def __init__(self, net: AD2Net) -> None:
         assert not net.training, "copy an eval-mode network (BatchNorm's running statistics)"
         enc = net.encoder
-        self.stem = npnn.Conv(enc.stem[0], enc.stem[1])
-        self.blocks = [npnn.BasicBlock(b) for b in (*enc.layer1, *enc.layer2)]
-        self.fc = npnn.linear(enc.fc)
+        self.encoder = npnn.ResNet(enc.stem, [*enc.layer1, *enc.layer2], enc.fc)
         self.spatial, self.temporal = NumpyTransformerBlock(net.spatial), NumpyTransformerBlock(net.temporal)
         self.temporal_proj = npnn.linear(net.temporal_proj)
         self.head_norm, self.head = npnn.LayerNorm(net.head[0]), npnn.linear(net.head[1])
 
     def encode(self, images: np.ndarray) -> np.ndarray:
         """(B, 3 cameras, h, w, 3) normalised images (`to_array`) -> (B, 3, 64) features."""
-        x = npnn.max_pool(self.stem(images.reshape(-1, *images.shape[2:])), 3, 2, 1)
-        for block in self.blocks:
-            x = block(x)
-        return self.fc(x.mean(axis=(1, 2))).reshape(len(images), N_CAMERAS, FEATURE)
+        return self.encoder(images.reshape(-1, *images.shape[2:])).reshape(len(images), N_CAMERAS, FEATURE)
 
     def classify(self, prev_feat: np.ndarray, cur_feat: np.ndarray) -> np.ndarray:
         """(B, 3, 64) features of t-1 and t -> (B, 4) logits."""

@@ -59,22 +59,6 @@ class CyberDetNet(nn.Module):
         return self.fc(self.layers(self.stem(x)).mean(dim=(2, 3)))
 
 
-class NumpyCyberDetNet:
-    """Inference-only copy of an eval-mode CyberDetNet (testbed.numpy_nn): (B, H, W, 18) -> (B, 4) logits."""
-
-    def __init__(self, net: CyberDetNet) -> None:
-        assert not net.training, "copy an eval-mode network (BatchNorm's running statistics)"
-        self.stem = npnn.Conv(net.stem[0], net.stem[1])
-        self.blocks = [npnn.BasicBlock(b) for b in net.layers]
-        self.fc = npnn.linear(net.fc)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        x = npnn.max_pool(self.stem(x), 3, 2, 1)
-        for block in self.blocks:
-            x = block(x)
-        return self.fc(x.mean(axis=(1, 2)))
-
-
 class CyberDet:
     """The CyberDet detector plugin (SPEC 2 `Detector`); it reads frame t only and infers in numpy."""
 
@@ -86,7 +70,7 @@ class CyberDet:
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
         self.order = int(self.card.get("order", ORDER))
         self.net.eval()
-        self.infer = NumpyCyberDetNet(self.net)
+        self.infer = npnn.ResNet(self.net.stem, self.net.layers, self.net.fc)  # its numpy copy
 
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched (B, 3, H, W, 3) uint8 frames (t-1 is unused) -> (labels (B,), scores (B, 4)); infers in numpy."""

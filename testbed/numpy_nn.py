@@ -9,6 +9,8 @@ so every such CPU runs the same instructions in the same order. Training stays i
 """
 from __future__ import annotations
 
+from functools import reduce
+
 import numpy as np
 import torch
 from numpy.lib.stride_tricks import sliding_window_view
@@ -16,24 +18,20 @@ from scipy.special import erf
 from torch import nn
 
 
-def f64(t: torch.Tensor) -> np.ndarray:
-    """A tensor's values as a float64 array (for folding constants before rounding them to float32 once)."""
-    return t.detach().numpy().astype(np.float64)
+def _f64(t: torch.Tensor) -> np.ndarray:
+    return t.detach().numpy().astype(np.float64)  # constants are folded in float64, then rounded to float32 once
 
 
 class Conv:
     """Conv2d (+ eval BatchNorm folded in) (+ ReLU) as one im2col matmul on channels-last images."""
 
     def __init__(self, conv: nn.Conv2d, bn: nn.BatchNorm2d | None = None, relu: bool = True) -> None:
-        w = f64(conv.weight)
-        shift = np.zeros(w.shape[0]) if conv.bias is None else -f64(conv.bias)
-        if bn is None:
-            b = -shift
-        else:
-            scale = f64(bn.weight) / np.sqrt(f64(bn.running_var) + bn.eps)  # in numpy: torch's sqrt is MKL's
+        w = _f64(conv.weight)
+        b = np.zeros(w.shape[0]) if conv.bias is None else _f64(conv.bias)
+        if bn is not None:
+            scale = _f64(bn.weight) / np.sqrt(_f64(bn.running_var) + bn.eps)  # in numpy: torch's sqrt is MKL's
             w = w * scale[:, None, None, None]
-            shift = f64(bn.running_mean) if conv.bias is None else f64(bn.running_mean) + shift
-            b = f64(bn.bias) - shift * scale
+            b = _f64(bn.bias) - (_f64(bn.running_mean) - b) * scale
         self.k, self.stride, self.pad, self.relu = conv.kernel_size[0], conv.stride[0], conv.padding[0], relu
         self.w = np.ascontiguousarray(w.transpose(2, 3, 1, 0).reshape(-1, w.shape[0]), dtype=np.float32)  # (k*k*Cin, Cout)
         self.b = b.astype(np.float32)
@@ -65,11 +63,24 @@ def max_pool(x: np.ndarray, k: int, stride: int, pad: int) -> np.ndarray:
     """MaxPool2d(k, stride, pad) on (B, H, W, C): the maximum over the window, padding counts as -inf."""
     h, w = (x.shape[1] + 2 * pad - k) // stride + 1, (x.shape[2] + 2 * pad - k) // stride + 1
     xp = np.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-np.inf)
-    out = xp[:, 0:stride * h:stride, 0:stride * w:stride]
-    for i in range(k):
-        for j in range(k):
-            out = np.maximum(out, xp[:, i:i + stride * h:stride, j:j + stride * w:stride])
-    return out
+    return reduce(np.maximum, (xp[:, i:i + stride * h:stride, j:j + stride * w:stride] for i in range(k) for j in range(k)))
+
+
+class ResNet:
+    """A ResNet-style trunk (AD²'s image encoder, CyberDet): the stem (Conv2d, BatchNorm2d, ReLU, MaxPool2d), basic
+    blocks, the global average pool and a Linear; (B, H, W, C) -> (B, F)."""
+
+    def __init__(self, stem: nn.Sequential, blocks: nn.Sequential, fc: nn.Linear) -> None:
+        conv, bn, _, pool = stem
+        self.stem, self.pool = Conv(conv, bn), (pool.kernel_size, pool.stride, pool.padding)
+        self.blocks = [BasicBlock(b) for b in blocks]
+        self.fc = linear(fc)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = max_pool(self.stem(x), *self.pool)
+        for block in self.blocks:
+            x = block(x)
+        return self.fc(x.mean(axis=(1, 2)))
 
 
 def block_mean(x: np.ndarray, out: tuple[int, int]) -> np.ndarray:

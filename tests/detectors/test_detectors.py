@@ -92,14 +92,15 @@ def test_numpy_ad2_computes_the_torch_network():
 
 
 def test_numpy_cyberdet_computes_the_torch_network():
-    from detectors.cyberdet import CyberDetNet, NumpyCyberDetNet, differences, differences_array
+    from detectors.cyberdet import CyberDetNet, differences, differences_array
+    from testbed.numpy_nn import ResNet
 
     torch.manual_seed(1)
     net = _eval_with_running_stats(CyberDetNet())
     cams = random_cameras(np.random.default_rng(4), 2)
     with torch.no_grad():
         ref = net(differences(cams)).numpy()
-    out = NumpyCyberDetNet(net)(differences_array(cams))
+    out = ResNet(net.stem, net.layers, net.fc)(differences_array(cams))
     np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4 * float(np.abs(ref).max()))
 
 
