@@ -304,6 +304,11 @@ def video_frame(sim: Simulation, obs, alarm_label: int, gate, infractions: list[
 WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")
 
 
+def without_wall_clock(result: dict) -> dict:
+    """A result minus its wall-clock keys: what the seed alone decides, equal bit for bit between runs."""
+    return {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
+
+
 def attack_params(attack) -> dict:
     """An attack's public parameters, as result.json records them (none for no attack)."""
     if attack is None:

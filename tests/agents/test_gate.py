@@ -195,7 +195,7 @@ def gated_smoke_run(attack: str, max_frames):
 def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     """Attacked (ESIA) from frame 150 on, the shipped AD² alarms within a few frames and the brake fallback
     stops the car without a collision; the run's result and trace are the committed bits (golden.json)."""
-    from testbed.runner import WALL_CLOCK_KEYS
+    from testbed.runner import without_wall_clock
 
     log = gated_smoke_run("esia", 400)
     r, t = log.result, log.trace
@@ -203,7 +203,7 @@ def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     assert r["status"] == "cut" and any(a["frame"] in (150, 151, 152, 153) for a in r["alarms"])
     assert not any(r["infractions"][k] for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
     assert t["speed"][-1] < 0.05 and t["fallback"][t["frame"] > 160][:-1].all()
-    golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS},
+    golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", without_wall_clock(r),
            *(t[k] for k in sorted(t)))
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.expert import Expert
-from testbed.runner import WALL_CLOCK_KEYS, run_route
+from testbed.runner import run_route, without_wall_clock
 from worlds.routes import load_route
 
 
@@ -28,8 +28,7 @@ def test_expert_completes_smoke(runs):
 @pytest.mark.slow
 def test_same_seed_same_run(runs):
     a, b = runs
-    strip = lambda r: {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}  # noqa: E731
-    assert strip(a.result) == strip(b.result)
+    assert without_wall_clock(a.result) == without_wall_clock(b.result)
     for key in a.trace:
         assert np.array_equal(a.trace[key], b.trace[key]), key
     assert all(np.array_equal(x[1], y[1]) for x, y in zip(a.snapshots, b.snapshots))
@@ -78,5 +77,4 @@ def test_golden_result(name, learned_runs, golden):
     """The run's result.json (minus wall-clock keys) hashes to the committed digest, on any x86-64 machine set up
     with the README's command (issue 19)."""
     r = learned_runs[name]
-    kept = {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}
-    golden(name, f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", kept)
+    golden(name, f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", without_wall_clock(r))

@@ -4,7 +4,7 @@ import json
 import pytest
 
 from testbed import sweep
-from testbed.runner import WALL_CLOCK_KEYS
+from testbed.runner import without_wall_clock
 
 ray = pytest.importorskip("ray", reason="the optional extra: pip install '.[ray]'")
 ARGS = ["--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "light", "--seeds", "1"]
@@ -15,7 +15,7 @@ def results(folder) -> dict:
     out = {}
     for path in sorted(folder.glob("*/result.json")):
         r = json.loads(path.read_text())
-        out[path.parent.name] = {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}
+        out[path.parent.name] = without_wall_clock(r)
     return out
 
 

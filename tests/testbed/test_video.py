@@ -6,7 +6,7 @@ import pytest
 
 from reports.video import VideoError, check_encoder, read_frames
 from testbed import route as route_cli
-from testbed.runner import WALL_CLOCK_KEYS
+from testbed.runner import without_wall_clock
 
 ATTACK_START = 200
 
@@ -41,8 +41,7 @@ def test_video_has_one_frame_per_recorded_tick(recorded):
 @pytest.mark.slow
 def test_recording_changes_nothing_in_the_run(recorded):
     a, b = (json.loads((recorded[v] / "result.json").read_text()) for v in (True, False))
-    strip = lambda r: {k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS}  # noqa: E731
-    assert strip(a) == strip(b)
+    assert without_wall_clock(a) == without_wall_clock(b)
     with np.load(recorded[True] / "trace.npz") as x, np.load(recorded[False] / "trace.npz") as y:
         assert x.files == y.files and all(np.array_equal(x[k], y[k]) for k in x.files)
 
