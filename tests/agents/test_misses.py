@@ -31,3 +31,30 @@ def test_the_probe_drives_exactly_as_safety_and_records_every_frame():
     assert {k: v for k, v in result.items() if k not in wall} == {k: v for k, v in plain.items() if k not in wall}
     assert m.frames == result["frames"] == 120
     assert m.near >= m.missed >= m.missed_moving >= 0
+
+
+def test_the_oracle_brakes_for_a_labelled_pedestrian_the_cameras_do_not_show():
+    """SafetyOracle's safety rule reads the world: a pedestrian put 4 m ahead (absent from the images) stops it."""
+    from dataclasses import replace
+
+    from agents.safety.oracle import SafetyOracle
+    from testbed.sim import SimConfig, Simulation
+    from worlds.routes import load_route
+
+    sim = Simulation(load_route("town1/smoke"), 0, SimConfig(traffic="none"))
+    try:
+        obs = sim.reset()
+        agent = SafetyOracle()
+        agent.reset(sim.route, np.random.default_rng(0))
+        for _ in range(60):  # get the car rolling on an empty road
+            obs = sim.step(agent.act(obs, sim.world_view()))
+        world = sim.world_view()
+        assert obs.speed > 1.0
+        ahead = np.array([[world.x + 4.0 * np.cos(world.yaw), world.y + 4.0 * np.sin(world.yaw), 0.0, 0.0]])
+        free, blocked = (SafetyOracle() for _ in range(2))
+        for a in (free, blocked):
+            a.reset(sim.route, np.random.default_rng(0))
+        assert free.act(obs, world).brake == 0.0
+        assert blocked.act(obs, replace(world, pedestrians=ahead)).brake == 1.0
+    finally:
+        sim.close()
