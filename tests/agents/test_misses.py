@@ -21,14 +21,13 @@ def test_count_misses_tallies_near_objects_the_map_shows_free():
 def test_the_probe_drives_exactly_as_safety_and_records_every_frame():
     """Reading the truth must not change the drive: the probe's result equals testbed.route's for the same run."""
     from agents.safety.agent import Safety
-    from testbed.runner import run_route
+    from testbed.runner import run_route, without_wall_clock
     from testbed.sim import SimConfig
     from worlds.routes import load_route
 
-    wall = {"wall_seconds", "ticks_per_second", "ms_per_stage"}
     m, result = probe("town1/smoke", 0, max_frames=120)
     plain = run_route(Safety(), load_route("town1/smoke"), 0, SimConfig(traffic="dense"), progress=False, max_frames=120).result
-    assert {k: v for k, v in result.items() if k not in wall} == {k: v for k, v in plain.items() if k not in wall}
+    assert without_wall_clock(result) == without_wall_clock(plain)
     assert m.frames == result["frames"] == 120
     assert m.near >= m.missed >= m.missed_moving >= 0
 
