@@ -65,6 +65,10 @@ SHARP_WEIGHT = 3.0  # a sharp turn (mostly right turns, the tight ones) counts T
 SHARP_OFFSET = 4.0  # m to the side at 10 m; 2 % of the samples, where the fuser under-curved into buildings
 BLOCKER_WEIGHT = 3.0  # something (a pedestrian, a queue) stands in the corridor ahead: where both agents have hit people
 BLOCKER_REACH, BLOCKER_HALF_WIDTH = 12, 3  # density cells: 0-12 m ahead, the 6 cells (m) around the centre line
+NEAR_REACH, NEAR_HALF_WIDTH = 8, 8  # the near field: 0-8 m ahead within 8 m to each side, where walkers come from
+CROSSING_WEIGHT = 3.0  # something in the near field moves towards the centre line: a walker about to cross
+CROSSING_SPEED = 0.5  # m/s across the road that counts as crossing
+NEAR_POS_WEIGHT = 10.0  # occupied near-field cells count this much more than empty ones (5 elsewhere)
 
 
 def sample_weights(data: dict, blockers: bool = False) -> np.ndarray:
@@ -81,7 +85,17 @@ def sample_weights(data: dict, blockers: bool = False) -> np.ndarray:
     w = np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
     if blockers:
         w = w * np.where((corridor(data["density"][:, 0]) > 0.5).any(axis=(1, 2)), BLOCKER_WEIGHT, 1.0)
+        w = w * np.where(crossing(data["density"]), CROSSING_WEIGHT, 1.0)
     return w
+
+
+def crossing(density: np.ndarray) -> np.ndarray:
+    """Per sample of (n, 3, 20, 20) density labels: an occupied near-field cell moves across, towards the centre line
+    (a walker stepping onto the road, a car entering from a side street), the scene the head missed as the car moved off."""
+    near, mid = near_field(density), NEAR_HALF_WIDTH - 0.5  # column of the centre line within the near field
+    side = np.arange(2 * NEAR_HALF_WIDTH) - mid  # > 0: left of the centre line
+    towards = (near[:, 2].astype(np.float32) * -np.sign(side)) > CROSSING_SPEED
+    return ((near[:, 0] > 0.5) & towards).any(axis=(1, 2))
 
 
 def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
@@ -118,12 +132,24 @@ def losses(model: FuserNet, b: dict[str, torch.Tensor], out: dict[str, torch.Ten
     res["path"] = (per_sample * b["path_valid"]).sum() / b["path_valid"].sum().clamp(min=1.0)
     if model.extra_heads:
         res["rule"] = nn.functional.binary_cross_entropy_with_logits(out["rule"], b["rule"])
-        occ = b["density"][:, 0]
-        res["occupancy"] = nn.functional.binary_cross_entropy_with_logits(out["density"][:, 0], occ, pos_weight=torch.tensor(5.0))
-        res["velocity"] = ((out["density"][:, 1:] - b["density"][:, 1:]).abs().mean(1) * occ).sum() / occ.sum().clamp(min=1.0)
-        # the cells the safety controller sweeps: a missed pedestrian there is one cell of 400 in the term above
-        res["corridor"] = nn.functional.binary_cross_entropy_with_logits(corridor(out["density"][:, 0]), corridor(occ), pos_weight=torch.tensor(5.0))
+        res.update(density_losses(out["density"], b["density"]))
     res["total"] = sum(res.values())
+    return res
+
+
+def density_losses(pred: torch.Tensor, label: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The density head's terms on (B, 3, 20, 20) grids: occupancy BCE (all cells, the corridor ahead, the near field)
+    and velocity L1 on the occupied cells (all, and the near field's)."""
+    occ, five = label[:, 0], torch.tensor(5.0)
+    res = {"occupancy": nn.functional.binary_cross_entropy_with_logits(pred[:, 0], occ, pos_weight=five)}
+    res["velocity"] = ((pred[:, 1:] - label[:, 1:]).abs().mean(1) * occ).sum() / occ.sum().clamp(min=1.0)
+    # the cells the safety controller sweeps: a missed pedestrian there is one cell of 400 in the term above
+    res["corridor"] = nn.functional.binary_cross_entropy_with_logits(corridor(pred[:, 0]), corridor(occ), pos_weight=five)
+    # and the near field beside it, with the velocities there: a walker 3-6 m to the side walks into the car moving off
+    near_occ = near_field(occ)
+    res["near"] = nn.functional.binary_cross_entropy_with_logits(near_field(pred[:, 0]), near_occ, pos_weight=torch.tensor(NEAR_POS_WEIGHT))
+    near_err = (near_field(pred[:, 1:]) - near_field(label[:, 1:])).abs().mean(1)
+    res["near_velocity"] = (near_err * near_occ).sum() / near_occ.sum().clamp(min=1.0)
     return res
 
 
@@ -138,18 +164,45 @@ def train_step(model: FuserNet, opt: torch.optim.Optimizer, b: dict[str, torch.T
     return {k: float(v.detach()) for k, v in ls.items()}
 
 
+def density_step(model: FuserNet, opt: torch.optim.Optimizer, h: torch.Tensor, label: torch.Tensor) -> dict[str, float]:
+    """One optimisation step of the density head alone, on features `h` of the frozen trunk; returns the loss terms."""
+    opt.zero_grad(set_to_none=True)
+    ls = density_losses(model.density(h).view(label.shape), label)
+    ls["total"] = sum(ls.values())
+    ls["total"].backward()
+    opt.step()
+    return {k: float(v.detach()) for k, v in ls.items()}
+
+
+@torch.no_grad()
+def fused_features(model: FuserNet, data: dict, batch: int = 512) -> np.ndarray:
+    """The trunk's fused feature of every sample (eval mode, no augmentation): what a head refitted alone reads."""
+    model.eval()
+    feats = []
+    for i in tqdm(range(0, len(data["meas"]), batch), desc="trunk features", unit="batch", leave=False):
+        b = batch_tensors(data, np.arange(i, min(i + batch, len(data["meas"]))))
+        feats.append(model.features(b["cams"], b["bev"], b["meas"]).numpy())
+    return np.concatenate(feats)
+
+
 def corridor(grid):
     """The density cells in the way ahead (0-12 m, within 3 m of the centre line) of (..., 20, 20) grids."""
     mid = grid.shape[-1] // 2
     return grid[..., :BLOCKER_REACH, mid - BLOCKER_HALF_WIDTH : mid + BLOCKER_HALF_WIDTH]
 
 
+def near_field(grid):
+    """The density cells 0-8 m ahead within 8 m to each side of (..., 20, 20) grids."""
+    mid = grid.shape[-1] // 2
+    return grid[..., :NEAR_REACH, mid - NEAR_HALF_WIDTH : mid + NEAR_HALF_WIDTH]
+
+
 @torch.no_grad()
 def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[str, float]:
-    """Mean loss terms over `idx`; with extra heads also the recall and precision of occupied corridor cells."""
+    """Mean loss terms over `idx`; with extra heads also the recall and precision of occupied corridor and near-field cells."""
     model.eval()
     sums: dict[str, float] = {}
-    hits = np.zeros(3)  # true positives, occupied cells, predicted cells
+    hits = {"corridor": np.zeros(3), "near": np.zeros(3)}  # true positives, occupied cells, predicted cells
     for i in range(0, len(idx), batch):
         b = batch_tensors(data, idx[i : i + batch])
         out = model(b["cams"], b["bev"], b["meas"])
@@ -157,12 +210,13 @@ def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[s
         for k, v in ls.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(idx[i : i + batch])
         if model.extra_heads:
-            seen = corridor(out["density"][:, 0]) > 0.0
-            there = corridor(b["density"][:, 0]) > 0.5
-            hits += [float((seen & there).sum()), float(there.sum()), float(seen.sum())]
+            for name, cells in (("corridor", corridor), ("near", near_field)):
+                seen, there = cells(out["density"][:, 0]) > 0.0, cells(b["density"][:, 0]) > 0.5
+                hits[name] += [float((seen & there).sum()), float(there.sum()), float(seen.sum())]
     res = {k: v / max(len(idx), 1) for k, v in sums.items()}
     if model.extra_heads:
-        res["corridor_recall"], res["corridor_precision"] = hits[0] / max(hits[1], 1.0), hits[0] / max(hits[2], 1.0)
+        for name, h in hits.items():
+            res[f"{name}_recall"], res[f"{name}_precision"] = h[0] / max(h[1], 1.0), h[0] / max(h[2], 1.0)
     return res
 
 
@@ -171,11 +225,14 @@ def export(model: FuserNet, path: Path, card: dict) -> None:
     save_weights(model, path, card, "agent")
 
 def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int,
-                 command: str, threads: int = 0, init: Path | None = None) -> dict:
+                 command: str, threads: int = 0, init: Path | None = None, density_only: bool = False) -> dict:
     """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present.
 
     `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones;
-    safety may start from fuser weights, its extra heads then start random."""
+    safety may start from fuser weights, its extra heads then start random. `density_only` refits the
+    density head alone on the frozen trunk of `init` (features computed once), so every driving output stays bit-identical."""
+    if density_only and (init is None or not extra_heads):
+        raise ValueError("density_only refits the safety network's density head on the trunk of init weights")
     torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
     torch.manual_seed(seed)
     data = load_shards(data_dir)
@@ -189,7 +246,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
     if init is not None:
         # heads the init weights may lack: the path decoder (older weights), the safety heads (fuser weights)
         init_card = load_weights(model, Path(init), command, new_heads=("path_", "rule.", "density."))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    opt = torch.optim.AdamW(model.density.parameters() if density_only else model.parameters(), lr=lr, weight_decay=1e-4)
     work.mkdir(parents=True, exist_ok=True)
     ckpt = work / "checkpoint.pt"
     state = {"epoch": 0, "best": np.inf, "elapsed": 0.0, "log": []}
@@ -203,6 +260,7 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         state["init_val"] = evaluate(model, data, val_idx, 256)
         print("init weights: val " + "  ".join(f"{k} {v:.4f}" for k, v in state["init_val"].items()))
     t_start = time.perf_counter() - state["elapsed"]
+    feats = torch.from_numpy(fused_features(model, data)) if density_only else None
     weights_p = sample_weights(data, blockers=extra_heads)[train_idx]
     weights_p /= weights_p.sum()
     while state["epoch"] < max_epochs and (time.perf_counter() - t_start) < minutes * 60:
@@ -211,7 +269,11 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         sums, n = {}, 0
         bar = tqdm(range(0, len(perm) - batch + 1, batch), desc=f"{name} epoch {state['epoch'] + 1}", unit="batch", leave=False)
         for i in bar:
-            ls = train_step(model, opt, batch_tensors(data, perm[i : i + batch], epoch_rng))
+            idx = perm[i : i + batch]
+            if feats is None:
+                ls = train_step(model, opt, batch_tensors(data, idx, epoch_rng))
+            else:
+                ls = density_step(model, opt, feats[idx], torch.from_numpy(data["density"][idx].astype(np.float32)))
             for k, v in ls.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
@@ -225,7 +287,8 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
         state["log"].append(entry)
         print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
               f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
-              + (f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}" if "corridor_recall" in val else ""))
+              + (f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}"
+                 f"  near recall {val['near_recall']:.3f} precision {val['near_precision']:.3f}" if "corridor_recall" in val else ""))
         if val["total"] < state["best"]:
             state["best"] = val["total"]
             card = {
@@ -236,7 +299,9 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                              "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
                              "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
                              "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
-                             "augment": "contrast 0.8-1.2, brightness +-0.06"},
+                             "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
+                             "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0, "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
+                             "density_only": density_only, "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
             }

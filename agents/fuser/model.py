@@ -67,15 +67,20 @@ class FuserNet(nn.Module):
 
     def forward(self, cams: torch.Tensor, bev: torch.Tensor, meas: torch.Tensor) -> dict[str, torch.Tensor]:
         """cams (B, 3 views, 3, H, W) in [-0.5, 0.5]; bev (B, 2, 64, 64) in [0, 1]; meas (B, 8) normalised."""
-        b, v = cams.shape[:2]
-        f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
-        h = self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas * MEAS_USED.to(meas.device))], dim=1))
+        b = cams.shape[0]
+        h = self.features(cams, bev, meas)
         target = meas[:, 1:3]
         res = {"waypoints": self._decode(self.gru, self.delta, h, target, N_WAYPOINTS), "path": self._decode(self.path_gru, self.path_delta, h, target, N_PATH)}
         if self.extra_heads:
             res["rule"] = self.rule(h)
             res["density"] = self.density(h).view(b, 3, DENSITY, DENSITY)
         return res
+
+    def features(self, cams: torch.Tensor, bev: torch.Tensor, meas: torch.Tensor) -> torch.Tensor:
+        """The fused (B, hidden) feature every head reads: camera views, lidar BEV and measurements."""
+        b, v = cams.shape[:2]
+        f_cam = self.camera(cams.flatten(0, 1)).view(b, v * 192)
+        return self.fuse(torch.cat([f_cam, self.bev(bev), self.meas(meas * MEAS_USED.to(meas.device))], dim=1))
 
     @staticmethod
     def _decode(gru: nn.GRUCell, delta: nn.Linear, h: torch.Tensor, target: torch.Tensor, steps: int) -> torch.Tensor:

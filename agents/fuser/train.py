@@ -24,13 +24,18 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
     p.add_argument("--work", default=None, help="checkpoint and log folder (default runs/train_NAME); rerun to resume")
     p.add_argument("--weights", default=str(weights), help="where the best weights go (safetensors)")
     p.add_argument("--init", default=None, help="start from these safetensors weights (fine-tune) instead of random ones")
+    if extra_heads:
+        p.add_argument("--density-only", action="store_true", help="refit only the density head on the frozen trunk of --init (driving unchanged)")
     args = p.parse_args(argv)
     if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
         return fail(prog, "--minutes, --epochs, --batch and --lr must be positive")
+    density_only = getattr(args, "density_only", False)
+    if density_only and not args.init:
+        return fail(prog, "--density-only refits the density head of existing weights: give them with --init")
     work = Path(args.work or f"runs/train_{name}")
     try:
         run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed,
-                     " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None)
+                     " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None, density_only)
     except (FileNotFoundError, WeightsError) as e:
         return fail(prog, str(e))
     print(f"weights: {args.weights}  log: {work / 'log.json'}")

@@ -27,7 +27,8 @@ def densify(waypoints: np.ndarray, step: float = 1.0, reach: float = HORIZON) ->
 
 def objects(density: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Object points (cell centres, ego frame) and their velocities from the predicted density grid."""
-    occ = 1.0 / (1.0 + np.exp(-density[0]))
+    with np.errstate(over="ignore"):  # a logit below -88 overflows exp in float32: occupancy 0, as it should be
+        occ = 1.0 / (1.0 + np.exp(-density[0]))
     i, j = np.nonzero(occ > THRESHOLD)
     pos = np.stack([i + 0.5, j + 0.5 - DENSITY / 2], axis=1).astype(float)
     vel = np.stack([density[1, i, j], density[2, i, j]], axis=1).astype(float)

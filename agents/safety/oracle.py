@@ -12,18 +12,16 @@ from agents.collect import density_grid
 from agents.safety.agent import Safety
 from testbed.contracts import Control, Observation, WorldView
 
-SURE = 10.0  # occupancy logit of a labelled cell (and minus it for a free one)
-
 
 class SafetyOracle(Safety):
     name = "safety_oracle"
     privileged = True
 
     def predict(self, obs: Observation) -> dict[str, np.ndarray]:
-        """The network's outputs with the density map replaced by the world's label, occupancy as sure logits."""
+        """The network's outputs with the density map replaced by the world's label: its occupancy 0 / 1 reads as a
+        logit that the controller's sigmoid(x) > 0.5 takes for free / occupied, as it would sure logits."""
         out = super().predict(obs)
-        label = density_grid(self.world).astype(np.float32)
-        out["density"] = np.concatenate([np.where(label[:1] > 0.5, SURE, -SURE), label[1:]]).astype(np.float32)
+        out["density"] = density_grid(self.world).astype(np.float32)
         return out
 
     def act(self, obs: Observation, world: WorldView | None = None) -> Control:

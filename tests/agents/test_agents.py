@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from agents.collect import label_valid, run_episode
 from agents.fuser.agent import Fuser, WaypointController, WeightsError, path_aim
@@ -69,6 +70,15 @@ def test_training_exports_loadable_safetensors(shards, tmp_path):
     safety = Safety(sw)
     assert safety.card["init"]["card"]["agent"] == "fuser" and "rule.weight" in safety.net.state_dict()
     assert "corridor_recall" in safety.card["init"]["val"]  # the init weights' validation: the baseline to beat
+    # refitting the density head alone leaves every other tensor (trunk, BatchNorm statistics, driving heads) bit-identical
+    dw = tmp_path / "density.safetensors"
+    run_training("safety", True, shards, dw, tmp_path / "work_d", minutes=5, max_epochs=2, batch=4, lr=1e-2, seed=0, command="test", init=sw, density_only=True)
+    before, after = load_file(sw), load_file(dw)
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed == {"density.weight", "density.bias"}
+    assert Safety(dw).card["settings"]["density_only"] is True
+    with pytest.raises(ValueError, match="init"):
+        run_training("safety", True, shards, dw, tmp_path / "work_e", minutes=5, max_epochs=1, batch=4, lr=1e-2, seed=0, command="test", density_only=True)
 
 
 def test_missing_and_corrupt_weights(tmp_path):
@@ -131,7 +141,7 @@ def test_lidar_bev_counts_obstacles_only():
 
 
 def test_sample_weights_oversample_departures_and_turns():
-    from agents.training import BLOCKER_WEIGHT, DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
+    from agents.training import BLOCKER_WEIGHT, CROSSING_WEIGHT, DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
 
     wps = np.zeros((5, 4, 2), np.float32)
     wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
@@ -155,6 +165,13 @@ def test_sample_weights_oversample_departures_and_turns():
     w2 = sample_weights(with_density, blockers=True)
     assert w2[1] == BLOCKER_WEIGHT * w[1] and w2[2] == w[2] and w2[0] == w[0]
     assert np.array_equal(sample_weights(with_density), w)  # the fuser's recipe is unchanged
+    # a walker 4.5 m to the left and 5 m ahead, walking right at 1.3 m/s (towards the centre line): a crossing;
+    # the same walker walking away, or one 8 m ahead of the near field's 0-8 m, is not
+    density[3, :, 5, 14] = (1.0, 0.0, -1.3)
+    density[4, :, 5, 14] = (1.0, 0.0, 1.3)
+    density[0, :, 9, 14] = (1.0, 0.0, -1.3)
+    w3 = sample_weights(with_density, blockers=True)
+    assert w3[3] == CROSSING_WEIGHT * w[3] and w3[4] == w[4] and w3[0] == w[0]
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
@@ -267,6 +284,7 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
     (data / "ep0000_town2_route0.npz").write_bytes(b"PK\x03\x04 not really a zip archive")
     cases = [(("agents.fuser.train", "--data", str(data), "--work", str(tmp_path / "w"), "--weights", str(tmp_path / "w.safetensors")), "is corrupt"),
              (("agents.ghost_bank", "--every", "0", "--out", str(tmp_path / "bank.npz")), "--every must be >= 1"),
+             (("agents.safety.train", "--density-only"), "give them with --init"),
              (("agents.safety.misses", "--routes", "town9/route0"), "unknown town"),
              (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers"),
              (("agents.safety.misses", "--weights", str(tmp_path / "none.safetensors")), "is not a file")]
@@ -280,12 +298,13 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
 def test_validation_reports_the_corridor_recall_of_the_density_head(shards):
     """A head that marks every cell occupied finds every object in the corridor (recall 1) at the label's own
     occupancy rate as precision; one that marks none finds none."""
-    from agents.training import corridor, evaluate
+    from agents.training import corridor, evaluate, near_field
 
     data = load_shards(shards)
     model = FuserNet(extra_heads=True)
     idx = np.arange(len(data["density"]))
     there = corridor(data["density"][idx, 0].astype(np.float32)) > 0.5
+    near = near_field(data["density"][idx, 0].astype(np.float32)) > 0.5
     with torch.no_grad():
         model.density.weight.zero_()
         model.density.bias.fill_(10.0)
@@ -294,3 +313,4 @@ def test_validation_reports_the_corridor_recall_of_the_density_head(shards):
         empty = evaluate(model, data, idx, 4)
     assert full["corridor_recall"] == 1.0 and np.isclose(full["corridor_precision"], there.mean())
     assert empty["corridor_recall"] == 0.0 and "corridor" in empty and np.isfinite(empty["total"])
+    assert full["near_recall"] == 1.0 and np.isclose(full["near_precision"], near.mean()) and empty["near_recall"] == 0.0
