@@ -1,9 +1,11 @@
 """NPC pedestrians: walkers on the sidewalk network who cross at zebra crossings by the rules.
 
 At a signal a walker crosses while the road's light is red and long enough remains of it; at a stop
-junction when neither the ego nor a vehicle approaches. Scripted walkers walk a straight line and are
-snapped back onto the nearest sidewalk at its end. Pure kinematics: the PyBullet bodies are placed by
-testbed.traffic.
+junction when neither the ego nor a vehicle approaches. Nobody starts across a crossing that a standing ego
+covers, and a walker whose next step would take it up to a standing ego waits, then turns back: people do
+not walk into a parked car (a moving ego is not looked at, so a car that drives into someone still hits
+them). Scripted walkers walk a straight line and are snapped back onto the nearest sidewalk at its end. Pure
+kinematics: the PyBullet bodies are placed by testbed.traffic.
 """
 from __future__ import annotations
 
@@ -12,8 +14,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from testbed.collision import obb_point_distance
 from testbed.lights import red_remaining
-from testbed.vehicle import DT
+from testbed.vehicle import DT, VehicleParams
+from worlds.actors import WALKER_RADIUS
+from worlds.geometry import box_corners
 from worlds.sidewalks import WalkEdge, build_walk_graph
 
 if TYPE_CHECKING:
@@ -32,6 +37,11 @@ MOVING_SPEED = 0.3  # m/s above which the ego or a vehicle counts as moving
 APPROACH_RANGE = 25.0  # m before the end of the incoming lane within which a moving vehicle blocks a crossing
 EXIT_RANGE = 6.0  # m from the start of the outgoing lane within which any vehicle blocks a crossing
 SEGMENT_FLOOR = 1e-6  # m, shortest scripted segment (keeps the progress fraction finite)
+EGO_LENGTH, EGO_WIDTH = VehicleParams.length, VehicleParams.width  # m, the ego's box
+EGO_CLEARANCE = 0.3  # m, least gap a walker keeps from a standing ego's box
+EGO_LOOK = 30.0  # m between the ego and a crossing's middle beyond which a standing ego cannot cover it
+CROSSING_SAMPLE = 0.5  # m between the points of a crossing tested against a standing ego
+TURN_BACK_AFTER = 2.0  # s a walker waits in front of a standing ego before it turns back
 
 
 @dataclass
@@ -45,6 +55,7 @@ class Walker:
     v: float = 1.3
     waiting: bool = False
     frozen_until: float = -1.0
+    held_since: float | None = None  # time it stopped in front of a standing ego, None while it walks
     script: dict | None = None
     x: float = 0.0
     y: float = 0.0
@@ -80,7 +91,7 @@ class Crowd:
         w.edge, w.forward = e.id, bool(self.rng.random() < FORWARD_P)
         w.s = float(self.rng.uniform(0.0, e.length))
         w.v = float(self.rng.uniform(WALKER_SPEED_MIN, WALKER_SPEED_MAX))
-        w.waiting, w.frozen_until, w.script = False, -1.0, None
+        w.waiting, w.frozen_until, w.script, w.held_since = False, -1.0, None, None
         self.pose(w)
 
     def pose(self, w: Walker) -> None:
@@ -105,6 +116,8 @@ class Crowd:
         t = self.town
         inc, out = edge.lanes
         j = t.junctions[edge.junction]
+        if self._covers(edge, ego):
+            return False
         if j.kind == "signal":
             light = t.light_of_lane[inc]
             if light_states[light.id] != "red":
@@ -124,20 +137,58 @@ class Crowd:
                 return False
         return True
 
+    def _covers(self, edge: WalkEdge, ego: VehicleState) -> bool:
+        """Whether a standing ego's box comes within a walker's clearance of this crossing."""
+        mid = edge.points[len(edge.points) // 2]
+        if ego.speed > MOVING_SPEED or np.hypot(ego.x - mid[0], ego.y - mid[1]) > EGO_LOOK:
+            return False
+        box = box_corners(ego.x, ego.y, ego.yaw, EGO_LENGTH, EGO_WIDTH)
+        s = np.arange(0.0, edge.length + CROSSING_SAMPLE, CROSSING_SAMPLE)
+        pts = np.stack([np.interp(s, edge.s, edge.points[:, 0]), np.interp(s, edge.s, edge.points[:, 1])], axis=1)
+        return any(obb_point_distance(box, q) < WALKER_RADIUS + EGO_CLEARANCE for q in pts)
+
+    def _held(self, w: Walker, before: tuple[float, float, float], box: np.ndarray | None, time: float) -> bool:
+        """Undo a step (before: s, x, y) that takes the walker up to a standing ego's box; after a while it turns back."""
+        if box is None:
+            w.held_since = None
+            return False
+        now = obb_point_distance(box, np.array([w.x, w.y]))
+        if now >= WALKER_RADIUS + EGO_CLEARANCE or now >= obb_point_distance(box, np.array(before[1:])):
+            w.held_since = None
+            return False
+        w.s = before[0]
+        if w.held_since is None:
+            w.held_since = time
+        elif time - w.held_since >= TURN_BACK_AFTER:
+            w.held_since = None
+            if w.script is not None:
+                length = float(np.linalg.norm(w.script["to"] - w.script["from"]))
+                w.script["from"], w.script["to"] = w.script["to"], w.script["from"]
+                w.s = length - w.s
+            else:
+                w.forward, w.s = not w.forward, self.walk.edges[w.edge].length - w.s
+        self.pose(w)
+        return True
+
     def step(self, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> None:
         """Advance every walker by one tick: scripted ones along their segment, the rest along the walk graph."""
+        box = box_corners(ego.x, ego.y, ego.yaw, EGO_LENGTH, EGO_WIDTH) if ego.speed <= MOVING_SPEED else None
         for w in self.walkers:
             if time < w.frozen_until:
                 continue
+            before = (w.s, w.x, w.y)
             if w.script is not None:
                 if w.script.get("start", np.inf) > time:
                     continue
                 w.s += w.script["speed"] * DT
+                self.pose(w)
+                if self._held(w, before, box, time):
+                    continue
                 if w.s >= np.linalg.norm(w.script["to"] - w.script["from"]):
                     end = w.script["to"]
                     w.script = None
                     self.snap(w, end)
-                self.pose(w)
+                    self.pose(w)
                 continue
             e = self.walk.edges[w.edge]
             if w.waiting:
@@ -146,6 +197,10 @@ class Crowd:
                 else:
                     continue
             w.s += w.v * DT
+            if w.s < e.length:
+                self.pose(w)
+                if self._held(w, before, box, time):
+                    continue
             if w.s >= e.length:
                 node = e.nodes[1] if w.forward else e.nodes[0]
                 options = [k for k in self.walk.node_edges[node] if k != e.id] or [e.id]

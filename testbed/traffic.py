@@ -239,7 +239,7 @@ class Traffic:
         """(M, 4): x, y, vx, vy."""
         rows = []
         for w in self.walkers:
-            moving = not w.waiting and w.frozen_until < 0
+            moving = not w.waiting and w.frozen_until < 0 and w.held_since is None
             sp = (w.script["speed"] if w.script else w.v) if moving else 0.0
             rows.append([w.x, w.y, sp * np.cos(w.yaw), sp * np.sin(w.yaw)])
         return np.array(rows, float).reshape(-1, 4)

@@ -125,3 +125,58 @@ def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
         assert sim.time - first_hit > WALKER_FREEZE
     finally:
         sim.close()
+
+
+@pytest.fixture(scope="module")
+def crowd():
+    from testbed.pedestrians import Crowd, Walker
+
+    c = Crowd(load_town("town1"), np.random.default_rng(0))
+    c.walkers = [Walker(0)]
+    return c
+
+
+def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
+    """A scripted walker crosses 0.3 m in front of an ego that stands (or moves at `speed`) still in place:
+    the nearest it came to the ego's box and how far across it got, until its script ends (at most 12 s)."""
+    from testbed.collision import obb_point_distance
+    from testbed.pedestrians import EGO_LENGTH, EGO_WIDTH
+    from worlds.geometry import box_corners
+
+    ego = VehicleState(0.0, 0.0, 0.0, speed)
+    nose = EGO_LENGTH / 2 + 0.3
+    w = crowd.walkers[0]
+    w.script = {"from": np.array([nose, 6.0]), "to": np.array([nose, -6.0]), "speed": 1.6, "start": 0.0}
+    w.s, w.waiting, w.frozen_until, w.held_since = 0.0, False, -1.0, None
+    crowd.pose(w)
+    box = box_corners(0.0, 0.0, 0.0, EGO_LENGTH, EGO_WIDTH)
+    nearest, lowest = np.inf, np.inf
+    for k in range(1, 241):
+        crowd.step(k * DT, ego, [], [])
+        if w.script is None:
+            break
+        nearest = min(nearest, obb_point_distance(box, np.array([w.x, w.y])))
+        lowest = min(lowest, w.y)
+    return nearest, lowest
+
+
+def test_walker_does_not_walk_into_a_standing_car(crowd):
+    """Issue 19: walkers walked into a car that had stood for seconds. A walker now stops short of a standing
+    ego and turns back; a moving ego is not looked at, so a car that drives into someone still hits them."""
+    from testbed.pedestrians import EGO_CLEARANCE
+    from worlds.actors import WALKER_RADIUS
+
+    nearest, lowest = _cross_in_front(crowd, 0.0)
+    assert nearest > WALKER_RADIUS, "the walker touched the standing car"
+    assert lowest > 0.0, "the walker should have turned back to the side it came from"
+    nearest, lowest = _cross_in_front(crowd, 5.0)
+    assert nearest < WALKER_RADIUS and lowest < -5.0
+
+
+def test_nobody_starts_across_a_crossing_a_standing_car_covers(crowd):
+    town = crowd.town
+    edge = next(e for e in crowd.walk.edges if e.kind == "crossing" and town.junctions[e.junction].kind == "stop")
+    mid = edge.points[len(edge.points) // 2]
+    far = VehicleState(mid[0] + 200.0, mid[1], 0.0)
+    assert crowd.may_cross(edge, 0.0, far, [], [])
+    assert not crowd.may_cross(edge, 0.0, VehicleState(mid[0], mid[1], 0.0), [], [])
