@@ -23,24 +23,19 @@ def obb_overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
-def obb_point_distance(corners: np.ndarray, point: np.ndarray) -> float:
-    """Distance from a point to a convex quad given as clockwise (4, 2) corners; 0 inside."""
+def obb_circle_overlap(corners: np.ndarray, centre: np.ndarray, radius: float) -> bool:
+    """True when a circle touches a convex quad."""
     inside = True
     best = np.inf
     for i in range(4):
         p, q = corners[i], corners[(i + 1) % 4]
         e = q - p
-        t = np.clip(np.dot(point - p, e) / np.dot(e, e), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(p + t * e - point)))
-        if e[0] * (point[1] - p[1]) - e[1] * (point[0] - p[0]) > 0:
+        t = np.clip(np.dot(centre - p, e) / np.dot(e, e), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(p + t * e - centre)))
+        if e[0] * (centre[1] - p[1]) - e[1] * (centre[0] - p[0]) > 0:
             inside = False
     # corners are clockwise (box_corners): a point inside is right of every edge
-    return 0.0 if inside else best
-
-
-def obb_circle_overlap(corners: np.ndarray, centre: np.ndarray, radius: float) -> bool:
-    """True when a circle touches a convex quad."""
-    return obb_point_distance(corners, centre) <= radius
+    return inside or best <= radius
 
 
 @dataclass

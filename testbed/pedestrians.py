@@ -14,11 +14,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from testbed.collision import obb_point_distance
 from testbed.lights import red_remaining
 from testbed.vehicle import DT, VehicleParams
 from worlds.actors import WALKER_RADIUS
-from worlds.geometry import box_corners
 from worlds.sidewalks import WalkEdge, build_walk_graph
 
 if TYPE_CHECKING:
@@ -42,6 +40,16 @@ EGO_CLEARANCE = 0.3  # m, least gap a walker keeps from a standing ego's box
 EGO_LOOK = 30.0  # m between the ego and a crossing's middle beyond which a standing ego cannot cover it
 CROSSING_SAMPLE = 0.5  # m between the points of a crossing tested against a standing ego
 TURN_BACK_AFTER = 2.0  # s a walker waits in front of a standing ego before it turns back
+EGO_REACH = 4.0  # m between a walker and the ego's centre beyond which the walker cannot be near its box
+NEARER = 1e-3  # m a step must take a walker nearer the ego's box to count as walking into it (not past it)
+
+
+def box_gap(ego: VehicleState, pts: np.ndarray) -> np.ndarray:
+    """Distance from each (N, 2) point to the ego's box (0 inside): how near a walker there stands to the car."""
+    d = pts - [ego.x, ego.y]
+    c, s = np.cos(ego.yaw), np.sin(ego.yaw)
+    lon, lat = d[:, 0] * c + d[:, 1] * s, d[:, 1] * c - d[:, 0] * s
+    return np.hypot(np.maximum(np.abs(lon) - EGO_LENGTH / 2, 0.0), np.maximum(np.abs(lat) - EGO_WIDTH / 2, 0.0))
 
 
 @dataclass
@@ -74,6 +82,7 @@ class Crowd:
         self.town, self.rng = town, rng
         self.walk = build_walk_graph(town)
         self.walkers: list[Walker] = []
+        self._crossing_points: dict[int, np.ndarray] = {}
 
     def positions(self) -> np.ndarray:
         """(M, 2) walker positions, the obstacles vehicles brake for."""
@@ -142,18 +151,15 @@ class Crowd:
         mid = edge.points[len(edge.points) // 2]
         if ego.speed > MOVING_SPEED or np.hypot(ego.x - mid[0], ego.y - mid[1]) > EGO_LOOK:
             return False
-        box = box_corners(ego.x, ego.y, ego.yaw, EGO_LENGTH, EGO_WIDTH)
-        s = np.arange(0.0, edge.length + CROSSING_SAMPLE, CROSSING_SAMPLE)
-        pts = np.stack([np.interp(s, edge.s, edge.points[:, 0]), np.interp(s, edge.s, edge.points[:, 1])], axis=1)
-        return any(obb_point_distance(box, q) < WALKER_RADIUS + EGO_CLEARANCE for q in pts)
+        if edge.id not in self._crossing_points:
+            s = np.arange(0.0, edge.length + CROSSING_SAMPLE, CROSSING_SAMPLE)
+            self._crossing_points[edge.id] = np.stack([np.interp(s, edge.s, edge.points[:, 0]), np.interp(s, edge.s, edge.points[:, 1])], axis=1)
+        return bool(box_gap(ego, self._crossing_points[edge.id]).min() < WALKER_RADIUS + EGO_CLEARANCE)
 
-    def _held(self, w: Walker, before: tuple[float, float, float], box: np.ndarray | None, time: float) -> bool:
+    def _held(self, w: Walker, before: tuple[float, float, float], ego: VehicleState, time: float) -> bool:
         """Undo a step (before: s, x, y) that takes the walker up to a standing ego's box; after a while it turns back."""
-        if box is None:
-            w.held_since = None
-            return False
-        now = obb_point_distance(box, np.array([w.x, w.y]))
-        if now >= WALKER_RADIUS + EGO_CLEARANCE or now >= obb_point_distance(box, np.array(before[1:])):
+        now, then = box_gap(ego, np.array([[w.x, w.y], before[1:]]))
+        if now >= WALKER_RADIUS + EGO_CLEARANCE or now > then - NEARER:
             w.held_since = None
             return False
         w.s = before[0]
@@ -172,23 +178,28 @@ class Crowd:
 
     def step(self, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> None:
         """Advance every walker by one tick: scripted ones along their segment, the rest along the walk graph."""
-        box = box_corners(ego.x, ego.y, ego.yaw, EGO_LENGTH, EGO_WIDTH) if ego.speed <= MOVING_SPEED else None
+        standing = ego.speed <= MOVING_SPEED
         for w in self.walkers:
             if time < w.frozen_until:
                 continue
+            w.frozen_until = -1.0  # the freeze is over (walker_array reports it walking again)
             before = (w.s, w.x, w.y)
+            near = standing and np.hypot(w.x - ego.x, w.y - ego.y) < EGO_REACH
+            if not near:
+                w.held_since = None
             if w.script is not None:
                 if w.script.get("start", np.inf) > time:
                     continue
                 w.s += w.script["speed"] * DT
-                self.pose(w)
-                if self._held(w, before, box, time):
-                    continue
+                if near:
+                    self.pose(w)
+                    if self._held(w, before, ego, time):
+                        continue
                 if w.s >= np.linalg.norm(w.script["to"] - w.script["from"]):
                     end = w.script["to"]
                     w.script = None
                     self.snap(w, end)
-                    self.pose(w)
+                self.pose(w)
                 continue
             e = self.walk.edges[w.edge]
             if w.waiting:
@@ -197,9 +208,9 @@ class Crowd:
                 else:
                     continue
             w.s += w.v * DT
-            if w.s < e.length:
+            if near and w.s < e.length:
                 self.pose(w)
-                if self._held(w, before, box, time):
+                if self._held(w, before, ego, time):
                     continue
             if w.s >= e.length:
                 node = e.nodes[1] if w.forward else e.nodes[0]

@@ -139,9 +139,7 @@ def crowd():
 def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
     """A scripted walker crosses 0.3 m in front of an ego that stands (or moves at `speed`) still in place:
     the nearest it came to the ego's box and how far across it got, until its script ends (at most 12 s)."""
-    from testbed.collision import obb_point_distance
-    from testbed.pedestrians import EGO_LENGTH, EGO_WIDTH
-    from worlds.geometry import box_corners
+    from testbed.pedestrians import EGO_LENGTH, box_gap
 
     ego = VehicleState(0.0, 0.0, 0.0, speed)
     nose = EGO_LENGTH / 2 + 0.3
@@ -149,13 +147,12 @@ def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
     w.script = {"from": np.array([nose, 6.0]), "to": np.array([nose, -6.0]), "speed": 1.6, "start": 0.0}
     w.s, w.waiting, w.frozen_until, w.held_since = 0.0, False, -1.0, None
     crowd.pose(w)
-    box = box_corners(0.0, 0.0, 0.0, EGO_LENGTH, EGO_WIDTH)
     nearest, lowest = np.inf, np.inf
     for k in range(1, 241):
         crowd.step(k * DT, ego, [], [])
         if w.script is None:
             break
-        nearest = min(nearest, obb_point_distance(box, np.array([w.x, w.y])))
+        nearest = min(nearest, float(box_gap(ego, np.array([[w.x, w.y]]))[0]))
         lowest = min(lowest, w.y)
     return nearest, lowest
 
@@ -167,7 +164,7 @@ def test_walker_does_not_walk_into_a_standing_car(crowd):
     from worlds.actors import WALKER_RADIUS
 
     nearest, lowest = _cross_in_front(crowd, 0.0)
-    assert nearest > WALKER_RADIUS, "the walker touched the standing car"
+    assert nearest >= WALKER_RADIUS + EGO_CLEARANCE, "the walker came nearer the standing car than its clearance"
     assert lowest > 0.0, "the walker should have turned back to the side it came from"
     nearest, lowest = _cross_in_front(crowd, 5.0)
     assert nearest < WALKER_RADIUS and lowest < -5.0
