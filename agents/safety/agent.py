@@ -16,11 +16,6 @@ STOP_THRESHOLD = 0.6
 STOP_HOLD = 1.0  # s stood still at a stop sign
 STOP_IGNORE = 6.0  # s after a completed stop during which the sign is ignored
 NEAR_SPEED = 1.0  # m/s: the waypoints slow to below this near the stop line
-# InterFuser's unstick rule (interfuser_controller.py): a count of ticks below STILL_SPEED, less STILL_DECAY per
-# tick above it; past FORCE_AFTER ticks (60 s) the car is forced on for FORCE_TICKS at FORCE_THROTTLE, whatever
-# its map shows. It breaks the standstill where the car, wide out of a turn, faces a vehicle that waits for it.
-STILL_SPEED, STILL_DECAY = 0.2, 10
-FORCE_AFTER, FORCE_TICKS, FORCE_THROTTLE = 1200, 12, 0.8
 
 
 class Safety(Fuser):
@@ -33,7 +28,6 @@ class Safety(Fuser):
         super().reset(route, rng)
         self.still_since: float | None = None
         self.ignore_stop_until = -1.0
-        self.still_ticks, self.forced_left = 0, 0
 
     def act(self, obs: Observation) -> Control:
         out = self.predict(obs)
@@ -63,14 +57,4 @@ class Safety(Fuser):
         if hold_red:
             self.stuck = 0  # never creep into a red light
             return ctrl
-        return self.force_forward(obs, self.creep(obs, ctrl))
-
-    def force_forward(self, obs: Observation, ctrl: Control) -> Control:
-        """InterFuser's unstick rule: after about a minute at a standstill, drive on for 0.6 s whatever the map shows."""
-        self.still_ticks = self.still_ticks + 1 if obs.speed < STILL_SPEED else max(0, self.still_ticks - STILL_DECAY)
-        if self.still_ticks > FORCE_AFTER:
-            self.forced_left, self.still_ticks = FORCE_TICKS, 0
-        if self.forced_left > 0:
-            self.forced_left -= 1
-            return Control(steer=ctrl.steer, throttle=FORCE_THROTTLE, brake=0.0)
-        return ctrl
+        return self.creep(obs, ctrl)

@@ -134,29 +134,6 @@ def test_safety_controller_brakes_for_objects_ahead():
     assert not safe_speed(np.stack([s, 0 * s], 1), in_bend, 4.0, 6.0)[1]
 
 
-def test_safety_forces_its_way_on_after_a_minute_at_a_standstill():
-    """InterFuser's unstick rule: 1200 ticks below 0.2 m/s, then 12 ticks of throttle 0.8 whatever the map says;
-    moving takes 10 ticks off the count per tick."""
-    from types import SimpleNamespace
-
-    from agents.safety.agent import FORCE_AFTER, FORCE_THROTTLE, FORCE_TICKS
-    from testbed.contracts import Control
-
-    agent = Safety()
-    agent.reset(None, np.random.default_rng(0))
-    hold = Control(brake=1.0)
-    still, moving = SimpleNamespace(speed=0.0), SimpleNamespace(speed=1.0)
-    out = [agent.force_forward(still, hold) for _ in range(FORCE_AFTER + FORCE_TICKS + 5)]
-    forced = [k for k, c in enumerate(out) if c.throttle == FORCE_THROTTLE and c.brake == 0.0]
-    assert forced == list(range(FORCE_AFTER, FORCE_AFTER + FORCE_TICKS))
-    agent.reset(None, np.random.default_rng(0))
-    for _ in range(FORCE_AFTER):
-        agent.force_forward(still, hold)
-    for _ in range(FORCE_AFTER // 10):
-        agent.force_forward(moving, hold)
-    assert all(agent.force_forward(still, hold) is hold for _ in range(FORCE_AFTER))
-
-
 def test_lidar_bev_counts_obstacles_only():
     pts = np.array([[5.0, 0.0, 1.0], [5.0, 0.0, 0.05], [5.0, 0.0, 3.0], [100.0, 0.0, 1.0]], np.float32)
     bev = lidar_bev(pts)
