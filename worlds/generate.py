@@ -23,8 +23,6 @@ ROAD_HALF = LANE_WIDTH  # one lane each way: centre line to kerb
 RASTER = 1.0  # m per cell of the placement raster
 N_FACADES = 10
 STRAIGHT = 0.5  # rad: a connector that turns less than this is straight on
-U_TURN = 2.6  # rad: a connector that turns more than this would double back, and is not built
-POST_CLEARANCE = 2.5  # m from any lane centre line to a sign post or light mast (2.75 beside a plain junction)
 
 
 def _grid_graph(rng: np.random.Generator):
@@ -108,24 +106,23 @@ def _centreline(corners: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return line
 
 
+TRIM_GAP = 1e-6  # m
+
+
 def _trim(line: np.ndarray, start: float, end: float) -> np.ndarray:
+    """The polyline between arc lengths `start` and (length - `end`), with a vertex at each cut. A vertex that lies
+    on a cut (within TRIM_GAP) is not kept twice: doubled, its zero-length heading offset the lane's end point
+    sideways, so both lanes of a road met at its centre (seed1, seed5, seed7, seed17: the jog of seed17/route0)."""
     s = arc_lengths(line)
-    keep = (s > start) & (s < s[-1] - end)
+    keep = (s > start + TRIM_GAP) & (s < s[-1] - end - TRIM_GAP)
     a = np.array([np.interp(start, s, line[:, 0]), np.interp(start, s, line[:, 1])])
     b = np.array([np.interp(s[-1] - end, s, line[:, 0]), np.interp(s[-1] - end, s, line[:, 1])])
     return np.vstack([a, line[keep], b])
 
 
 def turn_labels(angles: list[float]) -> list[str]:
-    """Commands for one approach's connectors from their turn angles (rad, left positive).
-
-    By the angle alone (|a| < 0.5 rad: straight); where that gives two connectors one label and none is
-    straight (a road that jogs through the junction), the one nearest straight on is the straight one,
-    so that a route's command never names two ways out of one approach."""
-    labels = ["straight" if abs(a) < STRAIGHT else ("left" if a > 0 else "right") for a in angles]
-    if "straight" not in labels and len(set(labels)) < len(labels):
-        labels[int(np.argmin(np.abs(angles)))] = "straight"
-    return labels
+    """Commands for one approach's connectors from their turn angles (rad, left positive): |a| < STRAIGHT is straight."""
+    return ["straight" if abs(a) < STRAIGHT else ("left" if a > 0 else "right") for a in angles]
 
 
 def _network(rng: np.random.Generator):
@@ -160,7 +157,7 @@ def _network(rng: np.random.Generator):
             for lo in j.outgoing:
                 b = lanes[lo]
                 turn_angle = float(wrap_angle(b.heading[0] - h0))
-                if (b.road == a.road and len(j.incoming) > 1) or abs(turn_angle) > U_TURN:
+                if b.road == a.road and len(j.incoming) > 1:
                     continue  # no U-turns
                 exits.append(b)
                 angles.append(turn_angle)
@@ -177,19 +174,8 @@ def _network(rng: np.random.Generator):
     return nodes, lanes, roads, junctions
 
 
-def _clear_post(post: np.ndarray, back: np.ndarray, lane_points: np.ndarray) -> np.ndarray:
-    """The post moved back along its lane until it stands POST_CLEARANCE from every lane's centre line: where a
-    road jogs through a junction, the spot beside one lane's stop line can be in the middle of another's connector."""
-    for k in range(41):
-        moved = post + back * 0.5 * k
-        if np.min(np.linalg.norm(lane_points - moved, axis=1)) >= POST_CLEARANCE:
-            return moved
-    return post
-
-
 def _traffic_control(lanes, junctions):
     lights, signs, props = [], [], []
-    lane_points = np.concatenate([lane.points for lane in lanes])
     for j in junctions:
         for li in j.incoming:
             lane = lanes[li]
@@ -197,7 +183,7 @@ def _traffic_control(lanes, junctions):
             d = np.array([np.cos(h), np.sin(h)])
             right = np.array([d[1], -d[0]])
             line = np.stack([end - right * LANE_WIDTH / 2, end + right * LANE_WIDTH / 2])
-            post = _clear_post(end + right * (LANE_WIDTH / 2 + 1.0), -d, lane_points)
+            post = end + right * (LANE_WIDTH / 2 + 1.0)
             if j.kind == "signal":
                 phase = 0 if abs(d[0]) >= abs(d[1]) else 1
                 head = np.array([*(end + d * 3.0 + right * 0.6), 5.0])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from worlds.catalog import is_training_town, load_town, town_seed
-from worlds.generate import U_TURN, generate_town, turn_labels
+from worlds.generate import generate_town, turn_labels
 from worlds.geometry import wrap_angle
 from worlds.routes import load_route, route_names
 
@@ -62,17 +62,41 @@ def test_names():
         load_route("town1/route99")
 
 
-def test_turn_labels_name_each_way_out_once():
-    """A road that jogs through a junction (its straight-on connector turns 0.78 rad) gets a straight, not two rights."""
+def test_turn_labels():
     assert turn_labels([1.55, 0.02, -1.57]) == ["left", "straight", "right"]
-    assert turn_labels([-0.78, -1.54]) == ["straight", "right"]
-    assert turn_labels([1.55, -0.78, -1.54]) == ["left", "straight", "right"]
     assert turn_labels([-1.57]) == ["right"]
+
+
+def test_trimming_a_road_at_a_vertex_keeps_the_lane_ends_on_the_road():
+    """seed17's north road reaches 12 m (the junction radius) at one of its vertices, up to float rounding
+    (arc length 12.000000000000014): trimming once kept that vertex as well as the cut point, and the zero-length
+    heading there put the lane's end point on the road's centre, so both lanes met and the straight-on connector
+    jogged into the opposite lane."""
+    from worlds.generate import JUNCTION_RADIUS, LANE_WIDTH, _trim
+    from worlds.geometry import offset
+
+    for road in load_town("seed17").roads:
+        inner = _trim(road.centre, JUNCTION_RADIUS, JUNCTION_RADIUS)
+        assert np.linalg.norm(np.diff(inner, axis=0), axis=1).min() > 1e-3, road.id
+        lane = offset(inner, -LANE_WIDTH / 2)
+        assert np.allclose(np.linalg.norm(lane - inner, axis=1), LANE_WIDTH / 2), road.id  # both ends in the lane too
+
+
+@pytest.mark.parametrize("name", ["seed1", "seed5", "seed7", "seed17"])
+def test_every_lane_is_continuous_and_every_connector_turns_square(name):
+    """The towns that had the doubled vertex: no lane jumps at an end, and every connector goes straight on
+    or turns a right angle (a road grid has no other way through a junction)."""
+    town = load_town(name)
+    for lane in town.lanes:
+        assert np.linalg.norm(np.diff(lane.points, axis=0), axis=1).max() < 0.6, lane.id
+        if lane.in_junction:
+            turn = abs(float(wrap_angle(lane.heading[-1] - lane.heading[0])))
+            assert turn < 0.05 or abs(turn - np.pi / 2) < 0.1, (lane.id, turn)
 
 
 @pytest.mark.parametrize("name", ["seed1", "seed17"])
 def test_no_approach_has_two_connectors_with_one_command(name):
-    """seed1 and seed17 have jogged junctions; every approach's connectors must carry distinct commands."""
+    """Every approach's connectors carry distinct commands, and none doubles back."""
     town = load_town(name)
     for j in town.junctions:
         for li in j.incoming:
@@ -80,13 +104,13 @@ def test_no_approach_has_two_connectors_with_one_command(name):
             assert len(turns) == len(set(turns)), (j.id, li, turns)
             for c in town.lanes[li].successors:
                 lane = town.lanes[c]
-                assert abs(float(wrap_angle(lane.heading[-1] - lane.heading[0]))) <= U_TURN  # no doubling back
+                assert abs(float(wrap_angle(lane.heading[-1] - lane.heading[0]))) <= 2.6  # no doubling back
 
 
 @pytest.mark.parametrize("name", ["seed1", "seed5", "seed17"])
 def test_no_sign_post_or_light_mast_stands_on_a_lane(name):
-    """At a jogged junction the spot beside one stop line can lie on another approach's connector: the expert hit
-    a mast 0.3 m from seed17/route0's straight connector. Every post keeps 2.5 m from every lane centre line."""
+    """Every post keeps 2.5 m from every lane centre line (the expert once hit a mast 0.3 m from seed17/route0's
+    straight connector, when a doubled vertex made that connector jog)."""
     town = load_town(name)
     pts = np.concatenate([lane.points for lane in town.lanes])
     posts = [p for p in town.props if p.kind in ("sign", "mast")]
