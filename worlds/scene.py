@@ -34,7 +34,7 @@ from worlds.texture import (
 )
 from worlds.town import Town
 
-TEXTURE_VERSION = "v5"
+TEXTURE_VERSION = "v6"  # bump when town geometry or textures change: caches are keyed on it (v6: the trim fix)
 MAX_VERTS = 6000  # vertices per merged mesh body
 CHUNK = 40.0  # m, side of the cells static geometry is merged in (the unit of view culling)
 LAMP_COLOURS = {"red": (1.0, 0.08, 0.05, 1.0), "yellow": (1.0, 0.8, 0.05, 1.0), "green": (0.1, 1.0, 0.25, 1.0)}
