@@ -111,8 +111,8 @@ TRIM_GAP = 1e-6  # m
 
 def _trim(line: np.ndarray, start: float, end: float) -> np.ndarray:
     """The polyline between arc lengths `start` and (length - `end`), with a vertex at each cut. A vertex that lies
-    on a cut (within TRIM_GAP) is not kept twice: doubled, its zero-length heading offset the lane's end point
-    sideways, so both lanes of a road met at its centre (seed1, seed5, seed7, seed17: the jog of seed17/route0)."""
+    on a cut (within TRIM_GAP) is not kept twice: doubled, its zero-length heading read as east and the lane offset
+    moved the end point the wrong way, so both lanes of a road met at its centre (seed1, seed5, seed7, seed17)."""
     s = arc_lengths(line)
     keep = (s > start + TRIM_GAP) & (s < s[-1] - end - TRIM_GAP)
     a = np.array([np.interp(start, s, line[:, 0]), np.interp(start, s, line[:, 1])])
