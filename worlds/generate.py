@@ -23,6 +23,7 @@ ROAD_HALF = LANE_WIDTH  # one lane each way: centre line to kerb
 RASTER = 1.0  # m per cell of the placement raster
 N_FACADES = 10
 STRAIGHT = 0.5  # rad: a connector that turns less than this is straight on
+TRIM_GAP = 1e-6  # m: a road vertex this near a junction cut is the cut point itself (_trim)
 
 
 def _grid_graph(rng: np.random.Generator):
@@ -104,9 +105,6 @@ def _centreline(corners: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         line = line + (amp * np.sin(np.pi * u) ** 2)[:, None] * n
         line = resample(line, 0.5)
     return line
-
-
-TRIM_GAP = 1e-6  # m
 
 
 def _trim(line: np.ndarray, start: float, end: float) -> np.ndarray:
