@@ -86,11 +86,14 @@ class WaypointController:
         delta = float(np.clip(desired - speed, 0.0, 0.25))
         throttle = float(np.clip(self.speed.step(delta), 0.0, 0.75))
         aim = (wps[0] + wps[1]) / 2.0 if path is None else path_aim(path, speed)
+        return Control(steer=self.steer(aim, speed), throttle=0.0 if brake else throttle, brake=1.0 if brake else 0.0)
+
+    def steer(self, aim: np.ndarray, speed: float) -> float:
+        """TransFuser's turn PID on the angle to the aim point (ego frame), in units of 90 degrees."""
         angle = float(np.degrees(np.arctan2(aim[1], aim[0])) / 90.0)
         if speed < 0.01:
             angle = 0.0  # standing still: keep the integral from winding up
-        steer = float(np.clip(self.turn.step(angle) * STEER_SCALE, -1.0, 1.0))
-        return Control(steer=steer, throttle=0.0 if brake else throttle, brake=1.0 if brake else 0.0)
+        return float(np.clip(self.turn.step(angle) * STEER_SCALE, -1.0, 1.0))
 
 
 class Fuser:

@@ -7,6 +7,7 @@ import numpy as np
 
 from agents.fuser.agent import Fuser, waypoint_speed
 from agents.safety.controller import safe_speed
+from agents.safety.steering import TurnController
 from testbed.contracts import Control, Observation
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
@@ -26,6 +27,7 @@ class Safety(Fuser):
 
     def reset(self, route, rng: np.random.Generator) -> None:
         super().reset(route, rng)
+        self.controller = TurnController()
         self.still_since: float | None = None
         self.ignore_stop_until = -1.0
 
