@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.fuser.agent import WaypointController
+from testbed.contracts import Control
 from testbed.vehicle import VehicleParams
 from worlds.geometry import arc_lengths
 
@@ -37,11 +38,15 @@ def turn_weight(path: np.ndarray) -> float:
 class TurnController(WaypointController):
     """TransFuser's speed PID and aim point; its turn PID on near-straight paths, pure pursuit in turns."""
 
-    def __call__(self, wps, speed, desired_speed=None, path=None):
+    weight = 0.0  # the latest turn_weight: 0 all PID, 1 all pure pursuit
+
+    def __call__(self, wps: np.ndarray, speed: float, desired_speed: float | None = None, path: np.ndarray | None = None) -> Control:
+        """WaypointController's control, steered by the blend the path's turn asks for (the PID alone without a path)."""
         self.weight = 0.0 if path is None else turn_weight(path)
         return super().__call__(wps, speed, desired_speed, path)
 
     def steer(self, aim: np.ndarray, speed: float) -> float:
+        """(1 - weight) x the turn PID + weight x pure pursuit at the aim point; no steer while standing still."""
         pid = super().steer(aim, speed)  # always stepped, so its window stays current
         if speed < 0.01:
             return pid
