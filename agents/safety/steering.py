@@ -46,7 +46,7 @@ class TurnController(WaypointController):
         return super().__call__(wps, speed, desired_speed, path)
 
     def steer(self, aim: np.ndarray, speed: float) -> float:
-        """(1 - weight) x the turn PID + weight x pure pursuit at the aim point; no steer while standing still."""
+        """(1 - weight) x the turn PID + weight x pure pursuit at the aim point; the PID alone while standing still."""
         pid = super().steer(aim, speed)  # always stepped, so its window stays current
         if speed < 0.01:
             return pid
