@@ -8,6 +8,7 @@ import numpy as np
 from agents.fuser.agent import Fuser, waypoint_speed
 from agents.safety.controller import safe_speed
 from agents.safety.steering import TurnController
+from agents.safety.walkers import WalkerTracker
 from testbed.contracts import Control, Observation
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
@@ -28,6 +29,7 @@ class Safety(Fuser):
     def reset(self, route, rng: np.random.Generator) -> None:
         super().reset(route, rng)
         self.controller = TurnController()
+        self.walkers = WalkerTracker()
         self.still_since: float | None = None
         self.ignore_stop_until = -1.0
 
@@ -35,7 +37,8 @@ class Safety(Fuser):
         out = self.predict(obs)
         wps = out["waypoints"]
         red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
-        desired, emergency = safe_speed(out["path"], out["density"], obs.speed, V_MAX)
+        walkers = self.walkers.update(obs.lidar, obs.speed, obs.compass)
+        desired, emergency = safe_speed(out["path"], out["density"], obs.speed, V_MAX, walkers)
         wp_speed = waypoint_speed(wps)
         desired = min(desired, wp_speed)
         # The rule head fires up to 30 m (light) / 20 m (sign) before the line, where InterFuser's fires

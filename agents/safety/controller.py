@@ -9,6 +9,7 @@ TIMES = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0)
 BUFFER = (2.5, 1.2)  # half-length, half-width swept along the path (ego box plus margin)
 HORIZON = 20.0  # m of path checked (the density grid's reach)
 THRESHOLD = 0.5  # occupancy probability that counts as an object
+WALK_AHEAD = np.arange(0.0, 3.01, 0.5)  # s: a tracked walker is in the way of every point it reaches this soon
 
 
 def densify(waypoints: np.ndarray, step: float = 1.0, reach: float = HORIZON) -> tuple[np.ndarray, np.ndarray]:
@@ -49,11 +50,18 @@ def free_distance(path: np.ndarray, heading: np.ndarray, pos: np.ndarray, vel: n
     return HORIZON
 
 
-def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, v_max: float) -> tuple[float, bool]:
+def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, v_max: float,
+               tracked: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, bool]:
     """InterFuser's rule: (desired speed, emergency brake), sweeping the ego box along `route`
-    (ego-frame points ahead: the predicted path, which reaches 10 m however slow the car is)."""
+    (ego-frame points ahead: the predicted path, which reaches 10 m however slow the car is).
+    `tracked` (ego-frame positions and velocities, e.g. lidar-tracked walkers) adds each such object as
+    standing at every point of its next 3 s: the rule's 2 s extrapolation lets a car move off towards a
+    walker who is 2 m beside its path and steps into it a second later."""
     path, heading = densify(route)
     pos, vel = objects(density)
+    if tracked is not None and len(tracked[0]):
+        ahead = (tracked[0][:, None, :] + tracked[1][:, None, :] * WALK_AHEAD[None, :, None]).reshape(-1, 2)
+        pos, vel = np.vstack([pos, ahead]), np.vstack([vel, np.zeros_like(ahead)])
     d = {t: free_distance(path, heading, pos, vel, t) for t in TIMES}
     d0 = d[0.0]
     d05 = min(d[0.0], d[0.5], d[0.75])
