@@ -26,8 +26,10 @@ def test_clusters_keep_people_and_drop_walls_poles_and_the_ground():
     scan = np.vstack([person(6.0, 3.0), wall(10.0, -8.0, 8.0, 4.0), wall(4.0, -6.0, -6.0, 5.0), ground])
     found = clusters(scan)
     assert found.shape == (1, 2) and found[0] == pytest.approx([6.0, 3.0], abs=1e-6)
-    # a wall that the range cut would leave as a short piece is still a wall
-    assert len(clusters(wall(14.5, -1.0, 6.0, 1.5))) == 0
+    # a low wall running away from the car, cut by the 15 m reach to a 0.9 m piece, is still a wall
+    x, z = np.meshgrid(np.arange(14.0, 17.0, 0.3), [0.5, 1.0, 1.5])
+    radial = np.stack([x.ravel(), np.ones(x.size), z.ravel()], 1).astype(np.float32)
+    assert len(clusters(radial)) == 0
 
 
 def test_a_walker_crossing_is_reported_with_its_velocity_and_a_standing_one_is_not():
@@ -45,13 +47,14 @@ def test_odometry_keeps_still_objects_still_while_the_car_drives_and_turns():
     tracker, pose = WalkerTracker(), np.array([0.0, 0.0, 0.0])
     thing = np.array([12.0, 3.0])  # map frame, e.g. a bin or a standing person
     for k in range(40):
-        speed, yaw = 5.0, 0.02 * k  # turning left at 0.4 rad/s
+        speed, yaw = 1.5, 0.02 * k  # turning left at 0.4 rad/s: without odometry the thing would seem to move at walking pace
         pose = pose + [speed * DT * np.cos(yaw), speed * DT * np.sin(yaw), 0.0]
         c, s = np.cos(yaw), np.sin(yaw)
         local = np.array([[c, s], [-s, c]]) @ (thing - pose[:2])
         pos, _ = tracker.update(person(*local), speed, yaw)
         assert len(pos) == 0
     assert len(tracker.tracks) == 1 and len(tracker.tracks[0].times) > MIN_TICKS  # followed, but not moving
+    assert tracker.tracks[0].velocity() == pytest.approx([0.0, 0.0], abs=1e-6)
 
 
 def test_the_rule_holds_the_car_for_a_walker_coming_into_its_path():
