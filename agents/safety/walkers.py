@@ -29,6 +29,8 @@ SPEED_RANGE = (0.5, 3.0)  # m/s: walking pace; slower is standing, faster is not
 
 @dataclass
 class Track:
+    """One followed person: the times and odometry-frame centroids of its last FIT_TICKS matches."""
+
     times: list[float] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)  # odometry-frame centroids
     missed: int = 0
