@@ -11,9 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-DT = 0.05  # s per tick
+from testbed.vehicle import DT
+
 Z_BAND = (0.3, 2.1)  # m above the ground: above the kerbs, below the top of a person
 REACH = 15.0  # m from the ego
 MARGIN = 3.0  # m grouped beyond REACH
@@ -59,26 +61,13 @@ def clusters(lidar: np.ndarray) -> np.ndarray:
     if not len(p):
         return np.zeros((0, 2))
     cells = np.floor(p[:, :2] / CELL).astype(np.int64)
-    keys, inverse = np.unique(cells, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    label = -np.ones(len(keys), np.int64)
-    index = {k: n for n, k in enumerate(map(tuple, keys.tolist()))}
-    for start in range(len(keys)):  # connected components over the 8-neighbourhood of occupied cells
-        if label[start] >= 0:
-            continue
-        label[start] = start
-        stack = [start]
-        while stack:
-            i, j = keys[stack.pop()].tolist()
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    n = index.get((i + di, j + dj))
-                    if n is not None and label[n] < 0:
-                        label[n] = start
-                        stack.append(n)
+    cells -= cells.min(axis=0)
+    grid = np.zeros(cells.max(axis=0) + 1, np.uint8)
+    grid[cells[:, 0], cells[:, 1]] = 1
+    _, labels = cv2.connectedComponents(grid, connectivity=8)  # raster order: groups come sorted by their first cell
     out = []
-    point_label = label[inverse]
-    for lab in np.unique(label):
+    point_label = labels[cells[:, 0], cells[:, 1]]
+    for lab in np.unique(point_label):
         q = p[point_label == lab]
         centre = q[:, :2].mean(axis=0)
         if q[:, 2].max() < Z_BAND[1] and np.all(np.ptp(q[:, :2], axis=0) <= MAX_EXTENT) and np.hypot(*centre) < REACH:
@@ -90,18 +79,17 @@ class WalkerTracker:
     """Follows person-sized lidar clusters; `update` returns the moving ones (ego-frame positions and velocities)."""
 
     def __init__(self) -> None:
-        self.pose = np.zeros(3)  # odometry x, y, yaw
+        self.xy = np.zeros(2)  # odometry position; its heading is the compass
         self.time = 0.0
         self.tracks: list[Track] = []
 
     def update(self, lidar: np.ndarray, speed: float, compass: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance the odometry by one tick, match this scan's clusters to the tracks, report walkers in motion."""
-        x, y, _ = self.pose
-        self.pose = np.array([x + speed * DT * np.cos(compass), y + speed * DT * np.sin(compass), compass])
-        self.time += DT
         c, s = np.cos(compass), np.sin(compass)
+        self.xy = self.xy + speed * DT * np.array([c, s])
+        self.time += DT
         rot = np.array([[c, -s], [s, c]])  # ego -> odometry
-        found = clusters(lidar) @ rot.T + self.pose[:2]
+        found = clusters(lidar) @ rot.T + self.xy
         guesses = np.array([t.predicted(self.time) for t in self.tracks]).reshape(-1, 2)
         dist = np.hypot(*(guesses[:, None, :] - found[None, :, :]).transpose(2, 0, 1))
         used_t, used_c = set(), set()
@@ -127,5 +115,5 @@ class WalkerTracker:
                 continue
             v = track.velocity()
             if SPEED_RANGE[0] <= np.hypot(*v) <= SPEED_RANGE[1]:
-                pos.append(rot.T @ (track.points[-1] - self.pose[:2])), vel.append(rot.T @ v)
+                pos.append(rot.T @ (track.points[-1] - self.xy)), vel.append(rot.T @ v)
         return np.array(pos).reshape(-1, 2), np.array(vel).reshape(-1, 2)
