@@ -44,6 +44,15 @@ class GatedAgent:
         self.brake = Brake()
         self.reset_state()
 
+    @property
+    def learned_files(self) -> dict[str, str]:
+        """The agent's and the detector's learned files (result.json records them)."""
+        return {**getattr(self.agent, "learned_files", {}), **getattr(self.detector, "learned_files", {})}
+
+    def settings(self) -> dict:
+        """The gate's rule, as result.json records it."""
+        return {"threshold": self.threshold, "confirm": self.confirm, "release": self.release, "hold_frames": self.hold_frames}
+
     def reset_state(self) -> None:
         self.suspect = self.alarmed = self.braking = self.in_fallback = False
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm

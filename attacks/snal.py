@@ -12,6 +12,7 @@ max |x_adv - x| <= eps exactly. No model of the attacked agent is used: a black 
 """
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import cv2
@@ -46,6 +47,7 @@ class SNAL:
             raise ValueError(f"SNAL epsilon must be an integer in 1..255, got {epsilon!r}")
         self.epsilon = int(epsilon)
         self.bank = load_bank() if bank is None else bank
+        self.learned_files = {str(BANK): hashlib.sha256(BANK.read_bytes()).hexdigest()} if bank is None else {}  # what result.json records
         if not self.bank:
             raise ValueError("SNAL needs a non-empty ghost bank")
         self._scaled: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}

@@ -19,7 +19,7 @@ from torch import nn
 import testbed.numpy_nn as npnn
 from detectors import DetectorLoadError
 from testbed.contracts import DETECTOR_LABELS, Observation
-from testbed.weights import load_weights
+from testbed.weights import learned_file, load_weights
 
 WEIGHTS = Path(__file__).with_name("ad2.safetensors")
 TRAIN_COMMAND = "python -m detectors.train --model ad2"
@@ -180,6 +180,7 @@ class AD2:
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = AD2Net()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
         self.size = tuple(self.card.get("input_size", (96, 160)))
         self.net.eval()
         self.infer = NumpyAD2Net(self.net)

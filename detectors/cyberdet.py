@@ -18,7 +18,7 @@ import testbed.numpy_nn as npnn
 from detectors import DetectorLoadError
 from detectors.ad2 import BasicBlock
 from testbed.contracts import DETECTOR_LABELS, Observation
-from testbed.weights import load_weights
+from testbed.weights import learned_file, load_weights
 
 WEIGHTS = Path(__file__).with_name("cyberdet.safetensors")
 TRAIN_COMMAND = "python -m detectors.train --model cyberdet"
@@ -68,6 +68,7 @@ class CyberDet:
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = CyberDetNet()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
         self.order = int(self.card.get("order", ORDER))
         self.net.eval()
         self.infer = npnn.ResNet(self.net.stem, self.net.layers, self.net.fc)  # its numpy copy

@@ -141,7 +141,7 @@ def main(argv=None) -> int:
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         with run_video(folder, route.name, (spec.height, spec.width), args.video_every) if args.video else nullcontext() as video:
             log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector,
-                            agent_timeout=spec.agent_timeout, video=video)
+                            agent_timeout=spec.agent_timeout, video=video, spec=spec.record(route.name))
         write_run(folder, log)
         results.append(log.result)
         print("\n".join(summary_lines(log.result)))

@@ -17,6 +17,7 @@ from testbed.alarms import detection_delays, false_alarms
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
 from testbed.infractions import infraction_name
+from testbed.record import learned_files, provenance
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
 from worlds.routes import Route, route_stops
@@ -111,7 +112,7 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
 
 def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
               max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None,
-              video: RunVideo | None = None) -> RunLog:
+              video: RunVideo | None = None, spec: dict | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
@@ -119,15 +120,20 @@ def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(
     An agent that raises, returns something other than a Control, or (with `agent_timeout`, seconds) takes
     too long in one act() ends the route with status agent_error / agent_timeout, scored as driven.
     A `video` (reports.video.RunVideo, open) receives every frame it wants; it only reads the simulation.
+    `spec` (testbed.runspec.RunSpec's fields, for this one route) is recorded in the result, so that
+    testbed.rerun can drive the run again from result.json alone.
     """
     wall0 = time.perf_counter()
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
-        return _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout, video)
+        log = _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout, video)
     finally:
         if own_sim:
             sim.close()
+    log.result = {**({"spec": spec} if spec is not None else {}), **log.result,
+                  "learned_files": learned_files(agent, detector, config.attack), "provenance": provenance()}
+    return log
 
 
 def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
@@ -252,6 +258,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
                    "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
         "detector": detector_name(detector if gate is None else gate.detector),
         "fallback": gate.mode if gate is not None else "none",
+        "gate": gate.settings() if gate is not None and hasattr(gate, "settings") else None,
         "route_length_m": round(route.length_m, 2),
         "route_completion": round(R, 4),
         "infraction_penalty": round(P, 6),
@@ -273,7 +280,7 @@ def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, si
         "npc_red_light": sim.traffic.npc_red_light,
         "npc_respawns": sim.traffic.respawns,
         "criteria_table": criteria_row_of(infractions, R, outside, status),
-        "attacked_frames": int(sum(sim.attacked)),
+        "attacked_frames": int(sum(sim.attacked[: len(rows)])),  # attacked observations the agent answered (not the last, unanswered one)
         "alarms": alarms,
         **alarm_summary(sim.attacked[: len(alarm_flags)], alarm_flags, fallback_flags, route.length_m * R / 100.0),
         "control_clipped": sim.control_clipped,
@@ -301,11 +308,12 @@ def video_frame(sim: Simulation, obs, alarm_label: int, gate, infractions: list[
                       alarm=DETECTOR_LABELS[alarm_label] if alarm_label else None, fallback=fallback, infractions=infractions)
 
 
-WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage")
+WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage", "provenance")  # how long, when and where it ran
 
 
 def without_wall_clock(result: dict) -> dict:
-    """A result minus its wall-clock keys: what the seed alone decides, equal bit for bit between runs."""
+    """A result minus its wall-clock and provenance keys: what the spec and the learned files alone decide, equal bit
+    for bit between runs on any machine set up with the lock."""
     return {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
 
 

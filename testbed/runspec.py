@@ -3,7 +3,7 @@ line once and consumed by `testbed.route`, `testbed.bench` and `testbed.sweep`, 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 from agents.gate import FALLBACKS
 from attacks import ATTACKS, make_attack
@@ -55,6 +55,29 @@ class RunSpec:
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
     fallback: str = "none"  # none, brake or hold: the detector gates a fallback controller (SPEC 9); needs a detector
     agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
+
+    def record(self, route: str) -> dict:
+        """The spec of one run on `route`, as result.json records it."""
+        return asdict(replace(self, route=route))
+
+    @classmethod
+    def from_record(cls, record: dict) -> RunSpec:
+        """The spec a result.json recorded; UsageError if it is not one this version can run."""
+        if not isinstance(record, dict):
+            raise UsageError("the record's 'spec' is not an object")
+        defaults = asdict(cls())
+        unknown = sorted(set(record) - set(defaults))
+        if unknown:
+            raise UsageError(f"the record's spec has keys this version does not know ({', '.join(unknown)}): it was made by another version")
+        values = {}
+        for key, value in record.items():
+            want = type(defaults[key])
+            if want is float and type(value) is int:
+                value = float(value)
+            if type(value) is not want:
+                raise UsageError(f"the record's spec has {key} = {value!r}, not a {want.__name__}")
+            values[key] = value
+        return cls(**values)
 
     def route_names(self) -> list[str]:
         """The route names in the spec, in order."""

@@ -155,6 +155,7 @@ def remove_stale_temporaries(folders: list[Path]) -> int:
 
 
 FAILED_STATUSES = ("agent_error", "agent_timeout")
+SWEEP_LOG = "sweep_log.jsonl"
 ERROR_FILE = "error.txt"
 
 
@@ -203,7 +204,8 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     try:
         route = spec.routes()[0]
         with run_video(out, route.name, (spec.height, spec.width), video_every) if video_every else nullcontext() as video:
-            log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video)
+            log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video,
+                            agent_timeout=spec.agent_timeout, spec=spec.record(route.name))
         write_run(out, log)
     except Exception:
         (out / "result.json").unlink(missing_ok=True)  # a result from an earlier attempt must not pass for this one
@@ -342,6 +344,7 @@ def main(argv=None) -> int:
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
           f"on {args.workers if args.backend == 'local' else 'Ray'} workers")
     t0 = time.perf_counter()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     removed = remove_stale_temporaries([out, *(Path(f) for _, f in jobs)])
     if removed:
         print(f"removed {removed} temporary files left by an interrupted run")
@@ -352,6 +355,9 @@ def main(argv=None) -> int:
     else:
         run_local(todo, args.workers, video_every)
     wall = time.perf_counter() - t0
+    with open(out / SWEEP_LOG, "a") as f:  # how the folder was made: each invocation's command, start and wall time
+        f.write(json.dumps({"command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]), "started": started,
+                            "wall_seconds": round(wall, 1), "runs": len(todo), "workers": args.workers if args.backend == "local" else None}) + "\n")
     results, with_traces, done = [], [], []
     for *_, folder in jobs:
         if not finished(Path(folder)):

@@ -2,7 +2,6 @@
 atomically and loaded with one clear line on any problem, naming the command that retrains them."""
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -12,6 +11,7 @@ from safetensors.torch import load_file, save_file
 
 from reports.io import atomic_path, atomic_write_json
 from testbed.plugins import PluginLoadError
+from testbed.record import file_digest
 
 
 def load_weights(model: torch.nn.Module, path: Path, train_command: str, error: type[PluginLoadError] = PluginLoadError,
@@ -48,13 +48,9 @@ def load_weights(model: torch.nn.Module, path: Path, train_command: str, error: 
     return card
 
 
-def file_digest(path: Path) -> str:
-    """sha256 of a file, hex (the card records it so a changed weights file is noticed)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def learned_file(path: Path) -> dict[str, str]:
+    """{path: sha256} of a loaded weights file, for a plugin's `learned_files` (result.json records it)."""
+    return {str(path): file_digest(path)}
 
 
 def save_weights(model: torch.nn.Module, path: Path, card: dict, kind: str) -> None:

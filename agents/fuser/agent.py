@@ -14,6 +14,7 @@ from agents.inputs import StillClock, camera_input, lidar_bev, measurements, obs
 from agents.registry import AgentLoadError
 from testbed.contracts import Control, Observation
 from testbed.vehicle import VehicleParams
+from testbed.weights import learned_file
 from testbed.weights import load_weights as _load_weights
 from worlds.geometry import arc_lengths
 from worlds.routes import Route
@@ -107,7 +108,9 @@ class Fuser:
     def __init__(self, weights: Path | None = None) -> None:
         torch.set_num_threads(1)
         self.net = FuserNet(extra_heads=self.extra_heads)
-        self.card = load_weights(self.net, Path(weights) if weights else self.default_weights(), self.train_command)
+        path = Path(weights) if weights else self.default_weights()
+        self.card = load_weights(self.net, path, self.train_command)
+        self.learned_files = learned_file(path)  # result.json records what the run loaded
         self.net.eval()
         self.infer = NumpyFuserNet(self.net)  # drives in numpy: the same bits on any x86-64 CPU (numpy_net)
 
