@@ -22,7 +22,16 @@ import warnings
 from pathlib import Path
 
 AVX512_NUMPY = "X86_V4 AVX512_ICL AVX512_SPR"  # numpy 2.4's dispatch targets above x86-64-v3
-AVX512_OPENCV = "AVX512F,AVX512-COMMON,AVX512-SKX,AVX512-CLX,AVX512-CNL,AVX512-ICL,AVX_VNNI"
+SKX = {"avx512f", "avx512cd", "avx512bw", "avx512dq", "avx512vl"}
+OPENCV_ABOVE_AVX2 = (  # OpenCV's dispatch targets above x86-64-v3 and the CPU flags each needs: OpenCV warns at every start
+    ("AVX512F", {"avx512f"}),  # about a feature it is asked to disable that the CPU lacks, so only those the CPU has are named
+    ("AVX512-COMMON", {"avx512f", "avx512cd"}),
+    ("AVX512-SKX", SKX),
+    ("AVX512-CLX", SKX | {"avx512_vnni"}),
+    ("AVX512-CNL", SKX | {"avx512ifma", "avx512vbmi"}),
+    ("AVX512-ICL", SKX | {"avx512ifma", "avx512vbmi", "avx512_vnni", "avx512_vbmi2", "avx512_bitalg", "avx512_vpopcntdq"}),
+    ("AVX_VNNI", {"avx_vnni"}),
+)
 
 PINS = {
     "ATEN_CPU_CAPABILITY": "avx2",  # ATen's vectorised kernels
@@ -33,9 +42,8 @@ PINS = {
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's and SciPy's OpenBLAS kernels
     "OPENBLAS_NUM_THREADS": "1",  # threaded OpenBLAS reductions sum in a core-count-dependent order
 }
-AVX512_PINS = {  # only where the CPU has AVX-512: elsewhere those kernels never run, and numpy and OpenCV object
-    "NPY_DISABLE_CPU_FEATURES": AVX512_NUMPY,  # to disabling what the CPU lacks (OpenCV prints a warning per feature)
-    "OPENCV_CPU_DISABLE": AVX512_OPENCV,  # OpenCV's dispatched SIMD loops
+AVX512_PINS = {  # only where the CPU has AVX-512: elsewhere those kernels never run, and numpy objects to disabling what
+    "NPY_DISABLE_CPU_FEATURES": AVX512_NUMPY,  # the CPU lacks
 }
 
 
@@ -57,8 +65,9 @@ def pins_for(machine: str, flags: set[str]) -> dict[str, str]:
     if machine.lower() not in ("x86_64", "amd64") or not {"avx2", "fma"} <= flags:
         return {}
     pins = {**PINS, **(AVX512_PINS if "avx512f" in flags else {})}
-    if "avx512f" not in flags and "avx_vnni" in flags:  # AVX-VNNI without AVX-512 (Intel's client cores)
-        pins["OPENCV_CPU_DISABLE"] = "AVX_VNNI"
+    opencv = [name for name, needs in OPENCV_ABOVE_AVX2 if needs <= flags]  # OpenCV's dispatched SIMD loops
+    if opencv:
+        pins["OPENCV_CPU_DISABLE"] = ",".join(opencv)
     return pins
 
 

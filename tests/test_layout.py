@@ -13,7 +13,7 @@ DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate")  # offline: they 
 ALLOWED = {
     "worlds": {"worlds", "reports.io"},
     "attacks": {"attacks"},
-    "reports": {"reports", "testbed.infractions", "testbed.contracts"},
+    "reports": {"reports", "testbed.infractions", "testbed.contracts", "testbed.record", "testbed.cpu"},
     "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from testbed.cpu import AVX512_PINS, PINS, cpu_flags, pins_for
+from testbed.cpu import AVX512_PINS, PINS, SKX, cpu_flags, pins_for
 
 needs_avx512 = pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only an AVX-512 machine can show the cap")
 
@@ -34,7 +34,7 @@ def test_numpy_and_opencv_skip_avx512():
 
 def test_late_import_warns(tmp_path):
     """A script that imports numpy before testbed is told that its results may differ from other machines."""
-    env = {k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS}
+    env = {k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS and k != "OPENCV_CPU_DISABLE"}
     code = "import numpy, warnings; warnings.simplefilter('always'); import testbed"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
     assert out.returncode == 0 and "imported before testbed" in out.stderr
@@ -49,5 +49,8 @@ def test_no_pins_where_the_kernels_cannot_run():
     assert pins_for("x86_64", {"sse4_2", "avx"}) == {} and pins_for("x86_64", {"avx2"}) == {}
     assert pins_for("aarch64", avx2) == {}
     assert pins_for("x86_64", avx2) == PINS
-    assert pins_for("x86_64", avx2 | {"avx512f"}) == {**PINS, **AVX512_PINS}
-    assert pins_for("x86_64", avx2 | {"avx_vnni"})["OPENCV_CPU_DISABLE"] == "AVX_VNNI"
+    assert pins_for("x86_64", avx2 | {"avx512f"}) == {**PINS, **AVX512_PINS, "OPENCV_CPU_DISABLE": "AVX512F"}
+    assert pins_for("x86_64", avx2 | {"avx_vnni"})["OPENCV_CPU_DISABLE"] == "AVX_VNNI"  # Intel's client cores
+    zen4 = avx2 | SKX | {"avx512ifma", "avx512vbmi", "avx512_vnni", "avx512_vbmi2", "avx512_bitalg", "avx512_vpopcntdq"}
+    assert pins_for("x86_64", zen4)["OPENCV_CPU_DISABLE"] == "AVX512F,AVX512-COMMON,AVX512-SKX,AVX512-CLX,AVX512-CNL,AVX512-ICL"
+    assert pins_for("x86_64", zen4 | {"avx_vnni"})["OPENCV_CPU_DISABLE"].endswith("AVX512-ICL,AVX_VNNI")  # Sapphire Rapids

@@ -1,0 +1,193 @@
+"""`python -m reports.findings`: docs/results.md and its figures, rendered from the published studies in results/
+alone (a test keeps the committed page equal to the render). A study whose manifest names learned files other than
+the shipped ones is marked stale in its own heading; one with fewer runs than planned is marked partial."""
+from __future__ import annotations
+
+import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths before numpy loads)
+
+import argparse  # isort: skip
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reports.io import atomic_savefig, atomic_write_text
+from reports.leaderboard import leaderboard_rows
+from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
+from reports.publish import MANIFEST, read_runs
+from reports.sweep import gate_rows
+from reports.tables import markdown_table
+from testbed.record import REPO, file_digest
+
+PROG = "python -m reports.findings"
+STUDIES = {  # folder under results/ -> heading, and the command that makes it when it is missing
+    "paper": ("The paper's attack grid (Tables 2-4 and claims a-d)", "python -m testbed.sweep --preset paper --seeds 0,1,2"),
+    "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --grid GRID.json --detector ad2 --fallback FALLBACK --seeds 0,1,2"),
+    "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
+}
+FIGURES = "figures"
+
+
+@dataclass
+class Study:
+    """A published study: its folder name, manifest and results."""
+
+    name: str
+    manifest: dict
+    results: list[dict]
+
+
+def load_study(folder: Path) -> Study | None:
+    """The study in `folder` (None if it has no manifest)."""
+    if not (folder / MANIFEST).is_file():
+        return None
+    return Study(folder.name, json.loads((folder / MANIFEST).read_text()), [r for _, r in read_runs(folder)])
+
+
+def stale_files(manifest: dict) -> list[str]:
+    """The learned files the study was made with that are not, byte for byte, the files shipped now."""
+    out = []
+    for name, digest in manifest.get("learned_files", {}).items():
+        path = REPO / name
+        if not path.is_file() or file_digest(path) != digest:
+            out.append(name)
+    return out
+
+
+def heading(title: str, study: Study) -> str:
+    """The study's heading, marked partial and stale where it is."""
+    marks = []
+    planned = study.manifest.get("planned_runs")
+    if planned and len(study.results) < planned:
+        marks.append(f"partial: {len(study.results)} of {planned} runs")
+    stale = stale_files(study.manifest)
+    if stale:
+        marks.append(f"stale: made with other {', '.join(stale)} than the shipped")
+    return f"## {title}" + "".join(f" ({m})" for m in marks)
+
+
+def made_how(m: dict) -> str:
+    """A paragraph on how a study was made, from its manifest."""
+    commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
+    cpus = "; ".join(f"{x['cpu']['model']}, Python {x['python']}" for x in m.get("machines", []))
+    hours = m.get("wall_seconds", 0.0) / 3600.0
+    cmds = "; ".join(f"`{c}`" for c in m.get("commands", [])) or "-"
+    dates = f"{(m.get('first_run') or '?')[:10]} to {(m.get('last_run') or '?')[:10]}"
+    dirty = " (with uncommitted changes)" if m.get("dirty") else ""
+    return (f"Made by {cmds} at commit {commits}{dirty}, {dates}, {hours:.1f} h of wall time on {cpus}. "
+            f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}.")
+
+
+def claims_section(results: list[dict]) -> list[str]:
+    lines = ["### The paper's claims", "",
+             "Each claim is decided from 95 % percentile-bootstrap intervals that resample each cell's runs on their own; "
+             "a cell with one run gives no interval, so a claim stays unresolved until every cell it needs has two.", ""]
+    for c in check_claims(results):
+        lines += [f"**({c.label}) {c.text}** {c.verdict.capitalize()}.", "", f"Rule: {c.rule}.", ""]
+        lines += [f"- {e}" for e in c.evidence] + [""]
+    return lines
+
+
+def paper_ds_png(path: Path, results: list[dict]) -> None:
+    """Bars of the paper's DS and ours per cell of Tables 2-4 (ours: mean, whiskers from the lowest to the highest run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reports.paper import cell, cell_label
+
+    paper = paper_driving()
+    groups = group_cells(results)
+    agents = list(dict.fromkeys(p["agent"] for p in paper["rows"]))
+    fig, axes = plt.subplots(len(agents), 1, figsize=(11, 3.3 * len(agents)), squeeze=False)
+    for ax, agent in zip(axes[:, 0], agents):
+        ours = paper["ours"][agent]
+        rows = list({cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]): p for p in paper["rows"] if p["agent"] == agent}.values())  # no attack once
+        x = np.arange(len(rows))
+        runs = [[r["driving_score"] for r in groups.get(cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]), [])] for p in rows]
+        mean = [float(np.mean(v)) if v else 0.0 for v in runs]
+        span = [[m - min(v) if v else 0.0 for m, v in zip(mean, runs)], [max(v) - m if v else 0.0 for m, v in zip(mean, runs)]]
+        ax.bar(x - 0.2, [p["DS"] for p in rows], 0.4, color="tab:gray", label=f"paper ({agent})")
+        ax.bar(x + 0.2, mean, 0.4, color="tab:blue", label=f"ours ({ours})", yerr=span, error_kw={"lw": 0.8, "capsize": 2})
+        for xi, v in zip(x, runs):
+            ax.text(xi + 0.2, 2, f"n={len(v)}" if v else "not run", rotation=90, fontsize=6, ha="center", va="bottom", color="white" if v else "k")
+        labels = [cell_label(cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"])) for p in rows]
+        ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=7)
+        ax.set_ylim(0, 125)
+        ax.set_yticks(range(0, 101, 20))
+        ax.set_ylabel("DS")
+        ax.set_title(f"Driving score per cell of Tables 2-4: the paper's {agent} and our {ours}", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right", ncol=2)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def paper_section(study: Study) -> tuple[list[str], dict]:
+    lines = [*claims_section(study.results), "### The paper's Tables 2-4 beside ours", "",
+             f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's.", "",
+             f"![DS per cell, the paper's and ours]({FIGURES}/paper_ds.png)", ""]
+    rows = paper_vs_ours_rows(study.results)
+    lines += [markdown_table(rows, list(rows[0])), ""]
+    return lines, {"paper_ds.png": lambda p: paper_ds_png(p, study.results)}
+
+
+def gated_section(study: Study) -> tuple[list[str], dict]:
+    lines = []
+    for fallback in sorted({r.get("fallback", "none") for r in study.results} - {"none"}):
+        rows = gate_rows(study.results, fallback)
+        lines += [f"### Fallback `{fallback}`", "", markdown_table(rows, list(rows[0])) if rows else "No configuration ran both ways.", ""]
+    return lines, {}
+
+
+def leaderboard_section(study: Study) -> tuple[list[str], dict]:
+    rows = leaderboard_rows(study.results)
+    return ["DS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n). Infractions: events per driven km.", "",
+            markdown_table(rows, list(rows[0])), ""], {}
+
+
+SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section}
+
+
+def render(results_dir: Path) -> tuple[str, dict]:
+    """docs/results.md's text, and {figure file name: writer(path)} for its figures."""
+    lines = ["# Results", "",
+             "Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
+             "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand. Any run can be checked with "
+             "`python -m testbed.rerun results/STUDY/runs/RUN/result.json`. A heading says **partial** while a study has fewer runs "
+             "than planned and **stale** when it was made with other learned files than the shipped ones.", ""]
+    figures: dict = {}
+    for name, (title, command) in STUDIES.items():
+        study = load_study(results_dir / name)
+        if study is None or not study.results:
+            lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish`.", ""]
+            continue
+        body, figs = SECTIONS[name](study)
+        lines += [heading(title, study), "", made_how(study.manifest), "", *body]
+        figures.update(figs)
+    return "\n".join(lines).rstrip() + "\n", figures
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description="Render docs/results.md and its figures from results/.")
+    p.add_argument("--results", default=str(REPO / "results"), help="the studies' folder")
+    p.add_argument("--out", default=str(REPO / "docs"), help="where results.md and figures/ go")
+    args = p.parse_args(argv)
+    if not Path(args.results).is_dir():
+        print(f"{PROG}: error: {args.results} is not a folder", file=sys.stderr)
+        return 2
+    text, figures = render(Path(args.results))
+    out = Path(args.out)
+    for name, write in figures.items():
+        write(out / FIGURES / name)
+    atomic_write_text(out / "results.md", text)
+    print(f"wrote {out / 'results.md'} and {len(figures)} figures")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""`python -m reports.publish SOURCE results/STUDY --planned N`: a sweep folder (or a detection evaluation folder) as a
+published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV), and a manifest.json
+saying how it was made (the commands, the commit, the learned files' digests, the dates, the wall time, the machines).
+A partial study may be published too (`--planned` says how many runs it is meant to have; the render shows n)."""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from reports.io import atomic_write_json, atomic_write_text
+
+PROG = "python -m reports.publish"
+SWEEP_LOG = "sweep_log.jsonl"  # testbed.sweep appends one line per invocation
+MANIFEST = "manifest.json"
+RUNS = "runs"
+
+
+class PublishError(Exception):
+    """A folder that cannot be published as one study (one line)."""
+
+
+def read_runs(source: Path) -> list[tuple[str, dict]]:
+    """(run folder relative to `source`, result) for every complete result.json under `source`, in path order."""
+    runs = []
+    for path in sorted(source.glob("**/result.json")):
+        try:
+            runs.append((path.parent.relative_to(source).as_posix(), json.loads(path.read_text())))
+        except ValueError:
+            continue  # an interrupted write: not a finished run
+    return runs
+
+
+def one_set_of_learned_files(results: list[dict]) -> dict[str, str]:
+    """The learned files every run of a study loaded; PublishError if two runs loaded different bytes under one name."""
+    files: dict[str, str] = {}
+    for r in results:
+        for name, digest in r.get("learned_files", {}).items():
+            if files.setdefault(name, digest) != digest:
+                raise PublishError(f"runs of the study loaded two versions of {name} ({files[name][:12]}... and {digest[:12]}...): "
+                                   "a study is made with one set of learned files")
+    return dict(sorted(files.items()))
+
+
+def manifest(results: list[dict], invocations: list[dict], planned: int, study: str) -> dict:
+    """How a study was made, from its runs' records and the sweep's log of invocations."""
+    prov = [r.get("provenance", {}) for r in results]
+    machines = {json.dumps({k: p.get(k) for k in ("cpu", "python", "platform", "requirements_sha256", "packages")}, sort_keys=True) for p in prov}
+    dates = sorted(p["date"] for p in prov if p.get("date"))
+    return {
+        "study": study,
+        "runs": len(results),
+        "planned_runs": planned,
+        "commands": list(dict.fromkeys(i["command"] for i in invocations if i.get("command"))),
+        "commits": sorted({p.get("commit") or "none" for p in prov}),
+        "dirty": any(p.get("dirty") for p in prov),
+        "learned_files": one_set_of_learned_files(results),
+        "first_run": dates[0] if dates else None,
+        "last_run": dates[-1] if dates else None,
+        "wall_seconds": round(sum(i.get("wall_seconds", 0.0) for i in invocations), 1) if invocations
+        else round(sum(r.get("wall_seconds", 0.0) for r in results), 1),
+        "machines": [json.loads(m) for m in sorted(machines)],
+    }
+
+
+def publish(source: Path, dest: Path, planned: int) -> dict:
+    """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest."""
+    runs = read_runs(source)
+    if not runs:
+        raise PublishError(f"{source} holds no finished run (result.json)")
+    results = [r for _, r in runs]
+    log = source / SWEEP_LOG
+    invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+    info = manifest(results, invocations, planned, dest.name)
+    if (dest / RUNS).is_dir():
+        shutil.rmtree(dest / RUNS)
+    for old in dest.glob("*"):
+        if old.is_file() and old.suffix in (".md", ".csv", ".json"):
+            old.unlink()
+    for rel, r in runs:
+        atomic_write_json(dest / RUNS / rel / "result.json", r)
+    for table in sorted([*source.glob("*.md"), *source.glob("*.csv")]):
+        atomic_write_text(dest / table.name, table.read_text())
+    atomic_write_json(dest / MANIFEST, info)
+    return info
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description="Publish a sweep folder as a study under results/.")
+    p.add_argument("source", help="the sweep folder, e.g. runs/sweep_paper")
+    p.add_argument("dest", help="the study folder, e.g. results/paper")
+    p.add_argument("--planned", type=int, required=True, help="how many runs the study is meant to have (a partial one shows k of N)")
+    args = p.parse_args(argv)
+    try:
+        if not Path(args.source).is_dir():
+            raise PublishError(f"{args.source} is not a folder")
+        if args.planned < 1:
+            raise PublishError(f"--planned must be >= 1, got {args.planned}")
+        info = publish(Path(args.source), Path(args.dest), args.planned)
+    except PublishError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    print(f"published {info['runs']} of {info['planned_runs']} runs into {args.dest} (commits {', '.join(c[:7] for c in info['commits'])})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

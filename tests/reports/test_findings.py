@@ -1,0 +1,70 @@
+"""Published studies: reports.publish turns a sweep folder into results/STUDY, reports.findings renders docs/results.md
+from results/ alone, and the committed page is that render."""
+import json
+
+import pytest
+
+from reports.findings import render, stale_files
+from reports.publish import PublishError, publish
+from testbed.record import REPO, file_digest
+
+WEIGHTS = "agents/fuser/weights.safetensors"
+
+
+def result(agent="fuser", attack="none", interval=1, seed=0, ds=100.0, weights=None, date="2026-12-20T10:00:00Z", **params):
+    """A result.json with the keys the tables read."""
+    return {"agent": agent, "route": "town1/route0", "seed": seed, "attack": {"name": attack, "interval": interval if attack != "none" else None,
+            "params": params}, "driving_score": ds, "route_completion": ds, "infraction_penalty": 1.0, "status": "completed",
+            "lane_deviation": {"mean_abs": 0.2, "std_abs": 0.1}, "learned_files": {WEIGHTS: weights or file_digest(REPO / WEIGHTS)},
+            "provenance": {"commit": "a" * 40, "dirty": False, "date": date, "python": "3.11.7", "platform": "linux-x86_64",
+                           "requirements_sha256": "b" * 64, "packages": {}, "cpu": {"model": "CPU", "simd_flags": [], "pins": {}}},
+            "wall_seconds": 60.0}
+
+
+def sweep_folder(tmp_path, results):
+    src = tmp_path / "sweep"
+    for r in results:
+        name = f"{r['agent']}_{r['attack']['name']}_d{r['attack']['interval']}_s{r['seed']}"
+        (src / name).mkdir(parents=True)
+        (src / name / "result.json").write_text(json.dumps(r))
+        (src / name / "trace.npz").write_bytes(b"not published")
+    (src / "table2_poltergeist.md").write_text("| a |\n")
+    (src / "figure4.png").write_bytes(b"png")
+    (src / "sweep_log.jsonl").write_text(json.dumps({"command": "python -m testbed.sweep --preset paper --seeds 0", "wall_seconds": 3600.0}) + "\n")
+    return src
+
+
+def test_publish_keeps_results_and_tables_and_says_how_they_were_made(tmp_path):
+    runs = [result(seed=0, date="2026-12-20T11:00:00Z"), result(attack="poltergeist", ds=10.0, seed=0, date="2026-12-20T10:00:00Z")]
+    dest = tmp_path / "results" / "paper"
+    info = publish(sweep_folder(tmp_path, runs), dest, planned=38)
+    published = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
+    assert published == ["manifest.json", "runs/fuser_none_dNone_s0/result.json", "runs/fuser_poltergeist_d1_s0/result.json", "table2_poltergeist.md"]
+    assert info["runs"] == 2 and info["planned_runs"] == 38 and info["wall_seconds"] == 3600.0
+    assert info["learned_files"] == {WEIGHTS: file_digest(REPO / WEIGHTS)} and info["commits"] == ["a" * 40]
+    assert (info["first_run"], info["last_run"]) == ("2026-12-20T10:00:00Z", "2026-12-20T11:00:00Z")
+    assert json.loads((dest / "manifest.json").read_text()) == info
+
+
+def test_a_study_of_two_weights_is_refused(tmp_path):
+    with pytest.raises(PublishError, match="two versions"):
+        publish(sweep_folder(tmp_path, [result(seed=0), result(seed=1, weights="0" * 64)]), tmp_path / "out", planned=2)
+
+
+def test_the_render_marks_partial_and_stale_studies(tmp_path):
+    publish(sweep_folder(tmp_path, [result(seed=s) for s in (0, 1)]), tmp_path / "results" / "paper", planned=4)
+    text, figures = render(tmp_path / "results")
+    assert "## The paper's attack grid (Tables 2-4 and claims a-d) (partial: 2 of 4 runs)\n" in text
+    assert "Not published yet: `python -m testbed.sweep --preset leaderboard`" in text and set(figures) == {"paper_ds.png"}
+    assert "| 100.00 [100.00, 100.00] (n=2) |" in text  # our no-attack DS in the paper-vs-ours table
+    old = tmp_path / "old"
+    publish(sweep_folder(old, [result(seed=0, weights="0" * 64)]), tmp_path / "results" / "paper", planned=1)
+    manifest = json.loads((tmp_path / "results" / "paper" / "manifest.json").read_text())
+    assert stale_files(manifest) == [WEIGHTS]
+    assert f"(stale: made with other {WEIGHTS} than the shipped)" in render(tmp_path / "results")[0]
+
+
+def test_the_committed_results_page_is_the_render_of_results():
+    """docs/results.md cannot drift from results/: refresh it with `python -m reports.findings`."""
+    text, _ = render(REPO / "results")
+    assert (REPO / "docs" / "results.md").read_text() == text, "docs/results.md is not the render of results/: run python -m reports.findings"

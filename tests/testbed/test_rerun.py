@@ -1,0 +1,111 @@
+"""Self-describing results: what result.json records of how it was made, and testbed.rerun driving a run again from it."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from testbed.cli import UsageError
+from testbed.record import REPO, file_digest, learned_files, provenance
+from testbed.rerun import changed_files, first_difference, value_at
+from testbed.runspec import RunSpec
+
+
+def test_first_difference_names_the_first_key_path_that_differs():
+    old = {"a": 1, "b": {"c": [1, {"d": 2.5}], "e": "x"}, "f": True}
+    assert first_difference(old, json.loads(json.dumps(old))) is None
+    assert first_difference(old, {**old, "a": 2}) == "a"
+    assert first_difference(old, {**old, "b": {"c": [1, {"d": 2.6}], "e": "x"}}) == "b.c[1].d"
+    assert first_difference(old, {**old, "b": {"c": [1], "e": "x"}}) == "b.c[1]"
+    assert first_difference(old, {**old, "f": 1}) == "f"  # true is not 1 in a record
+    assert first_difference(old, {k: v for k, v in old.items() if k != "f"}) == "f"
+    assert value_at(old, "b.c[1].d") == 2.5 and value_at(old, "b.c[7]") is None
+
+
+def test_a_spec_survives_its_record_and_a_foreign_one_is_refused():
+    spec = RunSpec(agent="fuser", seed=2, attack="snal", epsilon=4, interval=4, attack_start=1500, width=200, agent_timeout=1.5)
+    record = json.loads(json.dumps(spec.record("town1/smoke")))
+    assert RunSpec.from_record(record) == RunSpec(**{**spec.record("town1/smoke")})
+    assert RunSpec.from_record({**record, "agent_timeout": 2}).agent_timeout == 2.0  # JSON may write a float as an int
+    with pytest.raises(UsageError, match="does not know"):
+        RunSpec.from_record({**record, "lighting": "dusk"})
+    with pytest.raises(UsageError, match="seed"):
+        RunSpec.from_record({**record, "seed": "0"})
+    with pytest.raises(UsageError, match="blank_cameras"):
+        RunSpec.from_record({**record, "blank_cameras": 1})
+
+
+def test_learned_files_are_named_from_the_repository_and_checked_against_it(tmp_path):
+    from agents.fuser.agent import WEIGHTS
+    from attacks.snal import SNAL
+
+    shipped = file_digest(WEIGHTS)
+    files = learned_files(SNAL(), type("Plugin", (), {"learned_files": {str(WEIGHTS): shipped}})(), object())
+    assert files == {"agents/fuser/weights.safetensors": shipped, "attacks/ghost_bank.npz": file_digest(REPO / "attacks/ghost_bank.npz")}
+    assert changed_files(files) == []
+    stray = tmp_path / "w.safetensors"
+    stray.write_bytes(b"x")
+    lines = changed_files({"agents/fuser/weights.safetensors": "0" * 64, str(stray): file_digest(stray), "gone/w.safetensors": "1" * 64})
+    assert len(lines) == 2 and "differs" in lines[0] and "not here" in lines[1]
+
+
+def test_provenance_names_the_commit_the_lock_and_the_cpu():
+    p = provenance()
+    assert p["requirements_sha256"] == file_digest(REPO / "requirements.txt")
+    if (REPO / ".git").exists():
+        assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
+    assert p["python"].count(".") == 2 and p["packages"]["numpy"]
+    assert set(p["cpu"]) == {"model", "simd_flags", "pins"}
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A gated expert run with an attack on town1/smoke, made by the route CLI: its folder."""
+    first = tmp_path_factory.mktemp("rerun") / "first"
+    args = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", "esia", "--interval", "3",
+            "--attack-start", "40", "--detector", "ad2", "--fallback", "hold", "--width", "96", "--height", "64"]
+    proc = subprocess.run([sys.executable, "-m", "testbed.route", "--no-progress", *args, "--out", str(first)], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return first
+
+
+@pytest.mark.slow
+def test_the_record_holds_the_spec_the_gate_and_the_learned_files(recorded):
+    record = json.loads((recorded / "result.json").read_text())
+    assert record["spec"]["fallback"] == "hold" and record["spec"]["width"] == 96 and record["spec"]["attack_start"] == 40
+    assert record["gate"]["threshold"] > 0 and set(record["learned_files"]) == {"detectors/ad2.safetensors"}
+    assert record["attacked_frames"] == len(range(40, record["frames"], 3))  # the last observation is never answered
+
+
+@pytest.mark.slow
+def test_rerun_reproduces_the_run(cli, recorded, tmp_path):
+    proc = cli("testbed.rerun", "--no-progress", str(recorded / "result.json"), "--out", str(tmp_path / "again"))
+    assert proc.returncode == 0 and "identical" in proc.stdout, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_rerun_names_the_first_difference(recorded, tmp_path, monkeypatch, capsys):
+    """A run that comes out otherwise (here: cut after 5 frames) exits 1 naming the first key that differs."""
+    import testbed.rerun
+    from testbed.runner import run_route
+
+    monkeypatch.setattr(testbed.rerun, "run_route", lambda *a, **k: run_route(*a, **k, max_frames=5))
+    assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--out", str(tmp_path / "cut")]) == 1
+    assert "first at route_completion (recorded 100.0" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_rerun_bad_input_one_line_exit_2(recorded, tmp_path, capsys):
+    import testbed.rerun
+
+    record = json.loads((recorded / "result.json").read_text())
+    nospec = tmp_path / "nospec.json"
+    nospec.write_text(json.dumps({k: v for k, v in record.items() if k != "spec"}))
+    foreign = tmp_path / "foreign.json"
+    foreign.write_text(json.dumps({**record, "spec": {**record["spec"], "agent": "nobody"}}))
+    cases = ((tmp_path / "missing.json", "cannot read"), (recorded / "trace.npz", "not valid JSON"), (nospec, "no run spec"), (foreign, "unknown agent"))
+    for bad, mentions in cases:
+        assert testbed.rerun.main([str(bad), "--out", str(tmp_path / "bad")]) == 2
+        lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+        assert len(lines) == 1 and mentions in lines[0], lines
+    assert not (tmp_path / "bad").exists()
