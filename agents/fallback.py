@@ -1,4 +1,4 @@
-"""The fallback controllers the detector gate hands control to (SPEC 9). Plain agents: they see only the
+"""The fallback controllers the detector gate hands control to. Plain agents: they see only the
 Observation (lidar, speed and compass are never attacked), never privileged state.
 
 `Brake` stops in lane: it steers along the last clean plan (the agent's last path, in the ego frame when it

@@ -1,4 +1,4 @@
-"""The detector gate (SPEC 9): a Simplex-style wrapper that is itself an Agent. Every tick the detector
+"""The detector gate: a Simplex-style wrapper that is itself an Agent. Every tick the detector
 scores frame t against t-1. A frame is *suspect* when its attack probability reaches THRESHOLD; CONFIRM
 suspect frames in a row raise an *alarm* (a debounce against single-frame false alarms).
 
@@ -17,6 +17,7 @@ import numpy as np
 
 from agents.fallback import Brake
 from testbed.contracts import Control, Observation
+from testbed.faults import call_plugin, checked_scores
 
 FALLBACKS = ("brake", "hold")
 THRESHOLD = 0.99  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
@@ -62,8 +63,8 @@ class GatedAgent:
 
     def reset(self, route, rng: np.random.Generator) -> None:
         """Reset the agent, the detector and the gate's own state for a new route."""
-        self.agent.reset(route, rng)
-        self.detector.reset(route, rng)
+        call_plugin("agent", self.agent.reset, route, rng)
+        call_plugin("detector", self.detector.reset, route, rng)
         self.brake.reset()
         self.reset_state()
 
@@ -74,7 +75,7 @@ class GatedAgent:
     def judge(self, obs: Observation) -> None:
         """Score the frame and update the verdicts: suspect, alarmed, and whether the brake drives."""
         t0 = time.perf_counter()
-        self.scores = np.asarray(self.detector.observe(obs), float)
+        self.scores = checked_scores(call_plugin("detector", self.detector.observe, obs))  # a fault is the detector's, not the agent's
         self.detector_seconds += time.perf_counter() - t0
         self.suspect = self.is_suspect(self.scores)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0

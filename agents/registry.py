@@ -1,7 +1,7 @@
 """Agent registry and loader: registered names, `path/to/file.py:Class` or `package.module:Class`."""
 from __future__ import annotations
 
-from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
+from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name
 
 REGISTERED = {
     "expert": "agents.expert:Expert",
@@ -22,6 +22,9 @@ def load_agent(spec: str):
     for attr in ("reset", "act"):
         if not callable(getattr(agent, attr, None)):
             raise AgentLoadError(f"{spec!r} is not an Agent: it has no {attr}() method")
-    if not hasattr(agent, "name"):
-        agent.name = cls.__name__
+    name = plugin_name(agent, spec, cls.__name__, "agent", AgentLoadError)
+    try:
+        agent.name = name  # read once: the harness names runs and folders by it
+    except AttributeError:  # a read-only property that gave a valid name
+        pass
     return agent

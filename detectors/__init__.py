@@ -1,7 +1,7 @@
-"""Attack detectors (SPEC 8): AD² and the paper's baselines, by registered name or a user's `file.py:Class`."""
+"""Attack detectors: AD² and the paper's baselines, by registered name or a user's `file.py:Class`."""
 from __future__ import annotations
 
-from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
+from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name
 
 DETECTORS = {
     "ad2": "detectors.ad2:AD2",
@@ -20,6 +20,9 @@ def make_detector(spec: str):
     for attr in ("reset", "observe", "predict"):
         if not callable(getattr(detector, attr, None)):
             raise DetectorLoadError(f"{spec!r} is not a Detector: it has no {attr}() method")
-    if not hasattr(detector, "name"):
-        detector.name = cls.__name__
+    name = plugin_name(detector, spec, cls.__name__, "detector", DetectorLoadError)
+    try:
+        detector.name = name  # read once: result.json names the detector by it
+    except AttributeError:
+        pass
     return detector

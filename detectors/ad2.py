@@ -1,4 +1,4 @@
-"""AD²: the paper's attack detector (SPEC 8). A ResNet-style encoder shared by the six images of (t-1, t),
+"""AD²: the paper's attack detector. A ResNet-style encoder shared by the six images of (t-1, t),
 a spatial transformer over the three cameras at t, a temporal transformer over the two frames, and a
 head that classifies frame t as benign, Poltergeist, SNAL or ESIA. 1.10 M parameters.
 
@@ -172,7 +172,7 @@ def parameter_count(model: nn.Module) -> int:
 
 
 class AD2:
-    """The AD² detector plugin (SPEC 2 `Detector`): loads the shipped weights and their input size; infers in numpy."""
+    """The AD² detector plugin (the `Detector` contract): loads the shipped weights and their input size; infers in numpy."""
 
     name = "ad2"
     chunk = 4  # pairs per numpy pass in `predict`: small batches keep im2col's columns in cache
@@ -181,7 +181,10 @@ class AD2:
         self.net = AD2Net()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
-        self.size = tuple(self.card.get("input_size", (96, 160)))
+        size = self.card["loader"].get("input_size")
+        if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and 8 <= v <= 1024 for v in size)):
+            raise DetectorLoadError(f"weights file {weights} gives input_size {size!r}, not [height, width] in pixels; retrain with: {TRAIN_COMMAND}")
+        self.size = tuple(size)
         self.net.eval()
         self.infer = NumpyAD2Net(self.net)
         self._prev: np.ndarray | None = None

@@ -60,7 +60,7 @@ class CyberDetNet(nn.Module):
 
 
 class CyberDet:
-    """The CyberDet detector plugin (SPEC 2 `Detector`); it reads frame t only and infers in numpy."""
+    """The CyberDet detector plugin (the `Detector` contract); it reads frame t only and infers in numpy."""
 
     name = "cyberdet"
     chunk = 4  # frames per numpy pass in `predict`
@@ -69,7 +69,9 @@ class CyberDet:
         self.net = CyberDetNet()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
-        self.order = int(self.card.get("order", ORDER))
+        self.order = self.card["loader"].get("order")
+        if self.order not in (1, 2):
+            raise DetectorLoadError(f"weights file {weights} gives difference order {self.order!r}, not 1 or 2; retrain with: {TRAIN_COMMAND}")
         self.net.eval()
         self.infer = npnn.ResNet(self.net.stem, self.net.layers, self.net.fc)  # its numpy copy
 

@@ -1,4 +1,4 @@
-"""The detection samples of SPEC 8 built from clean (t-1, t) camera pairs, deterministically from a seed.
+"""The detection samples built from clean (t-1, t) camera pairs, deterministically from a seed.
 
 Each clean pair gives the paper's 10 samples: (clean, clean), and for each attack (clean, attack),
 (attack, clean), (attack, attack); the label is the class at t, so the split is 4 benign : 2 per attack.

@@ -22,6 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from detectors.ad2 import WEIGHTS, AD2Net, parameter_count, to_input
+from detectors.cyberdet import ORDER as CYBERDET_ORDER
 from detectors.dataset import read_pairs
 from detectors.samples import Samples, build_samples
 from reports.io import atomic_write_json
@@ -190,13 +191,14 @@ def main(argv=None) -> int:
               f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)")
         if val["accuracy"] > state["best"]:
             state["best"] = val["accuracy"]
-            card = {"model": args.model, "input_size": list(size) if args.model == "ad2" else [96, 160], "parameters": parameter_count(net),
+            card = {"model": args.model, "parameters": parameter_count(net),
                     "epoch": state["epoch"], "validation": val,
                     "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
                     "settings": {"lr": args.lr, "schedule": f"cosine over {args.epochs} epochs",
                                  "batch": args.batch, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
                     "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}
-            save_weights(net, weights, card, "model")
+            loader = {"input_size": list(size)} if args.model == "ad2" else {"order": CYBERDET_ORDER}  # what the plugin reads back, in the file
+            save_weights(net, weights, card, "model", loader)
         save_checkpoint(ckpt, net, opt, state)
         atomic_write_json(work / "log.json", state["log"])
     print(f"best validation accuracy {state['best']:.4f}; weights in {weights}")

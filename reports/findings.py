@@ -105,17 +105,18 @@ def paper_ds_png(path: Path, results: list[dict]) -> None:
     fig, axes = plt.subplots(len(agents), 1, figsize=(11, 3.3 * len(agents)), squeeze=False)
     for ax, agent in zip(axes[:, 0], agents):
         ours = paper["ours"][agent]
-        rows = list({cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]): p for p in paper["rows"] if p["agent"] == agent}.values())  # no attack once
+        mine = [p for p in paper["rows"] if p["agent"] == agent]
+        rows = list({cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]): p for p in mine}.values())  # no attack once, not per table
         x = np.arange(len(rows))
-        runs = [[r["driving_score"] for r in groups.get(cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]), [])] for p in rows]
+        keys = [cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]) for p in rows]
+        runs = [[r["driving_score"] for r in groups.get(k, [])] for k in keys]
         mean = [float(np.mean(v)) if v else 0.0 for v in runs]
         span = [[m - min(v) if v else 0.0 for m, v in zip(mean, runs)], [max(v) - m if v else 0.0 for m, v in zip(mean, runs)]]
         ax.bar(x - 0.2, [p["DS"] for p in rows], 0.4, color="tab:gray", label=f"paper ({agent})")
         ax.bar(x + 0.2, mean, 0.4, color="tab:blue", label=f"ours ({ours})", yerr=span, error_kw={"lw": 0.8, "capsize": 2})
         for xi, v in zip(x, runs):
             ax.text(xi + 0.2, 2, f"n={len(v)}" if v else "not run", rotation=90, fontsize=6, ha="center", va="bottom", color="white" if v else "k")
-        labels = [cell_label(cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"])) for p in rows]
-        ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=7)
+        ax.set_xticks(x, [cell_label(k) for k in keys], rotation=45, ha="right", fontsize=7)
         ax.set_ylim(0, 125)
         ax.set_yticks(range(0, 101, 20))
         ax.set_ylabel("DS")

@@ -1,5 +1,5 @@
 """The clean-driving leaderboard of a multi-route sweep: per agent and town group, the Leaderboard's mean DS, R
-and P over runs (with 95 % bootstrap intervals) and its infractions per driven km by type (issue 19)."""
+and P over runs (with 95 % bootstrap intervals) and its infractions per driven km by type."""
 from __future__ import annotations
 
 import re
@@ -12,7 +12,7 @@ from testbed.infractions import Infraction
 
 TEST_TOWN = "town1"
 HELD_OUT_FROM = 1000  # procedural towns seedN with N >= this are used by no training or tuning
-ENDINGS = ("route_deviation", "blocked", "timeout", "agent_error", "agent_timeout")
+ENDINGS = ("route_deviation", "blocked", "timeout", "agent_error", "agent_timeout", "attack_error", "detector_error", "interrupted")
 
 
 def town_group(route: str) -> str:

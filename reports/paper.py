@@ -135,7 +135,7 @@ def _above(threshold: float):
 
 
 def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safety")) -> list[Claim]:
-    """The paper's claims (a)-(d) of issue 16, each decided from 95 % bootstrap intervals that resample each cell's
+    """The paper's claims (a)-(d), each decided from 95 % bootstrap intervals that resample each cell's
     seeds on their own (reports.stats.statistic_ci); an interval that straddles the threshold leaves it unresolved."""
     groups = group_cells(results)
     claims = []

@@ -64,7 +64,8 @@ def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None 
     if not len(frames):
         ax.text(0.5, 0.5, "no frame was driven", ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.4")
     ax.set_ylim(-lim, lim)
-    ax.set_xlim(frames.min() if len(frames) else 0, frames.max() if len(frames) else 1)
+    lo = frames.min() if len(frames) else 0
+    ax.set_xlim(lo, max(frames.max() if len(frames) else 1, lo + 1))  # one frame still spans a frame
     ax.set_xlabel("frame (20 Hz)")
     ax.set_ylabel("$L_{dev}$ (m, left +)")
     ax.set_title(title, fontsize=10)
@@ -117,9 +118,15 @@ def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list
 
 
 def cameras_png(path, snapshots: list[tuple[int, np.ndarray, str]], title: str, n: int = 4) -> None:
-    """The three views side by side at up to `n` moments of the run (see pick_snapshots)."""
+    """The three views side by side at up to `n` moments of the run (see pick_snapshots); a note where the run
+    ended before its first observation (an attack that failed on frame 0)."""
     if not snapshots:
-        raise ValueError("no camera snapshots")
+        fig, ax = plt.subplots(figsize=(9, 1.6))
+        ax.axis("off")
+        ax.text(0.5, 0.5, f"{title}\nno camera frame: the run ended before its first observation", ha="center", va="center", fontsize=10)
+        atomic_savefig(fig, path, dpi=110)
+        plt.close(fig)
+        return
     rows = pick_snapshots(snapshots, n)
     fig, axes = plt.subplots(len(rows), 1, figsize=(9, 1.95 * len(rows) + 0.4), squeeze=False)
     for ax, (frame, cams, tag) in zip(axes[:, 0], rows):

@@ -29,8 +29,8 @@ def _mean_std(values) -> str:
 
 
 def _faults(rs: list[dict]) -> str:
-    """' (agent_error x1)' when runs of the cell ended by the agent's fault, else ''."""
-    n = {st: sum(r["status"] == st for r in rs) for st in ("agent_error", "agent_timeout")}
+    """' (agent_error x1)' when runs of the cell ended by a plugin's fault or Ctrl-C, else ''."""
+    n = {st: sum(r["status"] == st for r in rs) for st in ("agent_error", "agent_timeout", "attack_error", "detector_error", "interrupted")}
     return "".join(f" ({st} x{k})" for st, k in n.items() if k)
 
 

@@ -1,4 +1,4 @@
-"""What a detector's alarms amount to over a run (SPEC 9): detection delay per attack burst and false alarms
+"""What a detector's alarms amount to over a run: detection delay per attack burst and false alarms
 per km. Pure functions of two per-frame flags."""
 from __future__ import annotations
 

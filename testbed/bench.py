@@ -32,6 +32,13 @@ def main(argv=None) -> int:
         return fail(PROG, str(e))
     log = run_route(agent, route, spec.seed, config, progress=False, max_frames=args.frames, detector=detector)
     r = log.result
+    if log.failed is not None or r["status"] == "interrupted":  # timings of a run cut short by a fault would mislead
+        err = r.get(f"{log.failed}_error", {})
+        what = f"{log.failed} failed at frame {err.get('frame')} ({err.get('type')}: {err.get('message')})" if log.failed else "interrupted"
+        print(f"{PROG}: {what} after {r['frames']} of {args.frames} frames; no timings", file=sys.stderr)
+        if log.user_traceback:
+            print(log.user_traceback, file=sys.stderr, end="")
+        return 130 if log.failed is None else 1
     tps = r["ticks_per_second"]
     print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  "
           f"cameras 3 x {spec.width}x{spec.height}  frames {r['frames']}")

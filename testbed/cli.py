@@ -9,8 +9,8 @@ import tempfile
 from pathlib import Path
 
 
-class UsageError(Exception):
-    """Bad input: reported as one line on stderr with exit status 2."""
+class UsageError(ValueError):
+    """Bad input: reported as one line on stderr with exit status 2 (a ValueError to library callers, e.g. the Gymnasium env)."""
 
 
 class Parser(argparse.ArgumentParser):

@@ -1,4 +1,4 @@
-"""The contracts of SPEC 2, kept in the harness: every plugin package (agents, attacks, detectors) imports them from here.
+"""The contracts, kept in the harness: every plugin package (agents, attacks, detectors) imports them from here.
 
 `Observation` is all an agent or detector sees; `Control` is what an agent returns; `WorldView` is the
 privileged state only the expert gets; `Agent`, `Attack` and `Detector` are the plugin protocols;

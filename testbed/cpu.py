@@ -1,4 +1,4 @@
-"""Pin the CPU code paths of torch/oneDNN/MKL, numpy/OpenBLAS and OpenCV to AVX2 (issue 19).
+"""Pin the CPU code paths of torch/oneDNN/MKL, numpy/OpenBLAS and OpenCV to AVX2.
 
 These libraries pick their kernels by the CPU they find, so an AVX-512 machine and an AVX2 machine
 compute slightly different floats, and a closed loop turns one changed bit into another run. Capping

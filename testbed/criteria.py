@@ -1,4 +1,4 @@
-"""CARLA Leaderboard 1.0 criteria (SPEC 5), re-implemented tick for tick on the testbed's town.
+"""CARLA Leaderboard 1.0 criteria, re-implemented tick for tick on the testbed's town.
 
 Each class mirrors one scenario-runner criterion (RouteCompletionTest, OutsideRouteLanesTest,
 CollisionTest, RunningRedLightTest, RunningStopTest, InRouteTest, ActorSpeedAboveThresholdTest,

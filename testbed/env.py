@@ -25,11 +25,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from attacks import make_attack
 from testbed.contracts import COMMANDS, Control, Observation, Schedule
 from testbed.criteria import Criteria
+from testbed.faults import call_plugin, checked_cameras
 from testbed.infractions import Infraction
-from testbed.runspec import RunSpec
+from testbed.runspec import RunSpec, build_attack
 from testbed.scoring import PENALTY, driving_score, infraction_penalty
 from testbed.sim import ATTACK_STREAM, Simulation
 from testbed.vehicle import DT
@@ -156,18 +156,28 @@ class CameraAttack(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env, attack: str = "poltergeist", interval: int = 1, start: int = 0, epsilon: int = 8, severity: str = "high") -> None:
         super().__init__(env)
-        self.attack = make_attack(attack, epsilon=epsilon, severity=severity)
+        RunSpec(attack=attack, interval=interval, attack_start=start, epsilon=epsilon, severity=severity).check()  # the CLI's validation
+        self.attack = build_attack(attack, epsilon=epsilon, severity=severity)  # a registered name or a user's file.py:Class
         self.schedule = Schedule(interval, start)
         self.rng = np.random.default_rng(0)
+        self.attacked = False
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, {**info, "attacked": self.attacked}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.rng = np.random.default_rng([self.env.unwrapped.sim.seed, ATTACK_STREAM])
-        return self.observation(obs), info
+        obs = self.observation(obs)
+        return obs, {**info, "attacked": self.attacked}
 
     def observation(self, observation: dict) -> dict:
-        if self.attack is not None and self.schedule.attacked(self.env.unwrapped.sim.frame):
-            observation = {**observation, "cameras": self.attack(observation["cameras"], self.rng)}
+        """The observation, attacked on the scheduled frames (`attacked` says whether this one was, for `info`)."""
+        self.attacked = self.attack is not None and self.schedule.attacked(self.env.unwrapped.sim.frame)
+        if self.attacked:
+            cams = observation["cameras"]
+            observation = {**observation, "cameras": checked_cameras(call_plugin("attack", self.attack, cams, self.rng), cams)}
         return observation
 
 

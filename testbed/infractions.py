@@ -31,7 +31,7 @@ LABELS = {
     Infraction.RED_LIGHT: "red light",
     Infraction.STOP_SIGN: "stop sign",
 }
-# The other actor decides the collision class (SPEC 5): the actor kinds the simulator reports.
+# The other actor decides the collision class: the actor kinds the simulator reports.
 COLLISION_OF_ACTOR = {"pedestrian": Infraction.COLLISION_PEDESTRIAN, "vehicle": Infraction.COLLISION_VEHICLE, "static": Infraction.COLLISION_LAYOUT}
 
 

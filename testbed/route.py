@@ -15,7 +15,7 @@ from reports.video import RunVideo, VideoError, check_encoder
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.plugins import PluginLoadError
 from testbed.runner import RunLog, run_route
-from testbed.runspec import add_run_arguments, spec_from_args
+from testbed.runspec import add_run_arguments, slug, spec_from_args
 from testbed.scoring import aggregate
 from worlds.catalog import load_town
 from worlds.geometry import box_corners
@@ -65,7 +65,7 @@ def write_run(out: Path, log: RunLog) -> None:
     """result.json, trace.npz and the three PNGs of one route run (each written atomically)."""
     r = log.result
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
-    ended = f" ({r['status']} at frame {r['agent_error']['frame']})" if "agent_error" in r else ""
+    ended = f" ({r['status']} at frame {r['frames']})" if r["status"] in FAULT_STATUSES else ""
     gate = f" gated by {r['detector']} ({r['fallback']})" if r.get("fallback", "none") != "none" else ""
     title = (f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
              f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
@@ -122,6 +122,18 @@ def summary_lines(r: dict) -> list[str]:
     return lines
 
 
+FAULT_STATUSES = ("agent_error", "agent_timeout", "attack_error", "detector_error", "interrupted")
+
+
+def fault_line(log: RunLog, spec) -> str:
+    """The one line that names the plugin whose fault ended a route, where and why."""
+    r = log.result
+    err = r[f"{log.failed}_error"]
+    who = {"agent": r["agent"], "attack": spec.attack, "detector": spec.detector}[log.failed]
+    return (f"{PROG}: {log.failed} {who!r} failed at frame {err['frame']} on {r['route']} ({err['type']}: {err['message']}); "
+            "the route was scored as driven so far" + ("; its traceback:" if log.user_traceback else ""))
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     spec = spec_from_args(args)
@@ -131,7 +143,7 @@ def main(argv=None) -> int:
         detector = spec.make_detector()
         config = spec.sim_config()
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = Path(args.out) if args.out else Path("runs") / f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}"
+        out = Path(args.out) if args.out else Path("runs") / slug(f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}")
         writable_dir(out)
         check_video_arguments(args, out)
     except (ValueError, UsageError, PluginLoadError, FileNotFoundError, VideoError) as e:
@@ -145,12 +157,14 @@ def main(argv=None) -> int:
         write_run(folder, log)
         results.append(log.result)
         print("\n".join(summary_lines(log.result)))
-        if log.agent_traceback is not None:
-            err = log.result["agent_error"]
-            print(f"{PROG}: agent {log.result['agent']!r} failed at frame {err['frame']} on {route.name} ({err['type']}: {err['message']}); "
-                  "the route was scored as driven so far" + ("; its traceback:" if log.agent_traceback else ""), file=sys.stderr)
-            print(log.agent_traceback, file=sys.stderr, end="")
+        if log.failed is not None:
+            print(fault_line(log, spec), file=sys.stderr)
+            print(log.user_traceback, file=sys.stderr, end="")
             status = 1
+        if log.result["status"] == "interrupted":
+            print(f"{PROG}: interrupted at frame {log.result['frames']} on {route.name}; the route was scored as driven so far "
+                  f"and written to {folder}", file=sys.stderr)
+            return 130
     if len(results) > 1:
         agg = aggregate(results)
         atomic_write_json(out / "summary.json", agg)

@@ -4,7 +4,6 @@ from __future__ import annotations
 import signal
 import threading
 import time
-import traceback
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
@@ -16,6 +15,7 @@ from reports.video import RunVideo, VideoFrame
 from testbed.alarms import detection_delays, false_alarms
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
+from testbed.faults import Interrupted, PluginFault, call_plugin, checked_scores
 from testbed.infractions import infraction_name
 from testbed.record import learned_files, provenance
 from testbed.scoring import driving_score, infraction_penalty
@@ -34,11 +34,15 @@ class RunLog:
     result: dict
     trace: dict[str, np.ndarray]
     snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
-    agent_traceback: str | None = None  # the agent's own traceback when it failed (status "agent_error")
+    failed: str | None = None  # the plugin whose fault ended the route: "agent", "attack" or "detector"
+    user_traceback: str | None = None  # its own traceback ("" for a broken contract, which has no user frames)
 
 
 class AgentTimeout(BaseException):
     """An agent's act() ran past --agent-timeout (a BaseException, so a user's `except Exception` cannot swallow it)."""
+
+
+NO_LIMIT = nullcontext()  # reusable: a tick builds no timer when there is no agent timeout
 
 
 @contextmanager
@@ -60,12 +64,6 @@ def time_limit(seconds: float | None):
         signal.signal(signal.SIGALRM, previous)
 
 
-def user_traceback(error: BaseException) -> str:
-    """The traceback of an agent's exception from the agent's own frame on (the testbed's call site left out)."""
-    tb = error.__traceback__
-    return "".join(traceback.format_exception(type(error), error, tb.tb_next if tb is not None else None))
-
-
 def as_control(value) -> Control:
     """The agent's return value as a Control; TypeError with the reason if it is something else."""
     if isinstance(value, Control):
@@ -82,10 +80,8 @@ def detector_name(detector) -> str:
 
 
 def alarm_summary(attacked: list[bool], alarmed: list[bool], fallback: list[bool], driven_m: float) -> dict:
-    """result.json's alarm figures: detection delay per attack burst, false alarms per km, fallback frames and,
-    under attack with a gate, the share of attacked frames the agent was kept from (empty without a detector)."""
-    if not alarmed:
-        return {}
+    """result.json's alarm figures of a watched run: detection delay per attack burst, false alarms per km, fallback frames
+    and, under attack with a gate, the share of attacked frames the agent was kept from."""
     attacked, alarmed = np.asarray(attacked, bool), np.asarray(alarmed, bool)
     km = max(driven_m / 1000.0, 1e-9)
     out = {"detection_delay": detection_delays(attacked, alarmed), "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
@@ -117,9 +113,11 @@ def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
     every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm.
-    An agent that raises, returns something other than a Control, or (with `agent_timeout`, seconds) takes
-    too long in one act() ends the route with status agent_error / agent_timeout, scored as driven.
-    A `video` (reports.video.RunVideo, open) receives every frame it wants; it only reads the simulation.
+    A plugin that raises, exits or breaks its contract (an agent returning something other than a Control, an
+    attack returning other cameras than uint8 of the input's shape, a detector returning anything but four
+    probabilities), or an agent that takes longer than `agent_timeout` seconds in one act(), ends the route with
+    status agent_error / attack_error / detector_error / agent_timeout, scored as driven. A Ctrl-C ends it as
+    "interrupted", scored as driven. A `video` (reports.video.RunVideo, open) receives every frame it wants.
     `spec` (testbed.runspec.RunSpec's fields, for this one route) is recorded in the result, so that
     testbed.rerun can drive the run again from result.json alone.
     """
@@ -127,7 +125,10 @@ def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
-        log = _drive(agent, route, seed, config, progress, sim, max_frames, wall0, detector, agent_timeout, video)
+        with ctrl_c_ends_the_route():
+            drive = Drive(agent, route, seed, sim, detector=detector, agent_timeout=agent_timeout, video=video, progress=progress)
+            drive.run(max_frames)
+        log = drive.log(wall0)
     finally:
         if own_sim:
             sim.close()
@@ -136,164 +137,235 @@ def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(
     return log
 
 
-def _drive(agent, route: Route, seed: int, config: SimConfig, progress: bool, sim: Simulation, max_frames: int | None, wall0: float,
-           detector: Detector | None, agent_timeout: float | None, video: RunVideo | None) -> RunLog:
-    criteria = Criteria(route, sim.town)
-    fault = None  # the agent's error, as the Leaderboard's "Agent crashed": the route ends, scored as driven
+@contextmanager
+def ctrl_c_ends_the_route():
+    """While in the block, Ctrl-C raises Interrupted (so a KeyboardInterrupt that user code raises is told apart)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise Interrupted()
+
+    previous = signal.signal(signal.SIGINT, interrupt)
     try:
-        agent.reset(route, np.random.default_rng([seed, AGENT_STREAM]))
-    except Exception as e:  # noqa: BLE001 - any fault of user code ends the route, never the testbed
-        fault = (e, 0, user_traceback(e))
-    if detector is not None:
-        detector.reset(route, np.random.default_rng([seed, 0xDE7]))
-    gate = agent if detector is None and hasattr(agent, "in_fallback") else None  # a GatedAgent runs its own detector
-    obs = sim.reset()
-    alarms, alarm_labels, alarm_flags, fallback_flags = [], [], [], []  # alarm events; per observed frame: label, alarm, fallback
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
-    def note(scores: np.ndarray, frame: int, alarmed: bool) -> None:
-        label = int(np.argmax(scores)) if alarmed else 0
-        if alarmed and label == 0:  # alarmed below the arg-max: name the likeliest attack
-            label = 1 + int(np.argmax(scores[1:]))
-        alarm_labels.append(label)
-        alarm_flags.append(alarmed)
-        if alarmed:
-            alarms.append({"frame": frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
 
-    privileged = bool(getattr(agent, "privileged", False))
-    rows, snapshots = [], [(0, obs.cameras.copy(), "start")]
-    lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
-    last_busy = -10**9
-    bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
-    shown = 0
-    agent_time = 0.0
-    criteria_time = 0.0
-    detector_time = 0.0
-    no_limit = nullcontext()  # reusable: the tick builds no timer when there is no --agent-timeout
-    pending: list[str] = []  # infractions not yet shown in the video
-    loop0 = time.perf_counter()
-    while fault is None:
-        if detector is not None:
-            td = time.perf_counter()
-            scores = np.asarray(detector.observe(obs), float)
-            detector_time += time.perf_counter() - td
-            note(scores, obs.frame, int(np.argmax(scores)) != 0)
-        t0 = time.perf_counter()
+class Drive:
+    """One run in progress: its plugins, simulation and criteria, and what it records each tick."""
+
+    def __init__(self, agent, route: Route, seed: int, sim: Simulation, *, detector: Detector | None, agent_timeout: float | None,
+                 video: RunVideo | None, progress: bool) -> None:
+        self.agent, self.route, self.seed, self.sim, self.detector, self.video = agent, route, seed, sim, detector, video
+        self.agent_timeout = agent_timeout
+        self.gate = agent if detector is None and hasattr(agent, "in_fallback") else None  # a GatedAgent runs its own detector
+        self.privileged = bool(getattr(agent, "privileged", False))
+        self.criteria = Criteria(route, sim.town)
+        self.fault: PluginFault | None = None  # a plugin's failure, as the Leaderboard's "Agent crashed": the route ends, scored as driven
+        self.fault_frame = 0
+        self.interrupted = False  # Ctrl-C: the route ends, scored as driven
+        self.alarms: list[dict] = []  # alarm events
+        self.alarm_labels: list[int] = []  # per observed frame: the detector's label (0 benign), whether it alarmed, whether the fallback drove
+        self.alarm_flags: list[bool] = []
+        self.fallback_flags: list[bool] = []
+        self.rows: list[tuple] = []  # per tick: frame, time, x, y, yaw, speed, lane deviation
+        self.snapshots: list[tuple[int, np.ndarray, str]] = []
+        self.lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
+        self.last_busy = -10**9
+        self.pending: list[str] = []  # infractions not yet shown in the video
+        self.agent_time = self.criteria_time = self.detector_time = self.loop_seconds = 0.0
+        self.bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
+        self.shown = 0
+        self.obs = None
+
+    def run(self, max_frames: int | None) -> None:
+        """Reset the plugins and the world, then tick until the criteria end the route, a plugin fails, Ctrl-C or `max_frames`."""
         try:
-            with time_limit(agent_timeout) if agent_timeout else no_limit:
-                returned = agent.act(obs, sim.world_view()) if privileged else agent.act(obs)
+            self.start()
+            loop0 = time.perf_counter()
+            try:
+                while self.fault is None:
+                    self.tick(self.decide())
+                    if self.criteria.done or (max_frames is not None and self.sim.frame >= max_frames):
+                        break
+            finally:
+                self.loop_seconds = time.perf_counter() - loop0
+        except PluginFault as f:
+            if self.fault is None:
+                self.fault, self.fault_frame = f, int(self.sim.frame)
+        except Interrupted:
+            self.interrupted = True
+        self.bar.close()
+
+    def start(self) -> None:
+        """Reset the agent and the watching detector for the route, then the world (its first observation may be attacked)."""
+        try:
+            call_plugin("agent", self.agent.reset, self.route, np.random.default_rng([self.seed, AGENT_STREAM]))
+            if self.detector is not None:
+                call_plugin("detector", self.detector.reset, self.route, np.random.default_rng([self.seed, 0xDE7]))
+        except PluginFault as f:
+            self.fault, self.fault_frame = f, 0
+        self.obs = self.sim.reset()
+        self.snapshots.append((0, self.obs.cameras.copy(), "start"))
+
+    def decide(self) -> Control:
+        """The detector scores the observation, then the agent answers it (PluginFault when either fails)."""
+        obs = self.obs
+        if self.detector is not None:
+            td = time.perf_counter()
+            scores = checked_scores(call_plugin("detector", self.detector.observe, obs))
+            self.detector_time += time.perf_counter() - td
+            self.note(scores, obs.frame, int(np.argmax(scores)) != 0)
+        t0 = time.perf_counter()
+        args = (obs, self.sim.world_view()) if self.privileged else (obs,)
+        try:
+            with time_limit(self.agent_timeout) if self.agent_timeout else NO_LIMIT:
+                returned = call_plugin("agent", self.agent.act, *args)
         except AgentTimeout as e:
-            fault = (e, obs.frame, "")
-            break
-        except Exception as e:  # noqa: BLE001
-            fault = (e, obs.frame, user_traceback(e))
-            break
+            raise PluginFault("agent", e) from None
         try:
             control = as_control(returned)
         except TypeError as e:  # the contract broken: no user frames to show
-            fault = (e, obs.frame, "")
-            break
-        agent_time += time.perf_counter() - t0
-        if gate is not None:
-            note(gate.scores, obs.frame, gate.alarmed)
-            fallback_flags.append(bool(gate.in_fallback))
-        if video is not None and video.wants(obs.frame):
-            video.add(video_frame(sim, obs, alarm_labels[-1] if alarm_labels else 0, gate, pending))
-            pending = []
-        obs = sim.step(control)
+            raise PluginFault("agent", e) from None
+        self.agent_time += time.perf_counter() - t0
+        if self.gate is not None:
+            self.note(self.gate.scores, obs.frame, self.gate.alarmed)
+            self.fallback_flags.append(bool(self.gate.in_fallback))
+        if self.video is not None and self.video.wants(obs.frame):
+            self.video.add(video_frame(self.sim, obs, self.alarm_labels[-1] if self.alarm_labels else 0, self.gate, self.pending))
+            self.pending = []
+        return control
+
+    def note(self, scores: np.ndarray, frame: int, alarmed: bool) -> None:
+        """Record the detector's verdict on a frame (an alarm below the arg-max names the likeliest attack)."""
+        label = int(np.argmax(scores)) if alarmed else 0
+        if alarmed and label == 0:
+            label = 1 + int(np.argmax(scores[1:]))
+        self.alarm_labels.append(label)
+        self.alarm_flags.append(alarmed)
+        if alarmed:
+            self.alarms.append({"frame": frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
+
+    def tick(self, control: Control) -> None:
+        """Step the world with the agent's control, score the tick, and record it."""
+        self.obs = self.sim.step(control)
         t1 = time.perf_counter()
-        tick = sim.tick()
-        new_events = criteria.update(tick)
-        criteria_time += time.perf_counter() - t1
-        rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, criteria.lane_dev.values[-1]))
-        if video is not None:
-            pending += new_events
+        tick = self.sim.tick()
+        new_events = self.criteria.update(tick)
+        self.criteria_time += time.perf_counter() - t1
+        self.rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, self.criteria.lane_dev.values[-1]))
+        if self.video is not None:
+            self.pending += new_events
+        self.snapshot(tick.frame, new_events)
+        pct = int(self.criteria.completion.percentage)
+        if pct > self.shown:
+            self.bar.update(pct - self.shown)
+            self.shown = pct
+
+    def snapshot(self, frame: int, new_events: list[str]) -> None:
+        """Keep the cameras of a frame worth showing: an infraction, a signal head in view, busy traffic, or every SNAPSHOT_EVERY frames."""
+        cams = self.obs.cameras
         if new_events:
-            snapshots.append((tick.frame, obs.cameras.copy(), "infraction:\n" + ", ".join(infraction_name(k) for k in new_events)))
-        elif lights_ahead and 0.0 < lights_ahead[0] - route.accum[criteria.completion.index] <= 16.0:
-            snapshots.append((tick.frame, obs.cameras.copy(), "light"))  # a signal head in view
-            lights_ahead.pop(0)
-        elif tick.frame - last_busy >= 300 and busy_view(sim):
-            snapshots.append((tick.frame, obs.cameras.copy(), "traffic"))  # vehicles and pedestrians ahead
-            last_busy = tick.frame
-        elif tick.frame % SNAPSHOT_EVERY == 0:
-            snapshots.append((tick.frame, obs.cameras.copy(), "periodic"))
-        pct = int(criteria.completion.percentage)
-        if pct > shown:
-            bar.update(pct - shown)
-            shown = pct
-        if criteria.done or (max_frames is not None and tick.frame >= max_frames):
-            break
-    bar.close()
-    loop_seconds = time.perf_counter() - loop0
-    if gate is not None:  # the gate timed its detector inside act()
-        detector_time = gate.detector_seconds
-        agent_time -= detector_time
-    sim.times.add("agent", agent_time)
-    sim.times.add("criteria", criteria_time)
-    if detector is not None or gate is not None:
-        sim.times.add("detector", detector_time)
-    columns = ("frame", "time", "x", "y", "yaw", "speed", "lane_deviation")
-    trace = {k: np.array([r[i] for r in rows], int if k == "frame" else float) for i, k in enumerate(columns)}
-    trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
-    if alarm_flags:  # the detector's label of each row's frame (-1: the last frame, never observed)
-        seen = alarm_labels[1 : len(rows) + 1]
-        trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
-    if gate is not None:  # whether the fallback, not the agent, answered each row's frame (False: the last, never observed)
-        held = fallback_flags[1 : len(rows) + 1]
-        trace["fallback"] = np.array(held + [False] * (len(rows) - len(held)), bool)
-    R = float(criteria.completion.percentage)
-    infractions = criteria.infractions()
-    outside = float(criteria.outside.percentage)
-    P = infraction_penalty(infractions, outside)
-    ldev = np.abs(trace["lane_deviation"])
-    status = (criteria.done or "cut") if fault is None else ("agent_timeout" if isinstance(fault[0], AgentTimeout) else "agent_error")
-    frames = int(sim.frame)
-    driver = agent if gate is None else gate.agent
-    result = {
-        "agent": getattr(driver, "name", type(driver).__name__),  # a gated agent: the agent it wraps (detector, fallback below)
-        "route": route.name,
-        "seed": seed,
-        "traffic": config.traffic,
-        "attack": {"name": getattr(config.attack, "name", "none"), "interval": config.schedule.interval if config.attack else None,
-                   "start": config.schedule.start if config.attack else None, "params": attack_params(config.attack)},
-        "detector": detector_name(detector if gate is None else gate.detector),
-        "fallback": gate.mode if gate is not None else "none",
-        "gate": gate.settings() if gate is not None and hasattr(gate, "settings") else None,
-        "route_length_m": round(route.length_m, 2),
-        "route_completion": round(R, 4),
-        "infraction_penalty": round(P, 6),
-        "driving_score": round(driving_score(R, P), 4),
-        "status": status,
-        "infractions": infractions,
-        "outside_route_lanes_pct": round(outside, 4),
-        "route_deviation": status == "route_deviation",
-        "vehicle_blocked": status == "blocked",
-        "route_timeout": status == "timeout",
-        "timeout_s": criteria.timeout,
-        "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4) if len(ldev) else 0.0, "std_abs": round(float(ldev.std()), 4) if len(ldev) else 0.0},
-        "frames": frames,
-        "sim_seconds": round(sim.time, 2),
-        "npc_vehicles": int(sim.min_alive[0]),
-        "pedestrians": int(sim.min_alive[1]),
-        "scripted_events": [e.record() for e in sim.events.events],
-        "npc_collisions": sim.traffic.npc_collisions,
-        "npc_red_light": sim.traffic.npc_red_light,
-        "npc_respawns": sim.traffic.respawns,
-        "criteria_table": criteria_row_of(infractions, R, outside, status),
-        "attacked_frames": int(sum(sim.attacked[: len(rows)])),  # attacked observations the agent answered (not the last, unanswered one)
-        "alarms": alarms,
-        **alarm_summary(sim.attacked[: len(alarm_flags)], alarm_flags, fallback_flags, route.length_m * R / 100.0),
-        "control_clipped": sim.control_clipped,
-        "control_nonfinite": sim.control_nonfinite,
-        "wall_seconds": round(time.perf_counter() - wall0, 2),
-        "ticks_per_second": round(frames / max(loop_seconds, 1e-9), 2),
-        "ms_per_stage": {k: round(1000 * v / max(frames, 1), 3) for k, v in sim.times.totals.items()},
-    }
-    if fault is not None:
-        error, frame, tb = fault
-        result["agent_error"] = {"type": type(error).__name__, "message": str(error)[:500], "frame": int(frame)}
-        return RunLog(result, trace, snapshots, tb)
-    return RunLog(result, trace, snapshots)
+            self.snapshots.append((frame, cams.copy(), "infraction:\n" + ", ".join(infraction_name(k) for k in new_events)))
+        elif self.lights_ahead and 0.0 < self.lights_ahead[0] - self.route.accum[self.criteria.completion.index] <= 16.0:
+            self.snapshots.append((frame, cams.copy(), "light"))
+            self.lights_ahead.pop(0)
+        elif frame - self.last_busy >= 300 and busy_view(self.sim):
+            self.snapshots.append((frame, cams.copy(), "traffic"))  # vehicles and pedestrians ahead
+            self.last_busy = frame
+        elif frame % SNAPSHOT_EVERY == 0:
+            self.snapshots.append((frame, cams.copy(), "periodic"))
+
+    def status(self) -> str:
+        """How the route ended: the criteria's verdict, "cut", "interrupted", or SOURCE_error / agent_timeout."""
+        if self.fault is not None:
+            return "agent_timeout" if isinstance(self.fault.error, AgentTimeout) else f"{self.fault.source}_error"
+        return "interrupted" if self.interrupted else (self.criteria.done or "cut")
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """The per-frame trace: the rows, and whether each row's observation was attacked, alarmed, answered by the fallback."""
+        rows, sim = self.rows, self.sim
+        columns = ("frame", "time", "x", "y", "yaw", "speed", "lane_deviation")
+        trace = {k: np.array([r[i] for r in rows], int if k == "frame" else float) for i, k in enumerate(columns)}
+        trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
+        if self.alarm_flags:  # the detector's label of each row's frame (-1: the last frame, never observed)
+            seen = self.alarm_labels[1 : len(rows) + 1]
+            trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
+        if self.gate is not None:  # whether the fallback, not the agent, answered each row's frame (False: the last, never observed)
+            held = self.fallback_flags[1 : len(rows) + 1]
+            trace["fallback"] = np.array(held + [False] * (len(rows) - len(held)), bool)
+        return trace
+
+    def log(self, wall0: float) -> RunLog:
+        """The run's result.json dict, trace and snapshots."""
+        sim, criteria, gate = self.sim, self.criteria, self.gate
+        if gate is not None:  # the gate timed its detector inside act()
+            self.detector_time = gate.detector_seconds
+            self.agent_time -= self.detector_time
+        sim.times.add("agent", self.agent_time)
+        sim.times.add("criteria", self.criteria_time)
+        watched = self.detector is not None or gate is not None
+        if watched:
+            sim.times.add("detector", self.detector_time)
+        trace = self.trace()
+        R = float(criteria.completion.percentage)
+        infractions = criteria.infractions()
+        outside = float(criteria.outside.percentage)
+        P = infraction_penalty(infractions, outside)
+        ldev = np.abs(trace["lane_deviation"])
+        status = self.status()
+        frames = int(sim.frame)
+        driver = self.agent if gate is None else gate.agent
+        attack = sim.cfg.attack
+        result = {
+            "agent": getattr(driver, "name", type(driver).__name__),  # a gated agent: the agent it wraps (detector, fallback below)
+            "route": self.route.name,
+            "seed": self.seed,
+            "traffic": sim.cfg.traffic,
+            "attack": {"name": getattr(attack, "name", "none"), "interval": sim.cfg.schedule.interval if attack else None,
+                       "start": sim.cfg.schedule.start if attack else None, "params": attack_params(attack)},
+            "detector": detector_name(self.detector if gate is None else gate.detector),
+            "fallback": gate.mode if gate is not None else "none",
+            "gate": gate.settings() if gate is not None and hasattr(gate, "settings") else None,
+            "route_length_m": round(self.route.length_m, 2),
+            "route_completion": round(R, 4),
+            "infraction_penalty": round(P, 6),
+            "driving_score": round(driving_score(R, P), 4),
+            "status": status,
+            "infractions": infractions,
+            "outside_route_lanes_pct": round(outside, 4),
+            "route_deviation": status == "route_deviation",
+            "vehicle_blocked": status == "blocked",
+            "route_timeout": status == "timeout",
+            "timeout_s": criteria.timeout,
+            "lane_deviation": {"mean_abs": round(float(ldev.mean()), 4) if len(ldev) else 0.0, "std_abs": round(float(ldev.std()), 4) if len(ldev) else 0.0},
+            "frames": frames,
+            "sim_seconds": round(sim.time, 2),
+            "npc_vehicles": int(sim.min_alive[0]),
+            "pedestrians": int(sim.min_alive[1]),
+            "scripted_events": [e.record() for e in sim.events.events],
+            "npc_collisions": sim.traffic.npc_collisions,
+            "npc_red_light": sim.traffic.npc_red_light,
+            "npc_respawns": sim.traffic.respawns,
+            "criteria_table": criteria_row_of(infractions, R, outside, status),
+            "attacked_frames": int(sum(sim.attacked[: len(self.rows)])),  # attacked observations the agent answered (not the last, unanswered one)
+            "alarms": self.alarms,
+            **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, self.fallback_flags, self.route.length_m * R / 100.0)
+               if watched else {}),
+            "control_clipped": sim.control_clipped,
+            "control_nonfinite": sim.control_nonfinite,
+            "wall_seconds": round(time.perf_counter() - wall0, 2),
+            "ticks_per_second": round(frames / max(self.loop_seconds, 1e-9), 2),
+            "ms_per_stage": {k: round(1000 * v / max(frames, 1), 3) for k, v in sim.times.totals.items()},
+        }
+        if self.fault is None:
+            return RunLog(result, trace, self.snapshots)
+        error = self.fault.error
+        result[f"{self.fault.source}_error"] = {"type": type(error).__name__, "message": str(error)[:500], "frame": self.fault_frame}
+        return RunLog(result, trace, self.snapshots, self.fault.source, self.fault.frames)
 
 
 def video_frame(sim: Simulation, obs, alarm_label: int, gate, infractions: list[str]) -> VideoFrame:

@@ -3,7 +3,11 @@ line once and consumed by `testbed.route`, `testbed.bench` and `testbed.sweep`, 
 from __future__ import annotations
 
 import argparse
+import math
+import re
 from dataclasses import asdict, dataclass, replace
+
+import numpy as np
 
 from agents.gate import FALLBACKS
 from attacks import ATTACKS, make_attack
@@ -17,6 +21,7 @@ from testbed.sim import TRAFFIC_PRESETS, SimConfig
 from worlds.routes import Route, load_route
 
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
+MAX_AGENT_TIMEOUT = 3600.0  # s: the longest --agent-timeout (the interval timer takes no more than a finite number)
 FALLBACK_MODES = ("none", *FALLBACKS)
 
 
@@ -36,6 +41,11 @@ def build_attack(name: str, epsilon: int = 8, severity: str = "high") -> Attack 
     return attack
 
 
+def slug(text: str) -> str:
+    """A safe folder-name part: letters, digits, '-', '_' and '.' only, never '..' at its ends (an agent's name or spec may be a path)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-.") or "agent"
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """Everything that decides a closed-loop run; the same spec gives the same run, bit for bit."""
@@ -53,7 +63,7 @@ class RunSpec:
     height: int = 96
     blank_cameras: bool = False
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
-    fallback: str = "none"  # none, brake or hold: the detector gates a fallback controller (SPEC 9); needs a detector
+    fallback: str = "none"  # none, brake or hold: the detector gates a fallback controller; needs a detector
     agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
 
     def record(self, route: str) -> dict:
@@ -80,30 +90,54 @@ class RunSpec:
         return cls(**values)
 
     def route_names(self) -> list[str]:
-        """The route names in the spec, in order."""
-        return [name.strip() for name in self.route.split(",") if name.strip()]
+        """The route names in the spec, in order; UsageError on an empty entry or a route given twice."""
+        names = [name.strip() for name in self.route.split(",")]
+        if not any(names):
+            raise UsageError("no route given")
+        if not all(names):
+            raise UsageError(f"--route {self.route!r} has an empty entry between its commas")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise UsageError(f"--route names {', '.join(twice)} more than once: each route is driven once into its own folder")
+        return names
 
     def routes(self) -> list[Route]:
         """Load the routes (ValueError on an unknown one)."""
-        names = self.route_names()
-        if not names:
-            raise UsageError("no route given")
-        return [load_route(name) for name in names]
+        return [load_route(name) for name in self.route_names()]
 
     def check(self) -> None:
-        """Raise UsageError or ValueError with one line if any value is out of range."""
+        """Raise UsageError with one line if any value has the wrong type or is out of range (the CLIs and the
+        Gymnasium env validate through here, so both accept and refuse the same runs)."""
+        defaults = asdict(RunSpec())
+        for key, value in asdict(self).items():
+            want = type(defaults[key])
+            if want is float:
+                ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            else:
+                ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) if want is int else type(value) is want
+            if not ok:
+                raise UsageError(f"{key} must be {'a number' if want is float else 'an integer' if want is int else 'a ' + want.__name__}, "
+                                 f"got {value!r:.60}")
+        self.route_names()
         lo, hi = CAMERA_SIDE
         if not (lo <= self.width <= hi and lo <= self.height <= hi):
             raise UsageError(f"camera size {self.width}x{self.height} out of range; valid: {lo}..{hi} per side")
         if self.seed < 0:
             raise UsageError(f"seed must be a non-negative integer, got {self.seed}")
-        if not self.agent_timeout >= 0:
-            raise UsageError(f"--agent-timeout must be >= 0 seconds (0: no limit), got {self.agent_timeout}")
+        if self.traffic not in TRAFFIC_PRESETS:
+            raise UsageError(f"unknown traffic {self.traffic!r}; valid: {', '.join(TRAFFIC_PRESETS)}")
+        if self.interval < 1 or self.attack_start < 0:
+            raise UsageError(f"the attack schedule needs --interval >= 1 and --attack-start >= 0, got {self.interval} and {self.attack_start}")
+        if self.epsilon not in EPSILONS:
+            raise UsageError(f"SNAL epsilon must be one of {', '.join(map(str, EPSILONS))}, got {self.epsilon}")
+        if self.severity not in SEVERITY:
+            raise UsageError(f"unknown ESIA severity {self.severity!r}; valid: {', '.join(SEVERITY)}")
+        if not (math.isfinite(self.agent_timeout) and 0 <= self.agent_timeout <= MAX_AGENT_TIMEOUT):
+            raise UsageError(f"--agent-timeout must be 0 (no limit) to {MAX_AGENT_TIMEOUT:g} seconds, got {self.agent_timeout}")
         if self.fallback not in FALLBACK_MODES:
             raise UsageError(f"unknown fallback {self.fallback!r}; valid: {', '.join(FALLBACK_MODES)}")
         if self.fallback != "none" and self.detector == "none":
             raise UsageError("--fallback needs a --detector to gate it (e.g. --detector ad2)")
-        Schedule(self.interval, self.attack_start)
 
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""

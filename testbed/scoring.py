@@ -1,4 +1,4 @@
-"""Leaderboard 1.0 scores (SPEC 5): infraction penalty, driving score, multi-route aggregation."""
+"""Leaderboard 1.0 scores: infraction penalty, driving score, multi-route aggregation."""
 from __future__ import annotations
 
 import numpy as np

@@ -11,7 +11,7 @@ from worlds.bullet import pb
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Camera rig of SPEC 2: left, centre, right; overlapping 100-degree views."""
+    """Camera rig: left, centre, right; overlapping 100-degree views."""
 
     width: int = 160
     height: int = 96

@@ -10,6 +10,7 @@ from testbed.collision import STATIC_ID, StaticWorld
 from testbed.contracts import Attack, Control, Observation, Schedule, WorldView
 from testbed.criteria import Tick
 from testbed.events import EventRunner, plan_events
+from testbed.faults import call_plugin, checked_cameras
 from testbed.lights import light_states
 from testbed.planner import RoutePlanner, to_ego
 from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading
@@ -151,8 +152,8 @@ class Simulation:
             cams = self.cameras.render(e.x, e.y, e.yaw)
         t1 = time.perf_counter()
         hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
-        if hit:
-            cams = self.cfg.attack(cams, self.attack_rng)
+        if hit:  # a user attack's fault, or output that breaks the contract, is a PluginFault("attack")
+            cams = checked_cameras(call_plugin("attack", self.cfg.attack, cams, self.attack_rng), cams)
         self.attacked.append(hit)
         t1b = time.perf_counter()
         lidar = self._scan()

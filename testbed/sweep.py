@@ -9,7 +9,7 @@ paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus
 fuser and safety) paper_vs_ours.md / .csv, the paper's Tables 2-4 beside ours, and claims.md, its
 headline claims checked against our intervals (reports.paper).
 
-With `--detector ad2 --fallback brake|hold` every configuration is also run gated (SPEC 9), and
+With `--detector ad2 --fallback brake|hold` every configuration is also run gated, and
 gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
 bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
 `--video` records run.mp4 in the folder of every run the sweep runs (finished runs are not redone for it).
@@ -35,13 +35,13 @@ from reports.io import atomic_write_text
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
-from testbed.runspec import FALLBACK_MODES, RunSpec, build_attack
+from testbed.runspec import FALLBACK_MODES, RunSpec, build_attack, slug
 
 PROG = "python -m testbed.sweep"
 
 
 def paper_grid() -> list[dict]:
-    """The 19 attack configurations of SPEC 7 (no attack first)."""
+    """The 19 attack configurations of the paper (no attack first)."""
     grid = [{"attack": "none", "interval": 1}]
     grid += [{"attack": "poltergeist", "interval": d} for d in (1, 4, 11)]
     grid += [{"attack": "snal", "epsilon": e, "interval": d} for e in (4, 8) for d in (1, 4, 11)]
@@ -64,11 +64,6 @@ LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + [f"seed{n
 # what a preset runs unless --agents / --routes / --seeds say otherwise
 PRESET_DEFAULTS = {"leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"}}
 DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0"}
-
-
-def slug(text: str) -> str:
-    """A safe folder-name part: letters, digits, '-' and '.' only (an agent spec may be a path)."""
-    return re.sub(r"[^A-Za-z0-9.-]+", "-", text).strip("-.") or "agent"
 
 
 def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
@@ -154,7 +149,7 @@ def remove_stale_temporaries(folders: list[Path]) -> int:
     return n
 
 
-FAILED_STATUSES = ("agent_error", "agent_timeout")
+FAILED_STATUSES = ("agent_error", "agent_timeout", "attack_error", "detector_error", "interrupted")  # redone on a rerun
 SWEEP_LOG = "sweep_log.jsonl"
 ERROR_FILE = "error.txt"
 
@@ -213,9 +208,9 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
         raise
     r = log.result
     if r["status"] in FAILED_STATUSES:
-        error = r.get("agent_error", {})
-        atomic_write_text(out / ERROR_FILE, f"{r['status']} at frame {error.get('frame')}: {error.get('type')}: {error.get('message')}\n\n"
-                          + (log.agent_traceback or ""))
+        error = r.get(f"{log.failed}_error", {})
+        atomic_write_text(out / ERROR_FILE, f"{r['status']} at frame {error.get('frame', r['frames'])}: {error.get('type', '')}: {error.get('message', '')}\n\n"
+                          + (log.user_traceback or ""))
     return folder
 
 
@@ -339,6 +334,11 @@ def main(argv=None) -> int:
     except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
     jobs = [(spec, str(run_folder(out, spec, names[spec.agent], len(routes) > 1))) for spec in specs]
+    folders = [f for _, f in jobs]
+    twice = sorted({Path(f).name for f in folders if folders.count(f) > 1})
+    if twice:  # the same agent, route, configuration and seed given twice (or two agents of one name)
+        return fail(PROG, f"{len(twice)} runs would be made twice into one folder ({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}): "
+                    "give each agent, route, seed and grid configuration once")
     todo = [j for j in jobs if to_run(Path(j[1]))]
     retried = sum(finished(Path(f)) or (Path(f) / ERROR_FILE).exists() for _, f in todo)
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
@@ -365,8 +365,10 @@ def main(argv=None) -> int:
         r = json.loads((Path(folder) / "result.json").read_text())
         results.append(r)
         done.append(folder)
-        with np.load(Path(folder) / "trace.npz") as z:
-            with_traces.append((r, {k: z[k] for k in z.files}))
+        trace = Path(folder) / "trace.npz"
+        if trace.is_file():  # a run copied back from a published study has no trace (Figure 4 leaves it out)
+            with np.load(trace) as z:
+                with_traces.append((r, {k: z[k] for k in z.files}))
     from reports.leaderboard import write_leaderboard
     from reports.paper import write_paper_comparison
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
@@ -374,16 +376,16 @@ def main(argv=None) -> int:
     if not results:
         print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
         return 1
-    plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # the paper's tables: the agents on their own
-    plain_results = [r for r, _ in plain]
+    plain_results = [r for r in results if r.get("fallback", "none") == "none"]  # the paper's tables: the agents on their own
+    plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # those with traces, for Figure 4
     if args.preset == "leaderboard" and not args.grid:
-        written = [write_leaderboard(plain_results, out)] if plain else []
+        written = [write_leaderboard(plain_results, out)] if plain_results else []
     else:
-        written = write_tables(plain_results, out) if plain else []
+        written = write_tables(plain_results, out) if plain_results else []
         if plain:
             figure4(plain, out / "figure4_lane_deviation.png")
             written.append(out / "figure4_lane_deviation.png")
-        if len(routes) > 1 and plain:
+        if len(routes) > 1 and plain_results:
             written.append(write_leaderboard(plain_results, out))
         if any(r["agent"] in ("fuser", "safety") for r in plain_results):  # the paper's agents: its Tables 2-4 beside ours, its claims
             written += write_paper_comparison(plain_results, out)

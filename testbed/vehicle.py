@@ -1,4 +1,4 @@
-"""Kinematic bicycle model with actuator limits (SPEC 4)."""
+"""Kinematic bicycle model with actuator limits."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace

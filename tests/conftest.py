@@ -76,7 +76,7 @@ def cli():
 @pytest.fixture
 def golden():
     """`check(key, about, *parts)`: the SHA-256 of `parts` (dicts as canonical JSON, arrays as their bytes) must equal
-    tests/testbed/golden.json's for `key` (issue 19: the same bits on any x86-64 machine set up with the README's
+    tests/testbed/golden.json's for `key` (the same bits on any x86-64 machine set up with the README's
     command). Refresh on purpose, in one process: `AD2_REFRESH_GOLDEN=1 pytest -n 0 -m golden`; say why in the commit."""
 
     def check(key: str, about: str, *parts) -> None:

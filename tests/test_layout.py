@@ -1,4 +1,4 @@
-"""The import rules of README "How the code is laid out", read from the source with `ast` (nothing may import tests)."""
+"""The import rules of the layout (docs/design.md), read from the source with `ast` (nothing may import tests)."""
 import ast
 from pathlib import Path
 

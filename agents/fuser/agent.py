@@ -73,7 +73,7 @@ STEER_SCALE = CARLA_MAX_STEER / float(np.degrees(VehicleParams().max_steer))
 
 
 class WaypointController:
-    """TransFuser's controller (SPEC 6): speed from the first two waypoints; steer at their midpoint,
+    """TransFuser's controller: speed from the first two waypoints; steer at their midpoint,
     or, given the predicted path, at the path point as far ahead (TransFuser++'s decoupling).
     The turn PID's output is scaled by STEER_SCALE, so it asks for the wheel angle it would in CARLA."""
 

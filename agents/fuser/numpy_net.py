@@ -1,4 +1,4 @@
-"""`FuserNet`'s forward pass in numpy, for driving: the same bits on any x86-64 CPU (issue 19; why: testbed.numpy_nn).
+"""`FuserNet`'s forward pass in numpy, for driving: the same bits on any x86-64 CPU (why: testbed.numpy_nn).
 
 Training stays in torch; `NumpyFuserNet(net)` copies an eval-mode `FuserNet`'s weights (BatchNorm folded
 into the convolutions).

@@ -1,4 +1,4 @@
-"""InterFuser's safety controller (SPEC 6): limit speed by the free distance along the predicted path."""
+"""InterFuser's safety controller: limit speed by the free distance along the predicted path."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,7 +1,7 @@
 """Walkers tracked in the lidar for safety's rule: small clusters followed over the last second, with their velocity.
 
 The density head rarely maps a walker who steps in from the side while the car stands at a stop line
-(sessions 15-17), and a static box of lidar returns cannot see one coming (session 15). InterFuser's
+and a static box of lidar returns cannot see one coming. InterFuser's
 controller keeps a short history of objects and predicts them forward; this does that with lidar
 clusters: points at body height are grouped on a 0.5 m grid, clusters small enough to be a person are
 followed in an odometry frame (speed and compass), and tracks that move at walking pace are handed to

@@ -74,7 +74,7 @@ class RaisesInInit:
 
 
 class RaisesAtFrame50:
-    """Drives on, then raises at frame 50 (issue 16's failure-isolation check)."""
+    """Drives on, then raises at frame 50 (the sweep's failure-isolation check)."""
 
     name = "raises50"
 
@@ -85,3 +85,57 @@ class RaisesAtFrame50:
         if obs.frame == 50:
             raise RuntimeError("planner lost at frame 50")
         return Control(throttle=0.3)
+
+
+class ExitsInAct:
+    name = "exits"
+
+    def reset(self, route, rng):
+        pass
+
+    def act(self, obs):
+        import sys
+
+        if obs.frame >= 3:
+            sys.exit(4)
+        return Control(throttle=0.3)
+
+
+class ExitsInInit:
+    def __init__(self):
+        import sys
+
+        sys.exit(4)
+
+
+class InterruptsInAct(ExitsInAct):
+    name = "interrupts"
+
+    def act(self, obs):
+        if obs.frame >= 3:
+            raise KeyboardInterrupt
+        return Control(throttle=0.3)
+
+
+class CtrlC(ExitsInAct):
+    """Sends the process a real SIGINT, as a user's Ctrl-C does, at frame 3."""
+
+    name = "ctrl-c"
+
+    def act(self, obs):
+        import os
+        import signal
+
+        if obs.frame == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+        return Control(throttle=0.3)
+
+
+class NameRaises(ExitsInAct):
+    @property
+    def name(self):
+        raise RuntimeError("no name yet")
+
+
+class EvilName(ExitsInAct):
+    name = "../../evil/name"

@@ -1,4 +1,4 @@
-"""The learned agents drive on a numpy copy of their network (issue 19: torch's MKL and oneDNN kernels differ by CPU vendor)."""
+"""The learned agents drive on a numpy copy of their network (torch's MKL and oneDNN kernels differ by CPU vendor)."""
 import json
 import os
 import subprocess

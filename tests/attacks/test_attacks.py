@@ -1,4 +1,4 @@
-"""Attack contracts (SPEC 7) over many random images and seeds."""
+"""Attack contracts over many random images and seeds."""
 import cv2
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The paper's Tables 2-4 as transcribed in reports/paper_driving.json, paper_vs_ours and the claims check (issue 16)."""
+"""The paper's Tables 2-4 as transcribed in reports/paper_driving.json, paper_vs_ours and the claims check."""
 import re
 from pathlib import Path
 

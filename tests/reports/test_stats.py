@@ -45,7 +45,7 @@ def test_summary_rows_print_mean_interval_and_n():
 
 
 def test_summary_rows_aggregate_seeds_and_routes():
-    """Issue 16: runs of one configuration on two routes x three seeds are one cell of n = 6, checked against scipy."""
+    """Runs of one configuration on two routes x three seeds are one cell of n = 6, checked against scipy."""
     ds = {("town1/route0", 0): 100.0, ("town1/route0", 1): 42.0, ("town1/route0", 2): 80.0,
           ("town1/route1", 0): 10.0, ("town1/route1", 1): 55.0, ("town1/route1", 2): 100.0}
     results = [{**result("safety", "poltergeist", s, v, r=v), "route": route} for (route, s), v in ds.items()]

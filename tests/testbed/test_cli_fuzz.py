@@ -12,6 +12,9 @@ from testbed import bench, route, sweep
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+EXAMPLES = 170  # per command line: 510 in all
+
+
 class WouldRun(Exception):
     """Validation passed: the run would start here."""
 
@@ -22,16 +25,19 @@ def stop(*args, **kwargs):
 
 odd_text = st.sampled_from(["", " ", "-1", "0", "1e9", "99999999999999999999", "nan", "inf", "abc", "/", "..", "a/b/c", "x.py:Y", ":", ",", "town1/route99",
                             "town1/smoke", "seed5/route0", "atlantis/route0", "fuser", "expert", "safety", "tests/agents/straight.py:Straight",
-                            "tests/agents/missing.py:X", "-5", "3.5", "4", "8", "low", "high", "none", "snal", "esia", "poltergeist", "ad2"])
+                            "tests/agents/missing.py:X", "-5", "3.5", "4", "8", "low", "high", "none", "snal", "esia", "poltergeist", "ad2",
+                            "brake", "hold", "town1/smoke,town1/smoke", "town1/smoke,,", "0,0", "tests/agents/faulty.py:NameRaises",
+                            "tests/attacks/faulty.py:Raises", "tests/detectors/faulty.py:TwoScores", "../../x"])
 ints = st.one_of(st.integers(-10**12, 10**12), st.sampled_from([0, 1, -1, 16, 1024, 1025, 15]))
 value = st.one_of(odd_text, ints.map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr))
 
 RUN_OPTIONS = ["--agent", "--route", "--seed", "--traffic", "--attack", "--interval", "--attack-start", "--epsilon", "--severity", "--width",
-               "--height", "--detector", "--agent-timeout", "--bogus"]
+               "--height", "--detector", "--fallback", "--agent-timeout", "--bogus"]
 CLIS = {
     "route": (route.main, RUN_OPTIONS, ["--blank-cameras", "--no-progress"]),
     "bench": (bench.main, [*RUN_OPTIONS, "--frames"], ["--blank-cameras"]),
-    "sweep": (sweep.main, ["--preset", "--agents", "--route", "--traffic", "--seeds", "--workers", "--bogus"], []),
+    "sweep": (sweep.main, ["--preset", "--agents", "--route", "--traffic", "--seeds", "--workers", "--intervals", "--detector", "--fallback",
+                           "--bogus"], []),
 }
 
 
@@ -50,7 +56,7 @@ def test_generated_arguments_never_give_a_traceback(cli, tmp_path, monkeypatch, 
     monkeypatch.setattr(sweep, "ProcessPoolExecutor", stop)
     outcomes = {"rejected": 0, "valid": 0}
 
-    @settings(max_examples=70, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], database=None)
+    @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], database=None)
     @given(arg_lists(options, flags))
     def check(argv):
         out = ["--out", str(tmp_path / "out")]
@@ -69,4 +75,4 @@ def test_generated_arguments_never_give_a_traceback(cli, tmp_path, monkeypatch, 
         outcomes["rejected"] += 1
 
     check()
-    assert outcomes["rejected"] + outcomes["valid"] >= 70 and outcomes["rejected"] > 0
+    assert outcomes["rejected"] + outcomes["valid"] >= EXAMPLES and outcomes["rejected"] > 0

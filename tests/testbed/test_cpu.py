@@ -1,4 +1,4 @@
-"""The project pins every library's CPU code path to AVX2 before they load (issue 19: the same seed, the same run)."""
+"""The project pins every library's CPU code path to AVX2 before they load (the same seed, the same run on any machine)."""
 import os
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""SPEC 5 rules on synthetic trajectories; expected R, P and DS are worked out by hand in each test."""
+"""The Leaderboard rules on synthetic trajectories; expected R, P and DS are worked out by hand in each test."""
 import numpy as np
 import pytest
 

@@ -75,6 +75,6 @@ def test_learned_agent_completes_smoke(name, learned_runs):
 @pytest.mark.parametrize("name", ["fuser", "safety"])
 def test_golden_result(name, learned_runs, golden):
     """The run's result.json (minus wall-clock keys) hashes to the committed digest, on any x86-64 machine set up
-    with the README's command (issue 19)."""
+    with the README's command."""
     r = learned_runs[name]
     golden(name, f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", without_wall_clock(r))

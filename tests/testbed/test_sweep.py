@@ -63,7 +63,7 @@ def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):
 
 @pytest.mark.slow
 def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(cli, tmp_path):
-    """Issue 16: an agent that raises at frame 50 fails its runs, the sweep goes on and writes every table (the cell
+    """An agent that raises at frame 50 fails its runs, the sweep goes on and writes every table (the cell
     marked), lists the failed runs with their messages, and a rerun redoes those runs only."""
     args = ("testbed.sweep", "--preset", "mini", "--agents", "expert,tests/agents/faulty.py:RaisesAtFrame50", "--route", "town1/smoke",
             "--traffic", "none", "--out", str(tmp_path))

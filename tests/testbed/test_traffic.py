@@ -1,5 +1,5 @@
 """Traffic: NPCs obey lights and avoid each other, pedestrians cross by the rules, events are placed,
-and a reckless agent's infractions are scored as SPEC 5 says."""
+and a reckless agent's infractions are scored as the Leaderboard rules say."""
 import sys
 from pathlib import Path
 
@@ -101,7 +101,7 @@ def test_reckless_agent_is_penalised():
 
 @pytest.mark.slow
 def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
-    """Issue 19: a car that keeps its throttle on against a pedestrian it hit used to renew the pedestrian's 5 s
+    """A car that keeps its throttle on against a pedestrian it hit used to renew the pedestrian's 5 s
     freeze every tick, so neither ever moved again (safety was 'blocked' 180 s later). The freeze now starts once
     per contact: the pedestrian walks on and the car drives on."""
     from testbed.contracts import Control
@@ -158,7 +158,7 @@ def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
 
 
 def test_walker_does_not_walk_into_a_standing_car(crowd):
-    """Issue 19: walkers walked into a car that had stood for seconds. A walker now stops short of a standing
+    """Walkers used to walk into a car that had stood for seconds. A walker now stops short of a standing
     ego and turns back; a moving ego is not looked at, so a car that drives into someone still hits them."""
     from testbed.pedestrians import EGO_CLEARANCE
     from worlds.actors import WALKER_RADIUS

@@ -1,4 +1,4 @@
-"""Bicycle model limits (SPEC 4)."""
+"""Bicycle model limits."""
 import numpy as np
 
 from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle

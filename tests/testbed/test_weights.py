@@ -6,6 +6,7 @@ import torch
 from safetensors.torch import save_file
 
 from testbed.plugins import PluginLoadError
+from testbed.record import file_digest
 from testbed.weights import load_weights, save_weights
 
 
@@ -28,11 +29,64 @@ def test_random_data_in_a_valid_file_is_noticed(tmp_path):
 def test_non_finite_weights_and_bad_cards_fail_clearly(tmp_path):
     path = tmp_path / "w.safetensors"
     save_file({"weight": torch.full((2, 3), float("nan")), "bias": torch.zeros(2)}, str(path))
+    (tmp_path / "w.json").write_text(json.dumps({"weights_sha256": file_digest(path)}))
     with pytest.raises(PluginLoadError, match="non-finite values.*retrain with: python -m x.train"):
         load_weights(torch.nn.Linear(3, 2), path, "python -m x.train")
     save_file({"weight": torch.zeros(2, 3), "bias": torch.zeros(2)}, str(path))
     (tmp_path / "w.json").write_text("{not json")
     with pytest.raises(PluginLoadError, match=r"w\.json is not valid JSON"):
         load_weights(torch.nn.Linear(3, 2), path, "python -m x.train")
-    (tmp_path / "w.json").write_text(json.dumps({"note": "no digest: user weights"}))
-    assert load_weights(torch.nn.Linear(3, 2), path, "python -m x.train") == {"note": "no digest: user weights"}
+    (tmp_path / "w.json").write_text(json.dumps({"note": "no digest"}))
+    with pytest.raises(PluginLoadError, match="holds no weights_sha256"):
+        load_weights(torch.nn.Linear(3, 2), path, "python -m x.train")
+    (tmp_path / "w.json").unlink()
+    with pytest.raises(PluginLoadError, match="has no card w.json"):
+        load_weights(torch.nn.Linear(3, 2), path, "python -m x.train")
+
+
+def test_what_the_loader_trusts_is_in_the_file_its_digest_covers(tmp_path):
+    path = tmp_path / "w.safetensors"
+    save_weights(torch.nn.Linear(3, 2), path, {"model": "x"}, "model", loader={"input_size": [48, 80]})
+    card = json.loads((tmp_path / "w.json").read_text())
+    assert card["input_size"] == [48, 80] and load_weights(torch.nn.Linear(3, 2), path, "retrain")["loader"] == {"input_size": [48, 80]}
+    (tmp_path / "w.json").write_text(json.dumps({**card, "input_size": [2, 3]}))  # an edited card no longer speaks for the file
+    with pytest.raises(PluginLoadError, match=r"says input_size \[2, 3\] but its weights file says \[48, 80\]"):
+        load_weights(torch.nn.Linear(3, 2), path, "retrain")
+
+
+def test_the_shipped_detector_refuses_a_corrupt_or_cardless_file(tmp_path):
+    import shutil
+
+    from detectors import DetectorLoadError
+    from detectors.ad2 import AD2, WEIGHTS
+
+    copy = tmp_path / "ad2.safetensors"
+    shutil.copy(WEIGHTS, copy)
+    with pytest.raises(DetectorLoadError, match="has no card"):
+        AD2(copy)
+    shutil.copy(WEIGHTS.with_suffix(".json"), tmp_path / "ad2.json")
+    assert AD2(copy).size == (48, 80)
+    data = bytearray(copy.read_bytes())
+    data[-100] ^= 0xFF  # one flipped byte in the tensors
+    copy.write_bytes(bytes(data))
+    with pytest.raises(DetectorLoadError, match="sha256 differs"):
+        AD2(copy)
+
+
+def test_checkpoints_load_without_unpickling_objects(tmp_path):
+    """A checkpoint's trainer state is plain data, so torch.load(weights_only=True) takes it (numpy scalars become floats)."""
+    import numpy as np
+
+    from testbed.weights import resume_checkpoint, save_checkpoint
+
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.AdamW(net.parameters())
+    net(torch.randn(4, 3)).sum().backward()
+    opt.step()
+    save_checkpoint(tmp_path / "c.pt", net, opt, {"epoch": 2, "best": np.inf, "log": [{"loss": np.float32(0.5)}]})
+    again = torch.nn.Linear(3, 2)
+    state = resume_checkpoint(tmp_path / "c.pt", again, torch.optim.AdamW(again.parameters()))
+    assert state == {"epoch": 2, "best": float("inf"), "log": [{"loss": 0.5}]} and torch.equal(again.weight, net.weight)
+    torch.save({"model": {}, "opt": {}, "state": np.float64(1.0)}, tmp_path / "evil.pt")  # an object weights_only refuses
+    with pytest.raises(Exception, match="[Ww]eights only load failed"):
+        resume_checkpoint(tmp_path / "evil.pt", again, torch.optim.AdamW(again.parameters()))
