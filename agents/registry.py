@@ -17,12 +17,12 @@ class AgentLoadError(PluginLoadError):
 
 def load_agent(spec: str):
     """Instantiate the agent named by `spec` (a registered name or a `...:ClassName` reference)."""
-    cls = load_plugin_class(spec, REGISTERED, "agent", AgentLoadError)
+    cls = load_plugin_class(spec, REGISTERED, "agent", error=AgentLoadError)
     agent = instantiate(cls, spec, "agent", AgentLoadError)
     for attr in ("reset", "act"):
         if not callable(getattr(agent, attr, None)):
             raise AgentLoadError(f"{spec!r} is not an Agent: it has no {attr}() method")
-    name = plugin_name(agent, spec, cls.__name__, "agent", AgentLoadError)
+    name = plugin_name(agent, spec, cls.__name__, kind="agent", error=AgentLoadError)
     try:
         agent.name = name  # read once: the harness names runs and folders by it
     except AttributeError:  # a read-only property that gave a valid name

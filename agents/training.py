@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 import zipfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -222,17 +223,37 @@ def evaluate(model: FuserNet, data: dict, idx: np.ndarray, batch: int) -> dict[s
 
 def export(model: FuserNet, path: Path, card: dict) -> None:
     """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
-    save_weights(model, path, card, "agent")
+    save_weights(model, path, card, kind="agent")
 
-def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, work: Path, minutes: float, max_epochs: int, batch: int, lr: float, seed: int,
-                 command: str, threads: int = 0, init: Path | None = None, density_only: bool = False) -> dict:
-    """Train until `max_epochs` or the time budget; resume from `work`/checkpoint.pt when present.
+@dataclass(frozen=True)
+class TrainSettings:
+    """One training run of `fuser` or `safety`, as its command line gives it; the weights card records it."""
 
-    `init` starts a fresh run from existing safetensors weights (fine-tuning) instead of random ones;
-    safety may start from fuser weights, its extra heads then start random. `density_only` refits the
-    density head alone on the frozen trunk of `init` (features computed once), so every driving output stays bit-identical."""
+    name: str = "fuser"
+    extra_heads: bool = False  # safety's rule-state and object-density heads
+    data: str = "data/demos"  # the demonstration shards (python -m agents.collect)
+    weights: str = "agents/fuser/weights.safetensors"  # where the best weights go
+    work: str = "runs/train_fuser"  # checkpoint and log; rerun to resume
+    minutes: float = 50.0  # wall-clock budget (stops after the epoch in progress)
+    epochs: int = 40
+    batch: int = 64
+    lr: float = 3e-4
+    seed: int = 0
+    threads: int = 0  # torch threads (0: all cores)
+    init: str | None = None  # start from these weights (fine-tune) instead of random ones; safety may start from fuser's
+    density_only: bool = False  # refit the density head alone on the frozen trunk of `init`: every driving output stays bit-identical
+    command: str = ""  # the command line that made the run, for the card
+
+
+def run_training(settings: TrainSettings) -> dict:
+    """Train until `settings.epochs` or the time budget; resume from the work folder's checkpoint.pt when present.
+    Returns the trainer's state (epochs done, the best validation loss, the log)."""
+    s = settings
+    name, extra_heads, data_dir, weights, work = s.name, s.extra_heads, Path(s.data), Path(s.weights), Path(s.work)
+    minutes, max_epochs, batch, lr, seed, command, init, density_only = s.minutes, s.epochs, s.batch, s.lr, s.seed, s.command, s.init, s.density_only
     if density_only and (init is None or not extra_heads):
         raise ValueError("density_only refits the safety network's density head on the trunk of init weights")
+    threads = s.threads
     torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
     torch.manual_seed(seed)
     data = load_shards(data_dir)
@@ -295,13 +316,13 @@ def run_training(name: str, extra_heads: bool, data_dir: Path, weights: Path, wo
                 "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
                 "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)),
                          "val_episodes": sorted(int(e) for e in val_eps)},
-                "settings": {"batch": batch, "lr": lr, "seed": seed, "minutes": minutes, "max_epochs": max_epochs, "extra_heads": extra_heads,
+                "settings": {**{k: v for k, v in asdict(s).items() if k not in ("name", "command")}, "max_epochs": max_epochs,
                              "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
                              "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
                              "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
                              "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
                              "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0, "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
-                             "density_only": density_only, "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06"},
+                             "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06"},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
             }

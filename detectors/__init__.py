@@ -15,12 +15,12 @@ class DetectorLoadError(PluginLoadError):
 
 def make_detector(spec: str):
     """Instantiate the detector named by `spec` (a registered name or a `...:ClassName` reference)."""
-    cls = load_plugin_class(spec, DETECTORS, "detector", DetectorLoadError)
+    cls = load_plugin_class(spec, DETECTORS, "detector", error=DetectorLoadError)
     detector = instantiate(cls, spec, "detector", DetectorLoadError)
     for attr in ("reset", "observe", "predict"):
         if not callable(getattr(detector, attr, None)):
             raise DetectorLoadError(f"{spec!r} is not a Detector: it has no {attr}() method")
-    name = plugin_name(detector, spec, cls.__name__, "detector", DetectorLoadError)
+    name = plugin_name(detector, spec, cls.__name__, kind="detector", error=DetectorLoadError)
     try:
         detector.name = name  # read once: result.json names the detector by it
     except AttributeError:

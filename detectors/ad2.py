@@ -179,7 +179,7 @@ class AD2:
 
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = AD2Net()
-        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, error=DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
         size = self.card["loader"].get("input_size")
         if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and 8 <= v <= 1024 for v in size)):

@@ -67,7 +67,7 @@ class CyberDet:
 
     def __init__(self, weights: Path | str = WEIGHTS) -> None:
         self.net = CyberDetNet()
-        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, DetectorLoadError)
+        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, error=DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
         self.order = self.card["loader"].get("order")
         if self.order not in (1, 2):

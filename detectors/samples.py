@@ -64,7 +64,7 @@ class Samples:
         return prev, cur
 
 
-def build_samples(prev: np.ndarray, cur: np.ndarray, seed: int, attack_fn=None, progress: bool = True) -> Samples:
+def build_samples(prev: np.ndarray, cur: np.ndarray, seed: int, *, attack_fn=None, progress: bool = True) -> Samples:
     """Attack every clean pair with each attack (t-1 and t independently), from `seed`; returns all samples.
 
     `attack_fn(i)` gives pair i's three attacks, one per attack class (default: attacks_for_pair)."""

@@ -198,7 +198,7 @@ def main(argv=None) -> int:
                                  "batch": args.batch, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
                     "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}
             loader = {"input_size": list(size)} if args.model == "ad2" else {"order": CYBERDET_ORDER}  # what the plugin reads back, in the file
-            save_weights(net, weights, card, "model", loader)
+            save_weights(net, weights, card, kind="model", loader=loader)
         save_checkpoint(ckpt, net, opt, state)
         atomic_write_json(work / "log.json", state["log"])
     print(f"best validation accuracy {state['best']:.4f}; weights in {weights}")

@@ -39,7 +39,7 @@ def _runs(frames: np.ndarray, mask: np.ndarray):
     return [(frames[a], frames[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None = None, attacked=None, alarms=None, fallback=None) -> None:
+def lane_deviation_png(path, frames, ldev, *, title: str, infractions: dict | None = None, attacked=None, alarms=None, fallback=None) -> None:
     """Signed L_dev against frame; attacked frames shaded, fallback periods hatched, alarms and infractions marked."""
     frames, ldev = np.asarray(frames), np.asarray(ldev)
     fig, ax = plt.subplots(figsize=(10.5, 3.2))
@@ -76,7 +76,7 @@ def lane_deviation_png(path, frames, ldev, title: str, infractions: dict | None 
     plt.close(fig)
 
 
-def trajectory_png(path, lanes, buildings, route, driven, title: str, infractions: dict | None = None) -> None:
+def trajectory_png(path, lanes, buildings, *, route, driven, title: str, infractions: dict | None = None) -> None:
     """Top-down town (lanes, buildings) with the route and the driven path."""
     fig, ax = plt.subplots(figsize=(8, 7))
     for poly in buildings:
@@ -117,7 +117,7 @@ def pick_snapshots(snapshots: list[tuple[int, np.ndarray, str]], n: int) -> list
     return sorted(hits + scenes + rest, key=lambda s: s[0])
 
 
-def cameras_png(path, snapshots: list[tuple[int, np.ndarray, str]], title: str, n: int = 4) -> None:
+def cameras_png(path, snapshots: list[tuple[int, np.ndarray, str]], title: str, *, n: int = 4) -> None:
     """The three views side by side at up to `n` moments of the run (see pick_snapshots); a note where the run
     ended before its first observation (an attack that failed on frame 0)."""
     if not snapshots:

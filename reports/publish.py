@@ -44,7 +44,7 @@ def one_set_of_learned_files(results: list[dict]) -> dict[str, str]:
     return dict(sorted(files.items()))
 
 
-def manifest(results: list[dict], invocations: list[dict], planned: int, study: str) -> dict:
+def manifest(results: list[dict], *, invocations: list[dict], planned: int, study: str) -> dict:
     """How a study was made, from its runs' records and the sweep's log of invocations."""
     prov = [r.get("provenance", {}) for r in results]
     machines = {json.dumps({k: p.get(k) for k in ("cpu", "python", "platform", "requirements_sha256", "packages")}, sort_keys=True) for p in prov}
@@ -73,7 +73,7 @@ def publish(source: Path, dest: Path, planned: int) -> dict:
     results = [r for _, r in runs]
     log = source / SWEEP_LOG
     invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
-    info = manifest(results, invocations, planned, dest.name)
+    info = manifest(results, invocations=invocations, planned=planned, study=dest.name)
     if (dest / RUNS).is_dir():
         shutil.rmtree(dest / RUNS)
     for old in dest.glob("*"):

@@ -30,7 +30,7 @@ def format_ci(values, digits: int = 2) -> str:
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}] (n={n})"
 
 
-def statistic_ci(samples: list, statistic, confidence: float = CONFIDENCE, seed: int = SEED) -> tuple[float, float, float]:
+def statistic_ci(samples: list, statistic, *, confidence: float = CONFIDENCE, seed: int = SEED) -> tuple[float, float, float]:
     """(value, low, high) of `statistic(*samples)` with a percentile-bootstrap interval that resamples each sample
     on its own (scipy.stats.bootstrap, unpaired, seeded): for differences and ratios of means between groups of runs,
     stratified when each sample is one cell's seeds. A sample of one value is held fixed (nothing to resample);

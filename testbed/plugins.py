@@ -13,7 +13,7 @@ class PluginLoadError(ValueError):
     """A plugin spec that cannot be loaded (one line); each plugin kind subclasses it."""
 
 
-def load_plugin_class(spec: str, registered: dict[str, str], kind: str, error: type[PluginLoadError] = PluginLoadError) -> type:
+def load_plugin_class(spec: str, registered: dict[str, str], kind: str, *, error: type[PluginLoadError] = PluginLoadError) -> type:
     """The class named by `spec`: a key of `registered` (mapping names to `module:Class`) or a `...:Class` reference."""
     choices = f"valid: {', '.join(registered)}, path/to/file.py:ClassName or package.module:ClassName"
     target = registered.get(spec, spec)
@@ -63,7 +63,7 @@ def instantiate(cls: type, spec: str, kind: str, error: type[PluginLoadError] = 
         raise error(f"{kind} {spec!r} failed to start: {type(e).__name__}: {e}{_where(e)}") from None
 
 
-def plugin_name(plugin, spec: str, default: str, kind: str, error: type[PluginLoadError] = PluginLoadError) -> str:
+def plugin_name(plugin, spec: str, default: str, *, kind: str, error: type[PluginLoadError] = PluginLoadError) -> str:
     """A plugin's `name` (its class name when it has none); one line if reading it raises or it is not a non-empty string."""
     try:
         name = getattr(plugin, "name", default)

@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         print(f"{PROG}: note: {line}: the rerun loads the file here, so it will likely differ", file=sys.stderr)
     from testbed.route import write_run
 
-    log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout,
+    log = run_route(agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout,
                     spec=spec.record(route.name))
     write_run(out, log)
     new = json.loads((out / "result.json").read_text())  # as written, so numbers compare as JSON, not numpy scalars

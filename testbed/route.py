@@ -56,7 +56,7 @@ def town_layers(route_name: str, junctions: bool = False) -> tuple[list[np.ndarr
     return [l.points for l in town.lanes if junctions or not l.in_junction], buildings, load_route(route_name).waypoints
 
 
-def run_video(folder: Path, route_name: str, camera_shape: tuple[int, int], every: int) -> RunVideo:
+def run_video(folder: Path, route_name: str, *, camera_shape: tuple[int, int], every: int) -> RunVideo:
     """The video of one route run, to open (`with`) around the run: folder/run.mp4."""
     return RunVideo(folder / "run.mp4", *town_layers(route_name, junctions=True), camera_shape, lane_width=LANE_WIDTH, every=every)
 
@@ -70,11 +70,11 @@ def write_run(out: Path, log: RunLog) -> None:
     title = (f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
              f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
     atomic_save_npz(out / "trace.npz", **log.trace)
-    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title, r["infractions"],
-                       log.trace.get("attacked"), r["alarms"], log.trace.get("fallback"))
+    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title=title, infractions=r["infractions"],
+                       attacked=log.trace.get("attacked"), alarms=r["alarms"], fallback=log.trace.get("fallback"))
     lanes, buildings, waypoints = town_layers(r["route"])
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
-    trajectory_png(out / "trajectory.png", lanes, buildings, waypoints, driven, title, r["infractions"])
+    trajectory_png(out / "trajectory.png", lanes, buildings, route=waypoints, driven=driven, title=title, infractions=r["infractions"])
     cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']}{gate} on {r['route']}")
     atomic_write_json(out / "result.json", r)  # last: its presence means the run is complete
 
@@ -151,8 +151,8 @@ def main(argv=None) -> int:
     results, status = [], 0
     for route in routes:
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
-        with run_video(folder, route.name, (spec.height, spec.width), args.video_every) if args.video else nullcontext() as video:
-            log = run_route(agent, route, spec.seed, config, progress=not args.no_progress, detector=detector,
+        with run_video(folder, route.name, camera_shape=(spec.height, spec.width), every=args.video_every) if args.video else nullcontext() as video:
+            log = run_route(agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector,
                             agent_timeout=spec.agent_timeout, video=video, spec=spec.record(route.name))
         write_run(folder, log)
         results.append(log.result)

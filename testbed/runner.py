@@ -79,7 +79,7 @@ def detector_name(detector) -> str:
     return "none" if detector is None else getattr(detector, "name", type(detector).__name__)
 
 
-def alarm_summary(attacked: list[bool], alarmed: list[bool], fallback: list[bool], driven_m: float) -> dict:
+def alarm_summary(attacked: list[bool], alarmed: list[bool], *, fallback: list[bool], driven_m: float) -> dict:
     """result.json's alarm figures of a watched run: detection delay per attack burst, false alarms per km, fallback frames
     and, under attack with a gate, the share of attacked frames the agent was kept from."""
     attacked, alarmed = np.asarray(attacked, bool), np.asarray(alarmed, bool)
@@ -106,7 +106,7 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
     return ahead(sim.traffic.vehicle_array()) and ahead(sim.traffic.walker_array())
 
 
-def run_route(agent, route: Route, seed: int = 0, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
+def run_route(agent, route: Route, seed: int = 0, *, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
               max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None,
               video: RunVideo | None = None, spec: dict | None = None) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
@@ -235,7 +235,7 @@ class Drive:
             self.note(self.gate.scores, obs.frame, self.gate.alarmed)
             self.fallback_flags.append(bool(self.gate.in_fallback))
         if self.video is not None and self.video.wants(obs.frame):
-            self.video.add(video_frame(self.sim, obs, self.alarm_labels[-1] if self.alarm_labels else 0, self.gate, self.pending))
+            self.video.add(video_frame(self.sim, obs, alarm_label=self.alarm_labels[-1] if self.alarm_labels else 0, gate=self.gate, infractions=self.pending))
             self.pending = []
         return control
 
@@ -350,10 +350,10 @@ class Drive:
             "npc_collisions": sim.traffic.npc_collisions,
             "npc_red_light": sim.traffic.npc_red_light,
             "npc_respawns": sim.traffic.respawns,
-            "criteria_table": criteria_row_of(infractions, R, outside, status),
+            "criteria_table": criteria_row_of(infractions, R=R, outside=outside, status=status),
             "attacked_frames": int(sum(sim.attacked[: len(self.rows)])),  # attacked observations the agent answered (not the last, unanswered one)
             "alarms": self.alarms,
-            **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, self.fallback_flags, self.route.length_m * R / 100.0)
+            **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=self.route.length_m * R / 100.0)
                if watched else {}),
             "control_clipped": sim.control_clipped,
             "control_nonfinite": sim.control_nonfinite,
@@ -368,7 +368,7 @@ class Drive:
         return RunLog(result, trace, self.snapshots, self.fault.source, self.fault.frames)
 
 
-def video_frame(sim: Simulation, obs, alarm_label: int, gate, infractions: list[str]) -> VideoFrame:
+def video_frame(sim: Simulation, obs, *, alarm_label: int, gate, infractions: list[str]) -> VideoFrame:
     """What the video shows of the frame the agent just answered: its cameras and the world at that moment."""
     e, p = sim.ego, sim.cfg.vehicle
     fallback = None
@@ -397,7 +397,7 @@ def attack_params(attack) -> dict:
     return {k: v for k, v in vars(attack).items() if not k.startswith("_") and k not in ("bank", "n", "name") and isinstance(v, scalar)}
 
 
-def criteria_row_of(infractions: dict, R: float, outside: float, status: str) -> dict:
+def criteria_row_of(infractions: dict, *, R: float, outside: float, status: str) -> dict:
     """The appendix-table row of a run (see reports.tables.criteria_row)."""
     return criteria_row({"infractions": infractions, "route_completion": R, "outside_route_lanes_pct": outside, "route_deviation": status == "route_deviation",
                          "vehicle_blocked": status == "blocked", "route_timeout": status == "timeout"})

@@ -34,7 +34,7 @@ def build_attack(name: str, epsilon: int = 8, severity: str = "high") -> Attack 
     `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure."""
     if name in ATTACKS or ":" not in name:
         return make_attack(name, epsilon=epsilon, severity=severity)
-    cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", AttackLoadError)  # the registered names, for its message
+    cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", error=AttackLoadError)  # the registered names, for its message
     attack = instantiate(cls, name, "attack", AttackLoadError)
     if not callable(attack):
         raise AttackLoadError(f"attack {name!r} is not callable: an attack is called as attack(cameras, rng) -> cameras")

@@ -81,7 +81,7 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
     return "_".join(parts) + f"_s{spec.seed}"
 
 
-def run_folder(out: Path, spec: RunSpec, agent_name: str, per_route: bool) -> Path:
+def run_folder(out: Path, spec: RunSpec, *, agent_name: str, per_route: bool) -> Path:
     """out/NAME, or out/TOWN-ROUTE/NAME when the sweep drives several routes."""
     return out / slug(spec.route.replace("/", "-")) / run_name(spec, agent_name) if per_route else out / run_name(spec, agent_name)
 
@@ -198,8 +198,8 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     (out / ERROR_FILE).unlink(missing_ok=True)
     try:
         route = spec.routes()[0]
-        with run_video(out, route.name, (spec.height, spec.width), video_every) if video_every else nullcontext() as video:
-            log = run_route(spec.make_agent(), route, spec.seed, spec.sim_config(), progress=False, detector=spec.make_detector(), video=video,
+        with run_video(out, route.name, camera_shape=(spec.height, spec.width), every=video_every) if video_every else nullcontext() as video:
+            log = run_route(spec.make_agent(), route, spec.seed, config=spec.sim_config(), progress=False, detector=spec.make_detector(), video=video,
                             agent_timeout=spec.agent_timeout, spec=spec.record(route.name))
         write_run(out, log)
     except Exception:
@@ -333,7 +333,7 @@ def main(argv=None) -> int:
         check_video_arguments(args, out)
     except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
         return fail(PROG, str(e))
-    jobs = [(spec, str(run_folder(out, spec, names[spec.agent], len(routes) > 1))) for spec in specs]
+    jobs = [(spec, str(run_folder(out, spec, agent_name=names[spec.agent], per_route=len(routes) > 1))) for spec in specs]
     folders = [f for _, f in jobs]
     twice = sorted({Path(f).name for f in folders if folders.count(f) > 1})
     if twice:  # the same agent, route, configuration and seed given twice (or two agents of one name)

@@ -16,7 +16,7 @@ from testbed.record import file_digest
 LOADER_KEY = "loader"  # the weights file's metadata entry of settings its loader trusts (JSON)
 
 
-def load_weights(model: torch.nn.Module, path: Path, train_command: str, error: type[PluginLoadError] = PluginLoadError,
+def load_weights(model: torch.nn.Module, path: Path, train_command: str, *, error: type[PluginLoadError] = PluginLoadError,
                  new_heads: tuple[str, ...] = ()) -> dict:
     """Load safetensors weights into `model`; returns the JSON card, with the settings a plugin may trust (e.g. a
     detector's input size) under "loader", read from the weights file itself, so the card's digest covers them.
@@ -64,7 +64,7 @@ def learned_file(path: Path) -> dict[str, str]:
     return {str(path): file_digest(path)}
 
 
-def save_weights(model: torch.nn.Module, path: Path, card: dict, kind: str, loader: dict | None = None) -> None:
+def save_weights(model: torch.nn.Module, path: Path, card: dict, *, kind: str, loader: dict | None = None) -> None:
     """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic).
     `loader` holds the settings a loader needs besides the tensors (e.g. an input size): they go into the weights
     file's own metadata, which the card's sha256 covers, and into the card for people to read."""

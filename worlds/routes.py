@@ -75,7 +75,7 @@ def _build(town: Town, name: str, lanes: list[int], s0: float, s1: float) -> Rou
     return Route(name, wps, float(s_wp[-1]), list(lanes), wl, cmds, len(conns), turns)
 
 
-def generate_route(town: Town, name: str, rng: np.random.Generator, length: tuple[float, float], min_junctions: int, min_turns: int,
+def generate_route(town: Town, name: str, rng: np.random.Generator, *, length: tuple[float, float], min_junctions: int, min_turns: int,
                    min_signals: int = 0, tries: int = 5000) -> Route:
     """Random walk over the lane graph until a route meets the length, junction and turn targets."""
     road_lanes = [l.id for l in town.lanes if not l.in_junction and l.length > 30]
@@ -135,11 +135,11 @@ def load_route(name: str) -> Route:
     seed = town_seed(town_name)
     if rname == "smoke":
         rng = np.random.default_rng([seed, 99, 0x5E])
-        return generate_route(town, name, rng, (150.0, 250.0), 1, 1)
+        return generate_route(town, name, rng, length=(150.0, 250.0), min_junctions=1, min_turns=1)
     if rname.startswith("route") and rname[5:].isdigit() and int(rname[5:]) < N_ROUTES:
         k = int(rname[5:])
         rng = np.random.default_rng([seed, k, 0x5E])
-        return generate_route(town, name, rng, (1000.0, 1300.0), 6, 2, min_signals=1)
+        return generate_route(town, name, rng, length=(1000.0, 1300.0), min_junctions=6, min_turns=2, min_signals=1)
     raise ValueError(f"unknown route {name!r}; valid: {town_name}/route0..route{N_ROUTES - 1}, {town_name}/smoke")
 
 

@@ -29,9 +29,9 @@ class WeightsError(AgentLoadError):
     """A learned agent's weights are missing or unreadable (one line, naming the training command)."""
 
 
-def load_weights(model: torch.nn.Module, path: Path, train_command: str, new_heads: tuple[str, ...] = ()) -> dict:
+def load_weights(model: torch.nn.Module, path: Path, train_command: str, *, new_heads: tuple[str, ...] = ()) -> dict:
     """Load a learned agent's safetensors weights into `model` (testbed.weights); returns the JSON card; WeightsError on any problem."""
-    return _load_weights(model, path, train_command, WeightsError, new_heads)
+    return _load_weights(model, path, train_command, error=WeightsError, new_heads=new_heads)
 
 
 class PID:

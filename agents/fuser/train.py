@@ -5,14 +5,14 @@ import sys
 from pathlib import Path
 
 from agents.fuser.agent import WeightsError
-from agents.training import run_training
+from agents.training import TrainSettings, run_training
 from testbed.cli import Parser, fail
 
 PROG = "python -m agents.fuser.train"
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
 
 
-def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = PROG, weights: Path = WEIGHTS) -> int:
+def main(argv=None, *, name: str = "fuser", extra_heads: bool = False, prog: str = PROG, weights: Path = WEIGHTS) -> int:
     p = Parser(prog=prog, description=f"Train the {name} network on demonstrations from python -m agents.collect.")
     p.add_argument("--data", default="data/demos", help="shard folder")
     p.add_argument("--minutes", type=float, default=50.0, help="wall-clock budget (stops after the epoch in progress)")
@@ -32,13 +32,14 @@ def main(argv=None, name: str = "fuser", extra_heads: bool = False, prog: str = 
     density_only = getattr(args, "density_only", False)
     if density_only and not args.init:
         return fail(prog, "--density-only refits the density head of existing weights: give them with --init")
-    work = Path(args.work or f"runs/train_{name}")
+    settings = TrainSettings(name=name, extra_heads=extra_heads, data=args.data, weights=args.weights, work=args.work or f"runs/train_{name}",
+                             minutes=args.minutes, epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed, threads=args.threads,
+                             init=args.init, density_only=density_only, command=" ".join([prog, *(argv or sys.argv[1:])]))
     try:
-        run_training(name, extra_heads, Path(args.data), Path(args.weights), work, args.minutes, args.epochs, args.batch, args.lr, args.seed,
-                     " ".join([prog, *(argv or sys.argv[1:])]), args.threads, Path(args.init) if args.init else None, density_only)
+        run_training(settings)
     except (FileNotFoundError, WeightsError) as e:
         return fail(prog, str(e))
-    print(f"weights: {args.weights}  log: {work / 'log.json'}")
+    print(f"weights: {args.weights}  log: {Path(settings.work) / 'log.json'}")
     return 0
 
 

@@ -38,7 +38,7 @@ class Safety(Fuser):
         wps = out["waypoints"]
         red, stop = 1.0 / (1.0 + np.exp(-out["rule"]))
         walkers = self.walkers.update(obs.lidar, obs.speed, obs.compass)
-        desired, emergency = safe_speed(out["path"], out["density"], obs.speed, V_MAX, walkers)
+        desired, emergency = safe_speed(out["path"], out["density"], obs.speed, v_max=V_MAX, tracked=walkers)
         wp_speed = waypoint_speed(wps)
         desired = min(desired, wp_speed)
         # The rule head fires up to 30 m (light) / 20 m (sign) before the line, where InterFuser's fires

@@ -50,7 +50,7 @@ def free_distance(path: np.ndarray, heading: np.ndarray, pos: np.ndarray, vel: n
     return HORIZON
 
 
-def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, v_max: float,
+def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, *, v_max: float,
                tracked: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, bool]:
     """InterFuser's rule: (desired speed, emergency brake), sweeping the ego box along `route`
     (ego-frame points ahead: the predicted path, which reaches 10 m however slow the car is).

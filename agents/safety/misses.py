@@ -84,10 +84,10 @@ def count_misses(route: str, seed: int, rows: np.ndarray) -> Misses:
                   int((miss & (people <= truth)).sum()), int(runs.max()) if len(runs) else 0, int(((truth >= HORIZON) & (seen <= NEAR)).sum()))
 
 
-def probe(route_name: str, seed: int, traffic: str = "dense", max_frames: int | None = None, weights: Path | None = None) -> tuple[Misses, dict]:
+def probe(route_name: str, seed: int, *, traffic: str = "dense", max_frames: int | None = None, weights: Path | None = None) -> tuple[Misses, dict]:
     """Drive `safety` (the shipped weights, or `weights`) on one route and seed; its misses and the run's result."""
     agent = SafetyProbe(weights)
-    log = run_route(agent, load_route(route_name), seed, SimConfig(traffic=traffic), progress=True, max_frames=max_frames)
+    log = run_route(agent, load_route(route_name), seed, config=SimConfig(traffic=traffic), progress=True, max_frames=max_frames)
     return count_misses(route_name, seed, np.array(agent.rows, float)), log.result
 
 
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     records = []
     for name in routes:
         for seed in seeds:
-            m, result = probe(name, seed, args.traffic, weights=weights)
+            m, result = probe(name, seed, traffic=args.traffic, weights=weights)
             records.append(asdict(m) | {"DS": result["driving_score"], "status": result["status"]})
     for row in [list(records[0]), *(r.values() for r in records)]:
         print("| " + " | ".join(str(v) for v in row) + " |")

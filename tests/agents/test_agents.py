@@ -14,7 +14,7 @@ from agents.inputs import BEV_SIZE, HOLD_M, IMG_H, IMG_W, StillClock, lidar_bev,
 from agents.labels import PATH_STEP, chain_poses, clean_samples, path_labels
 from agents.safety.agent import Safety
 from agents.safety.controller import safe_speed
-from agents.training import batch_tensors, load_shards, run_training, train_step
+from agents.training import TrainSettings, batch_tensors, load_shards, run_training, train_step
 
 
 def fake_shard(path: Path, n: int, rng) -> None:
@@ -55,30 +55,37 @@ def test_one_training_step_lowers_the_batch_loss(shards, extra):
     assert last["total"] < first["total"]
 
 
+def quick(**kw) -> TrainSettings:
+    """A training run of a few batches."""
+    return TrainSettings(**{"minutes": 5, "batch": 4, "seed": 0, "command": "test", **kw})
+
+
 def test_training_exports_loadable_safetensors(shards, tmp_path):
     weights = tmp_path / "fuser.safetensors"
-    state = run_training("fuser", False, shards, weights, tmp_path / "work", minutes=5, max_epochs=1, batch=4, lr=1e-3, seed=0, command="test")
+    state = run_training(quick(name="fuser", extra_heads=False, data=str(shards), weights=str(weights), work=str(tmp_path / "work"), epochs=1, lr=1e-3))
     assert state["epoch"] == 1 and weights.is_file() and weights.with_suffix(".json").is_file()
     agent = Fuser(weights)
     assert agent.card["agent"] == "fuser"
     # resuming continues from the checkpoint instead of starting over
-    state = run_training("fuser", False, shards, weights, tmp_path / "work", minutes=5, max_epochs=2, batch=4, lr=1e-3, seed=0, command="test")
+    state = run_training(quick(name="fuser", extra_heads=False, data=str(shards), weights=str(weights), work=str(tmp_path / "work"), epochs=2, lr=1e-3))
     assert state["epoch"] == 2 and len(state["log"]) == 2
     # safety starts from fuser weights: the shared layers are copied, its extra heads start fresh
     sw = tmp_path / "safety.safetensors"
-    run_training("safety", True, shards, sw, tmp_path / "work_s", minutes=5, max_epochs=1, batch=4, lr=1e-3, seed=0, command="test", init=weights)
+    run_training(quick(name="safety", extra_heads=True, data=str(shards), weights=str(sw), work=str(tmp_path / "work_s"), epochs=1, lr=1e-3, init=str(weights)))
     safety = Safety(sw)
     assert safety.card["init"]["card"]["agent"] == "fuser" and "rule.weight" in safety.net.state_dict()
     assert "corridor_recall" in safety.card["init"]["val"]  # the init weights' validation: the baseline to beat
     # refitting the density head alone leaves every other tensor (trunk, BatchNorm statistics, driving heads) bit-identical
     dw = tmp_path / "density.safetensors"
-    run_training("safety", True, shards, dw, tmp_path / "work_d", minutes=5, max_epochs=2, batch=4, lr=1e-2, seed=0, command="test", init=sw, density_only=True)
+    run_training(quick(name="safety", extra_heads=True, data=str(shards), weights=str(dw), work=str(tmp_path / "work_d"), epochs=2, lr=1e-2,
+                       init=str(sw), density_only=True))
     before, after = load_file(sw), load_file(dw)
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed == {"density.weight", "density.bias"}
     assert Safety(dw).card["settings"]["density_only"] is True
     with pytest.raises(ValueError, match="init"):
-        run_training("safety", True, shards, dw, tmp_path / "work_e", minutes=5, max_epochs=1, batch=4, lr=1e-2, seed=0, command="test", density_only=True)
+        run_training(quick(name="safety", extra_heads=True, data=str(shards), weights=str(dw), work=str(tmp_path / "work_e"), epochs=1, lr=1e-2,
+                           density_only=True))
 
 
 def test_missing_and_corrupt_weights(tmp_path):
@@ -119,19 +126,19 @@ def test_waypoint_controller():
 def test_safety_controller_brakes_for_objects_ahead():
     wps = np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0], [8.0, 0.0]])
     empty = np.full((3, 20, 20), -10.0)
-    v, brake = safe_speed(wps, empty, 4.0, 6.0)
+    v, brake = safe_speed(wps, empty, 4.0, v_max=6.0)
     assert not brake and v == pytest.approx(6.0)
     blocked = empty.copy()
     blocked[0, 4, 10] = 10.0  # an object 4.5 m ahead on the path
-    v, brake = safe_speed(wps, blocked, 4.0, 6.0)
+    v, brake = safe_speed(wps, blocked, 4.0, v_max=6.0)
     assert brake and v == 0.0
     # the box is swept along the path given: an object in a left bend is only in the way of a car taking it
     s = np.arange(1.0, 11.0)
     bend = np.stack([5 * np.sin(s / 5), 5 - 5 * np.cos(s / 5)], 1)  # radius 5 m
     in_bend = empty.copy()
     in_bend[0, 3, 10 + 1] = 10.0  # cell centre (3.5, 1.5): beside the straight road, on the bend
-    assert safe_speed(bend, in_bend, 4.0, 6.0)[1]
-    assert not safe_speed(np.stack([s, 0 * s], 1), in_bend, 4.0, 6.0)[1]
+    assert safe_speed(bend, in_bend, 4.0, v_max=6.0)[1]
+    assert not safe_speed(np.stack([s, 0 * s], 1), in_bend, 4.0, v_max=6.0)[1]
 
 
 def test_lidar_bev_counts_obstacles_only():
@@ -192,7 +199,7 @@ def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
 def test_collected_shard_labels_are_the_future_poses(tmp_path):
     """A short recorded episode: 10 Hz samples, and each waypoint label is the later pose in the ego frame."""
     path = tmp_path / "ep0000_town2_route0.npz"
-    info = run_episode("town2", 0, 0, 0.0, str(path), max_seconds=4.0)
+    info = run_episode("town2", 0, 0, noise=0.0, path=str(path), max_seconds=4.0)
     z = np.load(path)
     assert info["samples"] == len(z["frame"]) and np.all(np.diff(z["frame"]) == 2)
     assert z["pose"].shape == (len(z["frame"]), 3) and z["meas"].shape[1] == 8

@@ -26,7 +26,7 @@ def test_the_probe_drives_exactly_as_safety_and_records_every_frame():
     from worlds.routes import load_route
 
     m, result = probe("town1/smoke", 0, max_frames=120)
-    plain = run_route(Safety(), load_route("town1/smoke"), 0, SimConfig(traffic="dense"), progress=False, max_frames=120).result
+    plain = run_route(Safety(), load_route("town1/smoke"), 0, config=SimConfig(traffic="dense"), progress=False, max_frames=120).result
     assert without_wall_clock(result) == without_wall_clock(plain)
     assert m.frames == result["frames"] == 120
     assert m.near >= m.missed >= m.missed_moving >= 0

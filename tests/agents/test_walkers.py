@@ -59,7 +59,7 @@ def test_odometry_keeps_still_objects_still_while_the_car_drives_and_turns():
 
 def test_the_rule_holds_the_car_for_a_walker_coming_into_its_path():
     walker = (np.array([[5.6, 4.5]]), np.array([[0.0, -1.3]]))  # 4.5 m to the left, crossing towards the path
-    assert safe_speed(PATH, FREE, 0.0, 6.0)[0] == pytest.approx(6.0)
-    assert safe_speed(PATH, FREE, 0.0, 6.0, walker)[0] == 0.0
+    assert safe_speed(PATH, FREE, 0.0, v_max=6.0)[0] == pytest.approx(6.0)
+    assert safe_speed(PATH, FREE, 0.0, v_max=6.0, tracked=walker)[0] == 0.0
     away = (walker[0], -walker[1])  # walking away from the path
-    assert safe_speed(PATH, FREE, 0.0, 6.0, away)[0] == pytest.approx(6.0)
+    assert safe_speed(PATH, FREE, 0.0, v_max=6.0, tracked=away)[0] == pytest.approx(6.0)

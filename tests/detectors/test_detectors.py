@@ -43,7 +43,7 @@ def ad2(tmp_path):
     torch.manual_seed(0)
     net = AD2Net()
     path = tmp_path / "ad2.safetensors"
-    save_weights(net, path, {"model": "ad2"}, "model", loader={"input_size": [48, 80]})
+    save_weights(net, path, {"model": "ad2"}, kind="model", loader={"input_size": [48, 80]})
     return AD2(path)
 
 
@@ -109,7 +109,7 @@ def test_detectors_infer_without_torchs_kernels(monkeypatch, tmp_path):
     vendor): with those replaced by a function that raises, both still score frames."""
     from detectors.cyberdet import CyberDet, CyberDetNet
 
-    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, "model", loader={"order": 1})
+    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, kind="model", loader={"order": 1})
     dets = [AD2(), CyberDet(tmp_path / "cyberdet.safetensors")]
 
     def forbidden(*args, **kwargs):
@@ -361,8 +361,8 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
     from detectors.cyberdet import CyberDetNet
 
-    save_weights(AD2Net(), tmp_path / "ad2.safetensors", {"model": "ad2"}, "model", loader={"input_size": [48, 80]})
-    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, "model", loader={"order": 1})
+    save_weights(AD2Net(), tmp_path / "ad2.safetensors", {"model": "ad2"}, kind="model", loader={"input_size": [48, 80]})
+    save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, kind="model", loader={"order": 1})
     out = tmp_path / "eval"
     proc = cli("detectors.evaluate", "--data", str(test), "--train-data", str(train), "--weights-dir", str(tmp_path), "--unseen", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-2000:]

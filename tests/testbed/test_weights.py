@@ -12,7 +12,7 @@ from testbed.weights import load_weights, save_weights
 
 def test_saved_weights_load_and_carry_their_digest(tmp_path):
     net = torch.nn.Linear(3, 2)
-    save_weights(net, tmp_path / "w.safetensors", {"model": "x"}, "model")
+    save_weights(net, tmp_path / "w.safetensors", {"model": "x"}, kind="model")
     card = load_weights(torch.nn.Linear(3, 2), tmp_path / "w.safetensors", "retrain")
     assert card["model"] == "x" and len(card["weights_sha256"]) == 64
 
@@ -20,7 +20,7 @@ def test_saved_weights_load_and_carry_their_digest(tmp_path):
 def test_random_data_in_a_valid_file_is_noticed(tmp_path):
     # a valid safetensors header with other tensor data: the card's digest no longer matches
     path = tmp_path / "w.safetensors"
-    save_weights(torch.nn.Linear(3, 2), path, {}, "model")
+    save_weights(torch.nn.Linear(3, 2), path, {}, kind="model")
     save_file({k: torch.randn_like(v.float()).half() for k, v in torch.nn.Linear(3, 2).state_dict().items()}, str(path))
     with pytest.raises(PluginLoadError, match="not the one its card"):
         load_weights(torch.nn.Linear(3, 2), path, "python -m x.train")
@@ -46,7 +46,7 @@ def test_non_finite_weights_and_bad_cards_fail_clearly(tmp_path):
 
 def test_what_the_loader_trusts_is_in_the_file_its_digest_covers(tmp_path):
     path = tmp_path / "w.safetensors"
-    save_weights(torch.nn.Linear(3, 2), path, {"model": "x"}, "model", loader={"input_size": [48, 80]})
+    save_weights(torch.nn.Linear(3, 2), path, {"model": "x"}, kind="model", loader={"input_size": [48, 80]})
     card = json.loads((tmp_path / "w.json").read_text())
     assert card["input_size"] == [48, 80] and load_weights(torch.nn.Linear(3, 2), path, "retrain")["loader"] == {"input_size": [48, 80]}
     (tmp_path / "w.json").write_text(json.dumps({**card, "input_size": [2, 3]}))  # an edited card no longer speaks for the file
