@@ -8,6 +8,7 @@ Short steering-noise bursts push the car off the lane centre so the expert's cor
 recorded; frames whose label window overlaps a burst are marked invalid. Shards
 are written atomically and finished ones are skipped, so a killed run resumes where it stopped.
 """
+
 from __future__ import annotations
 
 import os
@@ -128,9 +129,15 @@ def run_episode(town: str, k: int, seed: int, *, noise: float, path: str, max_se
         "pose": poses[frames].astype(np.float64),  # map-frame x, y, yaw: lets new labels (e.g. a route path) be derived offline
     }
     atomic_save_npz(path, **data)
-    return {"shard": os.path.basename(path), "samples": int(len(frames)), "valid": int(valid.sum()), "status": criteria.done or "max_time",
-            "route_completion": round(criteria.completion.percentage, 1), "infractions": int(sum(len(v) for v in criteria.infractions().values())),
-            "wall_seconds": round(time.perf_counter() - t0, 1)}
+    return {
+        "shard": os.path.basename(path),
+        "samples": int(len(frames)),
+        "valid": int(valid.sum()),
+        "status": criteria.done or "max_time",
+        "route_completion": round(criteria.completion.percentage, 1),
+        "infractions": int(sum(len(v) for v in criteria.infractions().values())),
+        "wall_seconds": round(time.perf_counter() - t0, 1),
+    }
 
 
 def episodes(towns: list[str], count: int) -> list[tuple[str, int, int]]:

@@ -1,4 +1,5 @@
 """The privileged expert: tracks the route lane centre, holds the speed limit, stops for lights and signs."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -5,6 +5,7 @@ Observation (lidar, speed and compass are never attacked), never privileged stat
 was made) advanced by odometry from speed and compass, then holds the wheel straight, and brakes comfortably,
 harder when the lidar shows an obstacle close ahead.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -8,6 +8,7 @@ cameras (with the live lidar, speed and route inputs); once those are more than 
 Either way control returns to the agent after RELEASE frames in a row without an alarm (so an attack on
 every 4th frame, whose single suspect frames hold drops, does not keep the car braking).
 """
+
 from __future__ import annotations
 
 import time
@@ -32,8 +33,16 @@ class GatedAgent:
     After each act(): `scores` holds the detector's class probabilities for the frame, `suspect` and `alarmed`
     the gate's verdicts, `in_fallback` whether the agent was kept from the live frame; the runner records them."""
 
-    def __init__(self, agent, detector, fallback: str = "brake", threshold: float = THRESHOLD, confirm: int = CONFIRM,
-                 release: int = RELEASE, hold_frames: int = HOLD_FRAMES) -> None:
+    def __init__(
+        self,
+        agent,
+        detector,
+        fallback: str = "brake",
+        threshold: float = THRESHOLD,
+        confirm: int = CONFIRM,
+        release: int = RELEASE,
+        hold_frames: int = HOLD_FRAMES,
+    ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; valid: {', '.join(FALLBACKS)}")
         if not (0.0 < threshold <= 1.0) or confirm < 1 or release < 1 or hold_frames < 0:

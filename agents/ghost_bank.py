@@ -9,6 +9,7 @@ cuts them out exactly. Lights and stop signs are merged into static meshes, so t
 static-mesh (and lamp) pixels inside the projection of their 3D box whose depth lies in the box's
 depth range (so the building behind a sign is not stolen with it).
 """
+
 from __future__ import annotations
 
 import sys
@@ -148,8 +149,10 @@ def main(argv=None) -> int:
         arrays[f"rgb{i}"], arrays[f"mask{i}"] = c, m.astype(np.uint8)
     out = Path(args.out)
     atomic_save_npz(out, **arrays)
-    print(f"{len(flat)} ghosts ({', '.join(f'{k} {len(v)}' for k, v in ghosts.items())}) -> {out} "
-          f"({out.stat().st_size / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s")
+    print(
+        f"{len(flat)} ghosts ({', '.join(f'{k} {len(v)}' for k, v in ghosts.items())}) -> {out} "
+        f"({out.stat().st_size / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s"
+    )
     return 0
 
 

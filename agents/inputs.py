@@ -1,4 +1,5 @@
 """Sensor preprocessing shared by demonstration collection and the learned agents' inference."""
+
 from __future__ import annotations
 
 import cv2

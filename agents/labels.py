@@ -7,6 +7,7 @@ from it does not under-steer when the car is slow in a turn.
 
 Old shards hold no pose, but their waypoint labels are exact future positions 5, 10, 15, 20 samples
 (0.5-2 s) later, so the trajectory of every fifth sample can be chained from them."""
+
 from __future__ import annotations
 
 import numpy as np

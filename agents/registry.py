@@ -1,4 +1,5 @@
 """Agent registry and loader: registered names, `path/to/file.py:Class` or `package.module:Class`."""
+
 from __future__ import annotations
 
 from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name

@@ -1,5 +1,6 @@
 """Imitation training shared by `fuser` and `safety`: load shards, split by episode, train with a time
 budget, checkpoint every epoch (resumable), export the best weights as safetensors with a JSON card."""
+
 from __future__ import annotations
 
 import os
@@ -225,6 +226,7 @@ def export(model: FuserNet, path: Path, card: dict) -> None:
     """Weights as float16 safetensors (a few MB) plus a JSON card of the data and settings that made them (atomic)."""
     save_weights(model, path, card, kind="agent")
 
+
 @dataclass(frozen=True)
 class TrainSettings:
     """One training run of `fuser` or `safety`, as its command line gives it; the weights card records it."""
@@ -275,8 +277,10 @@ def run_training(settings: TrainSettings) -> dict:
     if resumed is not None:
         state = resumed
         print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
-    print(f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
-          f"{sum(p.numel() for p in model.parameters())} parameters")
+    print(
+        f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
+        f"{sum(p.numel() for p in model.parameters())} parameters"
+    )
     if init is not None and resumed is None:  # the baseline a fine-tune must beat, on the same validation samples
         state["init_val"] = evaluate(model, data, val_idx, 256)
         print("init weights: val " + "  ".join(f"{k} {v:.4f}" for k, v in state["init_val"].items()))
@@ -306,23 +310,46 @@ def run_training(settings: TrainSettings) -> dict:
         state["elapsed"] = time.perf_counter() - t_start
         entry = {"epoch": state["epoch"], "minutes": round(state["elapsed"] / 60, 2), "train": {k: v / max(n, 1) for k, v in sums.items()}, "val": val}
         state["log"].append(entry)
-        print(f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
-              f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
-              + (f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}"
-                 f"  near recall {val['near_recall']:.3f} precision {val['near_precision']:.3f}" if "corridor_recall" in val else ""))
+        print(
+            f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
+            f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
+            + (
+                f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}"
+                f"  near recall {val['near_recall']:.3f} precision {val['near_precision']:.3f}"
+                if "corridor_recall" in val
+                else ""
+            )
+        )
         if val["total"] < state["best"]:
             state["best"] = val["total"]
             card = {
-                "agent": name, "command": command, "epoch": state["epoch"], "val_loss": val, "train_loss": entry["train"],
-                "data": {"folder": str(data_dir), "shards": data["shards"].tolist(), "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx)),
-                         "val_episodes": sorted(int(e) for e in val_eps)},
-                "settings": {**{k: v for k, v in asdict(s).items() if k not in ("name", "command")}, "max_epochs": max_epochs,
-                             "departure_weight": DEPARTURE_WEIGHT, "turn_weight": TURN_WEIGHT, "turn_offset_m": TURN_OFFSET, "sharp_weight": SHARP_WEIGHT,
-                             "sharp_offset_m": SHARP_OFFSET, "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
-                             "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
-                             "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
-                             "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0, "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
-                             "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06"},
+                "agent": name,
+                "command": command,
+                "epoch": state["epoch"],
+                "val_loss": val,
+                "train_loss": entry["train"],
+                "data": {
+                    "folder": str(data_dir),
+                    "shards": data["shards"].tolist(),
+                    "train_samples": int(len(train_idx)),
+                    "val_samples": int(len(val_idx)),
+                    "val_episodes": sorted(int(e) for e in val_eps),
+                },
+                "settings": {
+                    **{k: v for k, v in asdict(s).items() if k not in ("name", "command")},
+                    "max_epochs": max_epochs,
+                    "departure_weight": DEPARTURE_WEIGHT,
+                    "turn_weight": TURN_WEIGHT,
+                    "turn_offset_m": TURN_OFFSET,
+                    "sharp_weight": SHARP_WEIGHT,
+                    "sharp_offset_m": SHARP_OFFSET,
+                    "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
+                    "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
+                    "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
+                    "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0,
+                    "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
+                    "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06",
+                },
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
             }

@@ -1,4 +1,5 @@
 """Camera attacks: Poltergeist (blur), SNAL (faint ghosts in an l-inf ball), ESIA (coloured strips)."""
+
 from __future__ import annotations
 
 ATTACKS = ("none", "poltergeist", "snal", "esia")
@@ -21,4 +22,3 @@ def make_attack(name: str, epsilon: int = 8, severity: str = "high"):
 
         return ESIA(severity=severity)
     raise ValueError(f"unknown attack {name!r}; valid: {', '.join(ATTACKS)}")
-

@@ -5,6 +5,7 @@ them, and the mosaic is demosaiced with OpenCV's COLOR_BAYER_BG2BGR; outside the
 is untouched. Severity low / med / high = 3 / 6 / 15 strips, one per band of H / n rows at a random
 position, each at least 10 rows at 480-row images (scaled with H).
 """
+
 from __future__ import annotations
 
 import cv2

@@ -4,6 +4,7 @@ The path of pixel p is the rotation by theta about the image centre, plus a line
 pixels in direction delta, plus a radial term S * R; the output pixel is the mean of N + 1 samples
 along its path, N being the path's length in pixels (as the reference implementation does).
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -10,6 +10,7 @@ probability FLIP. The texture is then colour-projected, x_adv = x + clip(ghost -
 ghosts' masks and the original everywhere else. The arithmetic is on integers, so
 max |x_adv - x| <= eps exactly. No model of the attacked agent is used: a black box.
 """
+
 from __future__ import annotations
 
 import hashlib

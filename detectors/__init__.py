@@ -1,4 +1,5 @@
 """Attack detectors: AD² and the paper's baselines, by registered name or a user's `file.py:Class`."""
+
 from __future__ import annotations
 
 from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name

@@ -7,6 +7,7 @@ loop, where it caches the encoder features of frame t-1 so each tick encodes onl
 Training runs the torch `AD2Net`; the plugin infers with `NumpyAD2Net`, its copy in numpy, so that a
 gated run gives the same bits on any x86-64 CPU (testbed.numpy_nn).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -191,9 +192,12 @@ class AD2:
 
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched pairs (B, 3, H, W, 3) uint8 -> (labels (B,) int, scores (B, 4) probabilities)."""
-        logits = [self.infer.classify(self.infer.encode(to_array(prev_cameras[i:i + self.chunk], self.size)),
-                                      self.infer.encode(to_array(cameras[i:i + self.chunk], self.size)))
-                  for i in range(0, len(cameras), self.chunk)]
+        logits = [
+            self.infer.classify(
+                self.infer.encode(to_array(prev_cameras[i : i + self.chunk], self.size)), self.infer.encode(to_array(cameras[i : i + self.chunk], self.size))
+            )
+            for i in range(0, len(cameras), self.chunk)
+        ]
         scores = npnn.softmax(np.concatenate(logits))
         return scores.argmax(1), scores
 

@@ -8,6 +8,7 @@
   training frames keeps components up to 0.85 explained variance; the reconstruction error of each
   camera (3 features) goes to a logistic regression.
 """
+
 from __future__ import annotations
 
 import cv2

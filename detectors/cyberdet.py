@@ -6,6 +6,7 @@ content the method reads; averaging down would remove it), into a ResNet-18 layo
 basic blocks, 64-128-256-512 channels, AD²'s block: 12.6 M parameters). The paper's is a 23.5 M-parameter ResNet-50,
 too slow to train on two CPU cores; the tables say which one ran.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -77,7 +78,7 @@ class CyberDet:
 
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched (B, 3, H, W, 3) uint8 frames (t-1 is unused) -> (labels (B,), scores (B, 4)); infers in numpy."""
-        logits = [self.infer(differences_array(cameras[i:i + self.chunk], self.order)) for i in range(0, len(cameras), self.chunk)]
+        logits = [self.infer(differences_array(cameras[i : i + self.chunk], self.order)) for i in range(0, len(cameras), self.chunk)]
         scores = npnn.softmax(np.concatenate(logits))
         return scores.argmax(1), scores
 

@@ -7,6 +7,7 @@ default (train 11 210 samples = 1 121 pairs, test 4 450 = 445 pairs; `--scale` m
 samples per pair are made from the pairs at load time (detectors.samples). Each episode writes one shard
 atomically and finished shards are skipped, so a killed run resumes; the same seed gives the same pairs.
 """
+
 from __future__ import annotations
 
 import json
@@ -95,10 +96,23 @@ def record_episode(ep: Episode, path: str) -> dict:
     finally:
         sim.close()
     shape = (0, *last.shape)
-    atomic_save_npz(path, prev=np.stack(prev) if prev else np.zeros(shape, np.uint8), cur=np.stack(cur) if cur else np.zeros(shape, np.uint8),
-                    frame=np.array(frames, np.int64), route=np.array(ep.route), seed=np.array(ep.seed))
-    return {"shard": Path(path).name, "route": ep.route, "seed": ep.seed, "pairs": len(cur), "status": criteria.done or "enough pairs",
-            "route_completion": round(criteria.completion.percentage, 1), "wall_seconds": round(time.perf_counter() - t0, 1)}
+    atomic_save_npz(
+        path,
+        prev=np.stack(prev) if prev else np.zeros(shape, np.uint8),
+        cur=np.stack(cur) if cur else np.zeros(shape, np.uint8),
+        frame=np.array(frames, np.int64),
+        route=np.array(ep.route),
+        seed=np.array(ep.seed),
+    )
+    return {
+        "shard": Path(path).name,
+        "route": ep.route,
+        "seed": ep.seed,
+        "pairs": len(cur),
+        "status": criteria.done or "enough pairs",
+        "route_completion": round(criteria.completion.percentage, 1),
+        "wall_seconds": round(time.perf_counter() - t0, 1),
+    }
 
 
 def read_pairs(folder: Path, n_pairs: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -145,8 +159,10 @@ def main(argv=None) -> int:
         if args.town is not None:
             town_seed(args.town)  # unknown names raise
             if is_training_town(args.town) != (args.split == "train"):
-                raise UsageError(f"town {args.town!r} cannot make the {args.split} split; valid: "
-                                 + ("town2, town3, seedN with N < 1000" if args.split == "train" else "town1, seedN with N >= 1000"))
+                raise UsageError(
+                    f"town {args.town!r} cannot make the {args.split} split; valid: "
+                    + ("town2, town3, seedN with N < 1000" if args.split == "train" else "town1, seedN with N >= 1000")
+                )
         out = writable_dir(Path(args.out or f"data/detect_{args.split}"))
     except (UsageError, ValueError) as e:
         return fail(PROG, str(e))
@@ -173,12 +189,23 @@ def main(argv=None) -> int:
             break
         used.append(ep.shard)
         total += c
-    meta = {"split": args.split, "pairs": n_pairs, "samples": n_pairs * SAMPLES_PER_PAIR, "seed": args.seed, "scale": args.scale, "agent": AGENT,
-            "town": args.town, "shards": used, "pair_every_ticks": PAIR_EVERY}
+    meta = {
+        "split": args.split,
+        "pairs": n_pairs,
+        "samples": n_pairs * SAMPLES_PER_PAIR,
+        "seed": args.seed,
+        "scale": args.scale,
+        "agent": AGENT,
+        "town": args.town,
+        "shards": used,
+        "pair_every_ticks": PAIR_EVERY,
+    }
     atomic_write_json(out / "meta.json", meta)  # last: its presence means the dataset is complete
     size = sum((out / s).stat().st_size for s in used) / 1e6
-    print(f"{n_pairs} pairs ({n_pairs * SAMPLES_PER_PAIR} samples) from {len(used)} episodes in {out}, {size:.0f} MB; "
-          f"this run took {time.perf_counter() - t0:.0f} s")
+    print(
+        f"{n_pairs} pairs ({n_pairs * SAMPLES_PER_PAIR} samples) from {len(used)} episodes in {out}, {size:.0f} MB; "
+        f"this run took {time.perf_counter() - t0:.0f} s"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@ training split (seconds to minutes) with a fixed seed. Every model is scored on 
 timed at batch 1 side by side in this run. `--unseen` adds the same table for attack settings no training
 sample used (Poltergeist as a 15 px linear blur, SNAL at ε 6, ESIA with 10 strips), written separately.
 """
+
 from __future__ import annotations
 
 import sys
@@ -192,8 +193,12 @@ def main(argv=None) -> int:
     timing = ms_per_instance(built, test)
     metrics = {}
     for name, m in built.items():
-        metrics[name] = {**detection_metrics(test.labels, scores[name]), "parameters": m.parameters(), "ms_per_instance": round(timing[name], 3),
-                         "fit_seconds": round(m.fit_seconds, 1)}
+        metrics[name] = {
+            **detection_metrics(test.labels, scores[name]),
+            "parameters": m.parameters(),
+            "ms_per_instance": round(timing[name], 3),
+            "fit_seconds": round(m.fit_seconds, 1),
+        }
         if name == "ad2":
             metrics[name]["input"] = "x".join(map(str, m.detector.size))
         if name == "cyberdet":

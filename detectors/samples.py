@@ -5,6 +5,7 @@ Each clean pair gives the paper's 10 samples: (clean, clean), and for each attac
 SNAL alternates ε 4 / 8 over the pairs and ESIA cycles low / med / high. Only the clean pairs are stored:
 the attacked frames are made again from the seed whenever the samples are loaded, bit for bit.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -9,6 +9,7 @@ The validation split is the last training episode (a route no other
 episode drives). A checkpoint is written after every epoch (rerun the same command to resume), and the
 best epoch's weights go to detectors/ad2.safetensors with a JSON card.
 """
+
 from __future__ import annotations
 
 import os
@@ -33,6 +34,8 @@ from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
 PROG = "python -m detectors.train"
 PRECISE_BN_BATCHES = 60  # random training batches that set the BatchNorm statistics after each epoch
 MODELS = ("ad2", "cyberdet")
+
+
 def batch_logits(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size) -> tuple[torch.Tensor, torch.Tensor]:
     """Logits and labels of the samples `idx`: AD² reads frames t-1 and t, CyberDet frame t alone."""
     prev, cur = s.frames(idx)
@@ -56,8 +59,11 @@ def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batc
             np.add.at(hits, labels.numpy(), (logits.argmax(1) == labels).numpy())
             np.add.at(counts, labels.numpy(), 1)
     total = max(counts.sum(), 1)
-    return {"accuracy": float(hits.sum() / total), "loss": loss / total,
-            "recall": {c: round(float(h / max(n, 1)), 4) for c, h, n in zip(DETECTOR_LABELS, hits, counts)}}
+    return {
+        "accuracy": float(hits.sum() / total),
+        "loss": loss / total,
+        "recall": {c: round(float(h / max(n, 1)), 4) for c, h, n in zip(DETECTOR_LABELS, hits, counts)},
+    }
 
 
 def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
@@ -78,8 +84,7 @@ def cyberdet_net() -> nn.Module:
     return CyberDetNet()
 
 
-def precise_bn(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int, rng: np.random.Generator,
-               batches: int = PRECISE_BN_BATCHES) -> None:
+def precise_bn(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int, rng: np.random.Generator, batches: int = PRECISE_BN_BATCHES) -> None:
     """Recompute every BatchNorm's running statistics as a plain average over `batches` random training batches
     (PreciseBN). The moving averages lag the changing weights, and the benign / SNAL boundary is fine enough that
     the lag flips it: measured on training pairs, eval-mode accuracy 0.69 with the moving averages, 0.99 after
@@ -158,8 +163,7 @@ def main(argv=None) -> int:
         state = resumed
         print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
     shown = f"{size[0]}x{size[1]}" if args.model == "ad2" else "96x160 differences"
-    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({10 * n_train} samples), "
-          f"{n_val} validation pairs; input {shown}")
+    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({10 * n_train} samples), {n_val} validation pairs; input {shown}")
     rng = np.random.default_rng([args.seed, state["epoch"]])
     while state["epoch"] < args.epochs:
         last = state["log"][-1]["seconds"] if state["log"] else 0.0
@@ -187,16 +191,29 @@ def main(argv=None) -> int:
         state["elapsed"] += seconds
         state["log"].append({"epoch": state["epoch"], "train_loss": float(np.mean(losses)), "val": val, "seconds": round(seconds, 1)})
         recall = ", ".join(f"{c} {r:.3f}" for c, r in val["recall"].items())
-        print(f"epoch {state['epoch']}: train loss {np.mean(losses):.4f}, val accuracy {val['accuracy']:.4f}, "
-              f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)")
+        print(
+            f"epoch {state['epoch']}: train loss {np.mean(losses):.4f}, val accuracy {val['accuracy']:.4f}, "
+            f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)"
+        )
         if val["accuracy"] > state["best"]:
             state["best"] = val["accuracy"]
-            card = {"model": args.model, "parameters": parameter_count(net),
-                    "epoch": state["epoch"], "validation": val,
-                    "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
-                    "settings": {"lr": args.lr, "schedule": f"cosine over {args.epochs} epochs",
-                                 "batch": args.batch, "seed": args.seed, "optimizer": "AdamW", "loss": "cross-entropy"},
-                    "train_minutes": round(state["elapsed"] / 60, 2), "command": " ".join([PROG, *(argv or sys.argv[1:])])}
+            card = {
+                "model": args.model,
+                "parameters": parameter_count(net),
+                "epoch": state["epoch"],
+                "validation": val,
+                "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
+                "settings": {
+                    "lr": args.lr,
+                    "schedule": f"cosine over {args.epochs} epochs",
+                    "batch": args.batch,
+                    "seed": args.seed,
+                    "optimizer": "AdamW",
+                    "loss": "cross-entropy",
+                },
+                "train_minutes": round(state["elapsed"] / 60, 2),
+                "command": " ".join([PROG, *(argv or sys.argv[1:])]),
+            }
             loader = {"input_size": list(size)} if args.model == "ad2" else {"order": CYBERDET_ORDER}  # what the plugin reads back, in the file
             save_weights(net, weights, card, kind="model", loader=loader)
         save_checkpoint(ckpt, net, opt, state)

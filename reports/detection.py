@@ -1,5 +1,6 @@
 """Detection results (the paper's Tables 5 and 6, ROC curves, confusion matrices, Figure 6's t-SNE) from
 labels and class scores; metrics by scikit-learn, nothing here runs a simulator or a detector."""
+
 from __future__ import annotations
 
 import json
@@ -66,12 +67,14 @@ def table6_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
     rows = []
     for model, m in metrics.items():
         ref = paper.get(model)
-        rows.append({
-            "Method": NAMES.get(model, model),
-            "Parameters (M)": f"{m['parameters'] / 1e6:.3f}" + (f" / {ref['parameters_m']}" if ref else ""),
-            "ms per instance": f"{m['ms_per_instance']:.2f}" + (f" / {ref['ms_per_instance']} (GPU)" if ref else ""),
-            "Input": m.get("input", ""),
-        })
+        rows.append(
+            {
+                "Method": NAMES.get(model, model),
+                "Parameters (M)": f"{m['parameters'] / 1e6:.3f}" + (f" / {ref['parameters_m']}" if ref else ""),
+                "ms per instance": f"{m['ms_per_instance']:.2f}" + (f" / {ref['ms_per_instance']} (GPU)" if ref else ""),
+                "Input": m.get("input", ""),
+            }
+        )
     return rows
 
 

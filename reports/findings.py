@@ -1,6 +1,7 @@
 """`python -m reports.findings`: docs/results.md and its figures, rendered from the published studies in results/
 alone (a test keeps the committed page equal to the render). A study whose manifest names learned files other than
 the shipped ones is marked stale in its own heading; one with fewer runs than planned is marked partial."""
+
 from __future__ import annotations
 
 import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths before numpy loads)
@@ -76,14 +77,20 @@ def made_how(m: dict) -> str:
     cmds = "; ".join(f"`{c}`" for c in m.get("commands", [])) or "-"
     dates = f"{(m.get('first_run') or '?')[:10]} to {(m.get('last_run') or '?')[:10]}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
-    return (f"Made by {cmds} at commit {commits}{dirty}, {dates}, {hours:.1f} h of wall time on {cpus}. "
-            f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}.")
+    return (
+        f"Made by {cmds} at commit {commits}{dirty}, {dates}, {hours:.1f} h of wall time on {cpus}. "
+        f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
+    )
 
 
 def claims_section(results: list[dict]) -> list[str]:
-    lines = ["### The paper's claims", "",
-             "Each claim is decided from 95 % percentile-bootstrap intervals that resample each cell's runs on their own; "
-             "a cell with one run gives no interval, so a claim stays unresolved until every cell it needs has two.", ""]
+    lines = [
+        "### The paper's claims",
+        "",
+        "Each claim is decided from 95 % percentile-bootstrap intervals that resample each cell's runs on their own; "
+        "a cell with one run gives no interval, so a claim stays unresolved until every cell it needs has two.",
+        "",
+    ]
     for c in check_claims(results):
         lines += [f"**({c.label}) {c.text}** {c.verdict.capitalize()}.", "", f"Rule: {c.rule}.", ""]
         lines += [f"- {e}" for e in c.evidence] + [""]
@@ -129,9 +136,15 @@ def paper_ds_png(path: Path, results: list[dict]) -> None:
 
 
 def paper_section(study: Study) -> tuple[list[str], dict]:
-    lines = [*claims_section(study.results), "### The paper's Tables 2-4 beside ours", "",
-             f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's.", "",
-             f"![DS per cell, the paper's and ours]({FIGURES}/paper_ds.png)", ""]
+    lines = [
+        *claims_section(study.results),
+        "### The paper's Tables 2-4 beside ours",
+        "",
+        f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's.",
+        "",
+        f"![DS per cell, the paper's and ours]({FIGURES}/paper_ds.png)",
+        "",
+    ]
     rows = paper_vs_ours_rows(study.results)
     lines += [markdown_table(rows, list(rows[0])), ""]
     return lines, {"paper_ds.png": lambda p: paper_ds_png(p, study.results)}
@@ -147,8 +160,12 @@ def gated_section(study: Study) -> tuple[list[str], dict]:
 
 def leaderboard_section(study: Study) -> tuple[list[str], dict]:
     rows = leaderboard_rows(study.results)
-    return ["DS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n). Infractions: events per driven km.", "",
-            markdown_table(rows, list(rows[0])), ""], {}
+    return [
+        "DS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n). Infractions: events per driven km.",
+        "",
+        markdown_table(rows, list(rows[0])),
+        "",
+    ], {}
 
 
 SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section}
@@ -156,11 +173,15 @@ SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leade
 
 def render(results_dir: Path) -> tuple[str, dict]:
     """docs/results.md's text, and {figure file name: writer(path)} for its figures."""
-    lines = ["# Results", "",
-             "Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
-             "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand. Any run can be checked with "
-             "`python -m testbed.rerun results/STUDY/runs/RUN/result.json`. A heading says **partial** while a study has fewer runs "
-             "than planned and **stale** when it was made with other learned files than the shipped ones.", ""]
+    lines = [
+        "# Results",
+        "",
+        "Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
+        "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand. Any run can be checked with "
+        "`python -m testbed.rerun results/STUDY/runs/RUN/result.json`. A heading says **partial** while a study has fewer runs "
+        "than planned and **stale** when it was made with other learned files than the shipped ones.",
+        "",
+    ]
     figures: dict = {}
     for name, (title, command) in STUDIES.items():
         study = load_study(results_dir / name)

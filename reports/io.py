@@ -1,5 +1,6 @@
 """Atomic file writes, used by every package: write to a temporary file in the same folder, then rename,
 so a reader (or a resumed job) sees either the old file or the whole new one, never half of it."""
+
 from __future__ import annotations
 
 import json

@@ -1,5 +1,6 @@
 """The clean-driving leaderboard of a multi-route sweep: per agent and town group, the Leaderboard's mean DS, R
 and P over runs (with 95 % bootstrap intervals) and its infractions per driven km by type."""
+
 from __future__ import annotations
 
 import re
@@ -46,23 +47,31 @@ def leaderboard_rows(results: list[dict]) -> list[dict[str, str]]:
         km = driven_km(rs)
         rates = per_km(rs, km)
         endings = {e: sum(r["status"] == e for r in rs) for e in ENDINGS}
-        rows.append({
-            "Agent": agent, "Towns": group, "Routes": str(len({r["route"] for r in rs})), "Runs": str(len(rs)),
-            "DS": format_ci([r["driving_score"] for r in rs]), "R": format_ci([r["route_completion"] for r in rs]),
-            "P": format_ci([r["infraction_penalty"] for r in rs], digits=3), "km": f"{km:.1f}",
-            **{f"{k.label} /km": f"{rates[k.value]:.2f}" for k in Infraction},
-            "not completed": ", ".join(f"{e} {n}" for e, n in endings.items() if n) or "-",
-        })
+        rows.append(
+            {
+                "Agent": agent,
+                "Towns": group,
+                "Routes": str(len({r["route"] for r in rs})),
+                "Runs": str(len(rs)),
+                "DS": format_ci([r["driving_score"] for r in rs]),
+                "R": format_ci([r["route_completion"] for r in rs]),
+                "P": format_ci([r["infraction_penalty"] for r in rs], digits=3),
+                "km": f"{km:.1f}",
+                **{f"{k.label} /km": f"{rates[k.value]:.2f}" for k in Infraction},
+                "not completed": ", ".join(f"{e} {n}" for e, n in endings.items() if n) or "-",
+            }
+        )
     return rows
 
 
 def write_leaderboard(results: list[dict], out: Path) -> Path:
     """leaderboard.md / .csv in `out`; returns the Markdown path."""
     rows = leaderboard_rows(results)
-    head = ("# Clean-driving leaderboard\n\nDS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n), as the Leaderboard 1.0 "
-            "averages routes. Infractions: events per driven km over all the runs of the row. "
-            f"Towns: {TEST_TOWN} is the test town; held-out are procedural towns seedN, N >= {HELD_OUT_FROM}, that no training used.\n\n")
+    head = (
+        "# Clean-driving leaderboard\n\nDS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n), as the Leaderboard 1.0 "
+        "averages routes. Infractions: events per driven km over all the runs of the row. "
+        f"Towns: {TEST_TOWN} is the test town; held-out are procedural towns seedN, N >= {HELD_OUT_FROM}, that no training used.\n\n"
+    )
     atomic_write_text(out / "leaderboard.md", head + markdown_table(rows, list(rows[0])) + "\n")
     atomic_write_text(out / "leaderboard.csv", csv_text(rows))
     return out / "leaderboard.md"
-

@@ -1,5 +1,6 @@
 """The paper beside us: its Tables 2-4 next to a sweep's cells (paper_vs_ours), and its headline claims checked
 against the sweep's numbers with bootstrap intervals over seeds (claims)."""
+
 from __future__ import annotations
 
 import json
@@ -55,16 +56,22 @@ def paper_vs_ours_rows(results: list[dict]) -> list[dict[str, str]]:
     for p in paper["rows"]:
         ours = paper["ours"][p["agent"]]
         rs = groups.get(cell(ours, p["attack"], p["epsilon"], p["severity"], p["interval"]), [])
-        row = {"Table": str(p["table"]), "Agent": f"{p['agent']} / {ours}", "Attack": p["attack"], "Parameter": _parameter(p),
-               "d": "-" if p["interval"] is None else str(p["interval"])}
+        row = {
+            "Table": str(p["table"]),
+            "Agent": f"{p['agent']} / {ours}",
+            "Attack": p["attack"],
+            "Parameter": _parameter(p),
+            "d": "-" if p["interval"] is None else str(p["interval"]),
+        }
         for key, field, digits in (("DS", "driving_score", 2), ("P", "infraction_penalty", 3), ("R", "route_completion", 2)):
             values = [r[field] for r in rs]
             row[f"{key} paper"] = f"{p[key]:.{digits}f}"
             row[f"{key} ours"] = format_ci(values, digits) if values else ""
             row[f"Δ{key}"] = f"{np.mean(values) - p[key]:+.{digits}f}" if values else ""
         row["|L_dev| paper"] = f"{p['ldev_mean']:.2f} ± {p['ldev_std']:.2f}"
-        row["|L_dev| ours"] = (f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.2f} ± "
-                               f"{np.mean([r['lane_deviation']['std_abs'] for r in rs]):.2f}") if rs else ""
+        row["|L_dev| ours"] = (
+            (f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.2f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.2f}") if rs else ""
+        )
         rows.append(row)
     return rows
 
@@ -72,6 +79,7 @@ def paper_vs_ours_rows(results: list[dict]) -> list[dict[str, str]]:
 @dataclass(frozen=True)
 class Claim:
     """One of the paper's headline claims, our verdict on it and the numbers that decide it."""
+
     label: str
     text: str
     rule: str
@@ -85,8 +93,11 @@ def _ds(groups: dict, key: tuple) -> list[float]:
 
 def _cells(groups: dict, agent: str, attack: str | None = None, intervals=None) -> list[list[float]]:
     """DS of each attacked cell of `agent` (of one attack, at some intervals), one list of seeds per cell."""
-    return [_ds(groups, k) for k in sorted(groups, key=str)
-            if k[0] == agent and k[1] != "none" and (attack is None or k[1] == attack) and (intervals is None or k[4] in intervals)]
+    return [
+        _ds(groups, k)
+        for k in sorted(groups, key=str)
+        if k[0] == agent and k[1] != "none" and (attack is None or k[1] == attack) and (intervals is None or k[4] in intervals)
+    ]
 
 
 def _mean_of_cells(*cells) -> float:
@@ -153,11 +164,23 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         v, lo, hi, d, k = _decide([_ds(groups, worst), none], lambda w, c: 1.0 - w.mean() / c.mean(), lambda lo, hi: lo >= 0.9, _below(0.9))
         decided.append(d)
         ns.append(k)
-        evidence.append(_judged(f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
-                                f"{format_ci(none)}: cut {_fmt(v, lo, hi, pct=True)}", d))
-    claims.append(Claim("a", "The worst attack cuts the driving score by at least 90 %.",
-                        "per agent, the attacked cell of lowest mean DS: 1 - DS/DS(no attack); supported when the interval's low end is >= 90 %, "
-                        "contradicted when its high end is < 90 %", _verdict(decided, min(ns, default=0)), tuple(evidence)))
+        evidence.append(
+            _judged(
+                f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
+                f"{format_ci(none)}: cut {_fmt(v, lo, hi, pct=True)}",
+                d,
+            )
+        )
+    claims.append(
+        Claim(
+            "a",
+            "The worst attack cuts the driving score by at least 90 %.",
+            "per agent, the attacked cell of lowest mean DS: 1 - DS/DS(no attack); supported when the interval's low end is >= 90 %, "
+            "contradicted when its high end is < 90 %",
+            _verdict(decided, min(ns, default=0)),
+            tuple(evidence),
+        )
+    )
 
     # (b) Poltergeist is the strongest attack
     decided, evidence, ns = [], [], []
@@ -172,11 +195,22 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             v, lo, hi, d, k = _decide(polt + rest, _split_diff(len(polt)), _below(0), _above(0))
             decided.append(d)
             ns.append(k)
-            evidence.append(_judged(f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {_fmt(v, lo, hi)} "
-                                    f"({len(polt)} and {len(rest)} cells)", d))
-    claims.append(Claim("b", "Poltergeist is the strongest of the three attacks.",
-                        "per agent, the mean DS over Poltergeist's cells minus that over SNAL's (and ESIA's); supported when every difference's "
-                        "interval is below 0, contradicted when one is above 0", _verdict(decided, min(ns, default=0)), tuple(evidence)))
+            evidence.append(
+                _judged(
+                    f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {_fmt(v, lo, hi)} ({len(polt)} and {len(rest)} cells)",
+                    d,
+                )
+            )
+    claims.append(
+        Claim(
+            "b",
+            "Poltergeist is the strongest of the three attacks.",
+            "per agent, the mean DS over Poltergeist's cells minus that over SNAL's (and ESIA's); supported when every difference's "
+            "interval is below 0, contradicted when one is above 0",
+            _verdict(decided, min(ns, default=0)),
+            tuple(evidence),
+        )
+    )
 
     # (c) continuous attacks hurt more than intermittent ones
     decided, evidence, ns = [], [], []
@@ -195,9 +229,16 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             pv, plo, phi = statistic_ci(pc + pi, _split_diff(len(pc)))
             line += f"; Poltergeist alone {_fmt(pv, plo, phi)}"
         evidence.append(_judged(line, d))
-    claims.append(Claim("c", "Continuous attacks (d = 1) hurt more than intermittent ones (d = 4, 11).",
-                        "per agent, the mean DS over all attacked cells at d = 1 minus that over the cells at d = 4 and 11; supported when the "
-                        "interval is below 0 for both agents, contradicted when it is above 0 for one", _verdict(decided, min(ns, default=0)), tuple(evidence)))
+    claims.append(
+        Claim(
+            "c",
+            "Continuous attacks (d = 1) hurt more than intermittent ones (d = 4, 11).",
+            "per agent, the mean DS over all attacked cells at d = 1 minus that over the cells at d = 4 and 11; supported when the "
+            "interval is below 0 for both agents, contradicted when it is above 0 for one",
+            _verdict(decided, min(ns, default=0)),
+            tuple(evidence),
+        )
+    )
 
     # (d) the safety-controller agent degrades less than the imitation agent
     imitation, safety = agents
@@ -215,19 +256,28 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             return _mean_of_cells(*cells) / none.mean()
 
         def kept_gap(*c):
-            return kept(*c[:1 + k]) - kept(*c[1 + k:2 + k + m])
+            return kept(*c[: 1 + k]) - kept(*c[1 + k : 2 + k + m])
 
         arrays = [np.asarray(x, float) for x in (s_none, *s_cells, f_none, *f_cells)]
         v, lo, hi, d, n = _decide(arrays, kept_gap, _above(0), _below(0))
         decided = [d]
-        s_kept, f_kept = kept(*arrays[:1 + k]), kept(*arrays[1 + k:])
-        evidence = [f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
-                    f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, pct=True)}"]
+        s_kept, f_kept = kept(*arrays[: 1 + k]), kept(*arrays[1 + k :])
+        evidence = [
+            f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
+            f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, pct=True)}"
+        ]
     else:
         decided, evidence, n = [None], ["no runs of both agents with and without attack"], 0
-    claims.append(Claim("d", f"The safety-controller agent ({safety}) degrades less under attack than the imitation agent ({imitation}).",
-                        "the mean DS over attacked cells as a share of the agent's no-attack DS, safety minus imitation; supported when the "
-                        "interval is above 0, contradicted when below 0", _verdict(decided, n), tuple(evidence)))
+    claims.append(
+        Claim(
+            "d",
+            f"The safety-controller agent ({safety}) degrades less under attack than the imitation agent ({imitation}).",
+            "the mean DS over attacked cells as a share of the agent's no-attack DS, safety minus imitation; supported when the "
+            "interval is above 0, contradicted when below 0",
+            _verdict(decided, n),
+            tuple(evidence),
+        )
+    )
     return claims
 
 
@@ -242,8 +292,12 @@ def cell_label(key: tuple) -> str:
 
 def claims_markdown(claims: list[Claim]) -> str:
     """claims.md: each claim, its verdict, the rule and the numbers."""
-    lines = ["# The paper's claims, checked against this sweep", "",
-             "Intervals are 95 % percentile-bootstrap intervals (scipy.stats.bootstrap, seeded) that resample each cell's runs on their own.", ""]
+    lines = [
+        "# The paper's claims, checked against this sweep",
+        "",
+        "Intervals are 95 % percentile-bootstrap intervals (scipy.stats.bootstrap, seeded) that resample each cell's runs on their own.",
+        "",
+    ]
     for c in claims:
         lines += [f"## ({c.label}) {c.text}", "", f"**{c.verdict.capitalize()}.**", "", f"Rule: {c.rule}.", ""]
         lines += [f"- {e}" for e in c.evidence] + [""]
@@ -255,10 +309,11 @@ def write_paper_comparison(results: list[dict], out: Path) -> list[Path]:
     rows = paper_vs_ours_rows(results)
     cols = list(rows[0])
     n = [len(v) for v in group_cells(results).values()]
-    head = (f"# The paper's Tables 2-4 beside this sweep\n\nPaper: {paper_driving()['source']}.\n\n"
-            f"Ours: {len(results)} runs, {min(n)}-{max(n)} per cell; DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean - the paper's.\n\n")
+    head = (
+        f"# The paper's Tables 2-4 beside this sweep\n\nPaper: {paper_driving()['source']}.\n\n"
+        f"Ours: {len(results)} runs, {min(n)}-{max(n)} per cell; DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean - the paper's.\n\n"
+    )
     atomic_write_text(out / "paper_vs_ours.md", head + markdown_table(rows, cols) + "\n")
     atomic_write_text(out / "paper_vs_ours.csv", csv_text(rows))
     atomic_write_text(out / "claims.md", claims_markdown(check_claims(results)))
     return [out / "paper_vs_ours.md", out / "claims.md"]
-

@@ -3,6 +3,7 @@
 Functions take plain arrays (read from result files or handed over by the CLI); nothing here
 imports the simulator.
 """
+
 from __future__ import annotations
 
 import matplotlib

@@ -2,6 +2,7 @@
 published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV), and a manifest.json
 saying how it was made (the commands, the commit, the learned files' digests, the dates, the wall time, the machines).
 A partial study may be published too (`--planned` says how many runs it is meant to have; the render shows n)."""
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,10 @@ def one_set_of_learned_files(results: list[dict]) -> dict[str, str]:
     for r in results:
         for name, digest in r.get("learned_files", {}).items():
             if files.setdefault(name, digest) != digest:
-                raise PublishError(f"runs of the study loaded two versions of {name} ({files[name][:12]}... and {digest[:12]}...): "
-                                   "a study is made with one set of learned files")
+                raise PublishError(
+                    f"runs of the study loaded two versions of {name} ({files[name][:12]}... and {digest[:12]}...): "
+                    "a study is made with one set of learned files"
+                )
     return dict(sorted(files.items()))
 
 
@@ -59,7 +62,8 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
         "learned_files": one_set_of_learned_files(results),
         "first_run": dates[0] if dates else None,
         "last_run": dates[-1] if dates else None,
-        "wall_seconds": round(sum(i.get("wall_seconds", 0.0) for i in invocations), 1) if invocations
+        "wall_seconds": round(sum(i.get("wall_seconds", 0.0) for i in invocations), 1)
+        if invocations
         else round(sum(r.get("wall_seconds", 0.0) for r in results), 1),
         "machines": [json.loads(m) for m in sorted(machines)],
     }

@@ -1,4 +1,5 @@
 """Means over seeds (and routes) with 95 % bootstrap confidence intervals, as the sweep tables print them."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -49,6 +50,13 @@ def statistic_ci(samples: list, statistic, *, confidence: float = CONFIDENCE, se
             full[i] = d
         return statistic(*full)
 
-    res = bootstrap([arrays[i] for i in free], resampled, confidence_level=confidence, n_resamples=RESAMPLES, method="percentile",
-                    vectorized=False, rng=np.random.default_rng(seed))
+    res = bootstrap(
+        [arrays[i] for i in free],
+        resampled,
+        confidence_level=confidence,
+        n_resamples=RESAMPLES,
+        method="percentile",
+        vectorized=False,
+        rng=np.random.default_rng(seed),
+    )
     return value, float(res.confidence_interval.low), float(res.confidence_interval.high)

@@ -1,4 +1,5 @@
 """The paper's robustness tables (Tables 2-4, appendix Tables 6-8) and Figure 4 from sweep results."""
+
 from __future__ import annotations
 
 import re
@@ -34,6 +35,11 @@ def _faults(rs: list[dict]) -> str:
     return "".join(f" ({st} x{k})" for st, k in n.items() if k)
 
 
+def _ldev(rs: list[dict]) -> str:
+    """Mean over runs of each run's mean and std of |L_dev|, as 'mean ± std'."""
+    return f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}"
+
+
 def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     """One row per (agent, attack parameters, interval): DS, P and R as means over seeds with 95 % bootstrap
     intervals and n (reports.stats); the no-attack row first."""
@@ -45,19 +51,21 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     for key in sorted(groups, key=_order):
         rs = groups[key]
         agent, name, eps, sev, d = key
-        rows.append({
-            "Agent": AGENT_NAMES.get(agent, agent),
-            "Attack": "none" if name == "none" else name,
-            "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "":
-                (eps if attack == "snal" else sev if attack == "esia" else "") if name != "none" else "-",
-            "Attack interval d": "-" if name == "none" else str(d),
-            "DS": format_ci([r["driving_score"] for r in rs]) + _faults(rs),
-            "P": format_ci([r["infraction_penalty"] for r in rs], digits=3),
-            "R": format_ci([r["route_completion"] for r in rs]),
-            "|L_dev| mean ± std (m)":
-                f"{np.mean([r['lane_deviation']['mean_abs'] for r in rs]):.3f} ± {np.mean([r['lane_deviation']['std_abs'] for r in rs]):.3f}",
-            "runs": str(len(rs)),
-        })
+        rows.append(
+            {
+                "Agent": AGENT_NAMES.get(agent, agent),
+                "Attack": "none" if name == "none" else name,
+                "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "": (eps if attack == "snal" else sev if attack == "esia" else "")
+                if name != "none"
+                else "-",
+                "Attack interval d": "-" if name == "none" else str(d),
+                "DS": format_ci([r["driving_score"] for r in rs]) + _faults(rs),
+                "P": format_ci([r["infraction_penalty"] for r in rs], digits=3),
+                "R": format_ci([r["route_completion"] for r in rs]),
+                "|L_dev| mean ± std (m)": _ldev(rs),
+                "runs": str(len(rs)),
+            }
+        )
     for row in rows:
         row.pop("", None)
     return rows
@@ -66,8 +74,10 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
 def criteria_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     """Appendix layout: one row per run (seed) of the no-attack and `attack` configurations."""
     rows = []
-    for r in sorted((r for r in results if r["attack"]["name"] in ("none", attack)),
-                    key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"])):
+    for r in sorted(
+        (r for r in results if r["attack"]["name"] in ("none", attack)),
+        key=lambda r: (config_key(r)[0], config_key(r)[1] != "none", str(config_key(r)[2:]), r["seed"]),
+    ):
         rows.append({"Agent": AGENT_NAMES.get(r["agent"], r["agent"]), "Config": config_label(r), "Seed": str(r["seed"]), **criteria_row(r)})
     return rows
 
@@ -113,20 +123,26 @@ def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
         delays = [g["detection_delay"]["mean_frames"] for g in gated if g.get("detection_delay", {}).get("mean_frames") is not None]
         withheld = [g["attacked_frames_withheld"] for g in gated if "attacked_frames_withheld" in g]
         dd = [g["detection_delay"] for g in gated]
-        rows.append({
-            "Agent": AGENT_NAMES.get(key[0], key[0]), "Config": config_label(gated[0]),
-            "DS": _mean_std([r["driving_score"] for r in plain]) + _faults(plain),
-            "DS gated": _mean_std([r["driving_score"] for r in gated]) + _faults(gated),
-            "P": _mean_std([r["infraction_penalty"] for r in plain]), "P gated": _mean_std([r["infraction_penalty"] for r in gated]),
-            "R": _mean_std([r["route_completion"] for r in plain]), "R gated": _mean_std([r["route_completion"] for r in gated]),
-            "Collisions": _mean_std([collisions(r) for r in plain]), "Collisions gated": _mean_std([collisions(r) for r in gated]),
-            "Delay (frames)": f"{np.mean(delays):.2f}" if delays else "-",
-            "Missed bursts": "-" if key[1] == "none" else f"{sum(d['missed'] for d in dd)} of {sum(d['bursts'] for d in dd)}",
-            "False alarms / km": _mean_std([g["false_alarms_per_km"] for g in gated]),
-            "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
-            "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
-            "runs": str(len(gated)),
-        })
+        rows.append(
+            {
+                "Agent": AGENT_NAMES.get(key[0], key[0]),
+                "Config": config_label(gated[0]),
+                "DS": _mean_std([r["driving_score"] for r in plain]) + _faults(plain),
+                "DS gated": _mean_std([r["driving_score"] for r in gated]) + _faults(gated),
+                "P": _mean_std([r["infraction_penalty"] for r in plain]),
+                "P gated": _mean_std([r["infraction_penalty"] for r in gated]),
+                "R": _mean_std([r["route_completion"] for r in plain]),
+                "R gated": _mean_std([r["route_completion"] for r in gated]),
+                "Collisions": _mean_std([collisions(r) for r in plain]),
+                "Collisions gated": _mean_std([collisions(r) for r in gated]),
+                "Delay (frames)": f"{np.mean(delays):.2f}" if delays else "-",
+                "Missed bursts": "-" if key[1] == "none" else f"{sum(d['missed'] for d in dd)} of {sum(d['bursts'] for d in dd)}",
+                "False alarms / km": _mean_std([g["false_alarms_per_km"] for g in gated]),
+                "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
+                "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
+                "runs": str(len(gated)),
+            }
+        )
     return rows
 
 
@@ -147,13 +163,16 @@ def gate_figure(results: list[dict], fallback: str, path: Path) -> None:
     agents = sorted({k[0] for k, _, _ in pairs})
     if not agents:
         raise ValueError("no configuration has runs both with and without the gate")
-    fig, axes = plt.subplots(len(agents), 1, figsize=(max(6.0, 0.55 * max(sum(k[0] == a for k, _, _ in pairs) for a in agents) + 2), 3.2 * len(agents)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(agents), 1, figsize=(max(6.0, 0.55 * max(sum(k[0] == a for k, _, _ in pairs) for a in agents) + 2), 3.2 * len(agents)), squeeze=False
+    )
     for ax, agent in zip(axes[:, 0], agents):
         mine = [(k, p, g) for k, p, g in pairs if k[0] == agent]
         x = np.arange(len(mine))
-        for dx, runs, color, label in ((-0.2, [p for _, p, _ in mine], "tab:gray", "without the gate"),
-                                       (0.2, [g for _, _, g in mine], "tab:green", f"gated ({fallback})")):
+        for dx, runs, color, label in (
+            (-0.2, [p for _, p, _ in mine], "tab:gray", "without the gate"),
+            (0.2, [g for _, _, g in mine], "tab:green", f"gated ({fallback})"),
+        ):
             scores = [[r["driving_score"] for r in rs] for rs in runs]
             ds = [float(np.mean(d)) for d in scores]
             span = [[m - min(d) for m, d in zip(ds, scores)], [max(d) - m for m, d in zip(ds, scores)]]  # lowest to highest seed
@@ -171,9 +190,14 @@ def gate_figure(results: list[dict], fallback: str, path: Path) -> None:
     plt.close(fig)
 
 
-TABLES = {"table2_poltergeist": ("poltergeist", summary_rows), "table3_snal": ("snal", summary_rows), "table4_esia": ("esia", summary_rows),
-          "table6_poltergeist_criteria": ("poltergeist", criteria_rows), "table7_snal_criteria": ("snal", criteria_rows),
-          "table8_esia_criteria": ("esia", criteria_rows)}
+TABLES = {
+    "table2_poltergeist": ("poltergeist", summary_rows),
+    "table3_snal": ("snal", summary_rows),
+    "table4_esia": ("esia", summary_rows),
+    "table6_poltergeist_criteria": ("poltergeist", criteria_rows),
+    "table7_snal_criteria": ("snal", criteria_rows),
+    "table8_esia_criteria": ("esia", criteria_rows),
+}
 
 
 def write_tables(results: list[dict], out: Path) -> list[Path]:
@@ -197,8 +221,12 @@ def write_tables(results: list[dict], out: Path) -> list[Path]:
     return written
 
 
-FIGURE4 = (("none", None, None, None, "no attack"), ("poltergeist", None, None, 1, "Poltergeist d=1"),
-           ("snal", 8, None, 1, "SNAL ε=8 d=1"), ("esia", None, "high", 1, "ESIA high d=1"))
+FIGURE4 = (
+    ("none", None, None, None, "no attack"),
+    ("poltergeist", None, None, 1, "Poltergeist d=1"),
+    ("snal", 8, None, 1, "SNAL ε=8 d=1"),
+    ("esia", None, "high", 1, "ESIA high d=1"),
+)
 
 
 def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:

@@ -1,4 +1,5 @@
 """Tables from result dicts: the paper's appendix infraction-details layout (Tables 6-8)."""
+
 from __future__ import annotations
 
 import csv

@@ -6,6 +6,7 @@ the detector's alarm, the gate's fallback and infractions as they happen.
 The drawing takes plain arrays (lane centre lines, building corners, route points), so it knows nothing of the
 simulator. MPEG-4 Part 2 (`mp4v`) is the codec: OpenCV's pip wheels encode it without a system FFmpeg.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -25,9 +26,20 @@ PX_PER_M = 3.0  # top-down scale
 CAMERA_ROW_PX = 192  # cameras are scaled up (by a whole factor) to about this height
 STRIP_PX = 44  # status strip height
 INFRACTION_SHOWN_S = 3.0  # how long an infraction stays on the strip
-BGR = {"road": (85, 85, 85), "ground": (32, 40, 32), "building": (95, 80, 80), "route": (200, 120, 40), "ego": (60, 200, 60),
-       "vehicle": (230, 230, 230), "walker": (40, 160, 255), "attack": (40, 40, 230), "alarm": (0, 200, 255),
-       "fallback": (255, 120, 200), "text": (235, 235, 235), "strip": (20, 20, 20)}
+BGR = {
+    "road": (85, 85, 85),
+    "ground": (32, 40, 32),
+    "building": (95, 80, 80),
+    "route": (200, 120, 40),
+    "ego": (60, 200, 60),
+    "vehicle": (230, 230, 230),
+    "walker": (40, 160, 255),
+    "attack": (40, 40, 230),
+    "alarm": (0, 200, 255),
+    "fallback": (255, 120, 200),
+    "text": (235, 235, 235),
+    "strip": (20, 20, 20),
+}
 
 
 class VideoError(RuntimeError):
@@ -53,8 +65,9 @@ class VideoFrame:
     infractions: list[str] = field(default_factory=list)  # infractions that happened on this frame
 
 
-def town_map(lanes: list[np.ndarray], buildings: list[np.ndarray], route: np.ndarray, lane_width: float,
-             px_per_m: float = PX_PER_M) -> tuple[np.ndarray, np.ndarray]:
+def town_map(
+    lanes: list[np.ndarray], buildings: list[np.ndarray], route: np.ndarray, lane_width: float, px_per_m: float = PX_PER_M
+) -> tuple[np.ndarray, np.ndarray]:
     """The static top-down layer (BGR) and the affine (2, 3) from map metres to its pixels (north up)."""
     pts = np.concatenate([np.concatenate(lanes), np.asarray(route, float).reshape(-1, 2)])
     lo, hi = pts.min(0) - 40.0, pts.max(0) + 40.0
@@ -96,8 +109,16 @@ class RunVideo:
 
     Use as a context manager: the file appears under its name only when the run ends without an exception."""
 
-    def __init__(self, path: str | Path, lanes: list[np.ndarray], buildings: list[np.ndarray], route: np.ndarray,
-                 camera_shape: tuple[int, int], lane_width: float, every: int = 2) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        lanes: list[np.ndarray],
+        buildings: list[np.ndarray],
+        route: np.ndarray,
+        camera_shape: tuple[int, int],
+        lane_width: float,
+        every: int = 2,
+    ) -> None:
         if every < 1:
             raise ValueError(f"--video-every must be >= 1, got {every}")
         self.path, self.every = Path(path), every
@@ -185,8 +206,11 @@ class RunVideo:
         state = f"frame {f.frame}   t {f.time:.1f} s   {f.speed:.1f} m/s   command {f.command}"
         cv2.putText(img, state, (8, 17), font, small, BGR["text"], 1, cv2.LINE_AA)
         x = 8
-        for text, colour, on in (("ATTACKED", BGR["attack"], f.attacked), (f"ALARM {f.alarm}", BGR["alarm"], f.alarm is not None),
-                                 (f"FALLBACK {f.fallback}", BGR["fallback"], f.fallback is not None)):
+        for text, colour, on in (
+            ("ATTACKED", BGR["attack"], f.attacked),
+            (f"ALARM {f.alarm}", BGR["alarm"], f.alarm is not None),
+            (f"FALLBACK {f.fallback}", BGR["fallback"], f.fallback is not None),
+        ):
             if on:
                 cv2.putText(img, text, (x, 37), font, small, colour, 1, cv2.LINE_AA)
                 x += cv2.getTextSize(text, font, small, 1)[0][0] + 16

@@ -1,5 +1,6 @@
 """What a detector's alarms amount to over a run: detection delay per attack burst and false alarms
 per km. Pure functions of two per-frame flags."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,12 @@ def detection_delays(attacked: np.ndarray, alarmed: np.ndarray) -> dict:
             delays.append(int(hits[0]))
         else:
             missed += 1
-    return {"bursts": len(runs), "missed": missed, "mean_frames": round(float(np.mean(delays)), 3) if delays else None,
-            "max_frames": int(max(delays)) if delays else None}
+    return {
+        "bursts": len(runs),
+        "missed": missed,
+        "mean_frames": round(float(np.mean(delays)), 3) if delays else None,
+        "max_frames": int(max(delays)) if delays else None,
+    }
 
 
 def false_alarms(attacked: np.ndarray, alarmed: np.ndarray) -> int:

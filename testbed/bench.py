@@ -1,4 +1,5 @@
 """`python -m testbed.bench`: closed-loop ticks per second and milliseconds per stage."""
+
 from __future__ import annotations
 
 import sys
@@ -40,8 +41,10 @@ def main(argv=None) -> int:
             print(log.user_traceback, file=sys.stderr, end="")
         return 130 if log.failed is None else 1
     tps = r["ticks_per_second"]
-    print(f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  "
-          f"cameras 3 x {spec.width}x{spec.height}  frames {r['frames']}")
+    print(
+        f"agent {r['agent']}  route {r['route']}  traffic {r['traffic']}  attack {r['attack']['name']}  "
+        f"cameras 3 x {spec.width}x{spec.height}  frames {r['frames']}"
+    )
     print(f"{'stage':<10}{'ms/tick':>9}")
     total = 0.0
     for stage in STAGES:
@@ -52,8 +55,9 @@ def main(argv=None) -> int:
     print(f"{'other':<10}{max(1000.0 / tps - total, 0.0):>9.2f}")
     per_tick = 1000.0 / tps
     agent_ms = r["ms_per_stage"].get("agent", 0.0)
-    print(f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   "
-          f"agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)")
+    print(
+        f"ticks/s {tps:.1f}   real-time factor {tps * DT:.2f}x   agent's share {agent_ms:.2f} of {per_tick:.2f} ms per tick ({100 * agent_ms / per_tick:.0f} %)"
+    )
     if args.env:
         tick_ms = per_tick - agent_ms - r["ms_per_stage"].get("detector", 0.0)
         step_ms = env_step_ms(spec, args.frames)
@@ -67,8 +71,18 @@ def env_step_ms(spec, frames: int) -> float:
 
     from testbed.env import TownDrive
 
-    env = TownDrive(route=spec.route_names()[0], traffic=spec.traffic, width=spec.width, height=spec.height, attack=spec.attack,
-                    interval=spec.interval, attack_start=spec.attack_start, epsilon=spec.epsilon, severity=spec.severity, seed=spec.seed)
+    env = TownDrive(
+        route=spec.route_names()[0],
+        traffic=spec.traffic,
+        width=spec.width,
+        height=spec.height,
+        attack=spec.attack,
+        interval=spec.interval,
+        attack_start=spec.attack_start,
+        epsilon=spec.epsilon,
+        severity=spec.severity,
+        seed=spec.seed,
+    )
     agent = spec.make_agent()
     privileged = bool(getattr(agent, "privileged", False))
     try:

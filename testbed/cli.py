@@ -1,4 +1,5 @@
 """Shared command-line plumbing: one-line errors with exit status 2, output-folder checks."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """2D collision tests between the ego box and the world: buildings (boxes) and props (circles)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -4,6 +4,7 @@
 privileged state only the expert gets; `Agent`, `Attack` and `Detector` are the plugin protocols;
 `Schedule` decides which frames are attacked.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

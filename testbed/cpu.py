@@ -13,6 +13,7 @@ The caps do not make torch agree across CPU vendors: MKL honours `MKL_CBWR=AVX2`
 learned agents drive on a numpy copy of their network (agents/fuser/numpy_net.py), whose matmuls run
 in OpenBLAS's Haswell kernels; torch is left to training and the detectors.
 """
+
 from __future__ import annotations
 
 import os
@@ -84,10 +85,10 @@ def pin() -> None:
     late = [m for m in ("numpy", "torch", "cv2") if m in sys.modules]
     if late and not inherited:
         warnings.warn(
-            f"{', '.join(late)} imported before testbed: its CPU kernels are already chosen, so results may differ "
-            "from other machines; import testbed first",
+            f"{', '.join(late)} imported before testbed: its CPU kernels are already chosen, so results may differ from other machines; import testbed first",
             RuntimeWarning,
             stacklevel=3,
         )
+
 
 pin()

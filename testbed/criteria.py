@@ -4,6 +4,7 @@ Each class mirrors one scenario-runner criterion (RouteCompletionTest, OutsideRo
 CollisionTest, RunningRedLightTest, RunningStopTest, InRouteTest, ActorSpeedAboveThresholdTest,
 the route timeout) and is fed one `Tick` per simulation step.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

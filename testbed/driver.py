@@ -2,6 +2,7 @@
 
 Pure numpy, with no PyBullet in its import chain, so the privileged expert can use it without a scene.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING

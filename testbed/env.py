@@ -17,6 +17,7 @@ runs, so an agent trained here is scored here exactly as there.
   `reset()` runs the constructor's `seed` first, then seeds drawn from the env's generator.
   `reset(options={"route": "town1/route1"})` switches the route.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -44,11 +45,32 @@ class TownDrive(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(round(1 / DT))}
 
-    def __init__(self, route: str = "town1/route0", traffic: str = "dense", width: int = 160, height: int = 96,
-                 attack: str = "none", interval: int = 1, attack_start: int = 0, epsilon: int = 8, severity: str = "high",
-                 seed: int = 0, render_mode: str | None = None) -> None:
-        self.spec_run = RunSpec(route=route, traffic=traffic, width=width, height=height, attack=attack, interval=interval,
-                                attack_start=attack_start, epsilon=epsilon, severity=severity, seed=seed)
+    def __init__(
+        self,
+        route: str = "town1/route0",
+        traffic: str = "dense",
+        width: int = 160,
+        height: int = 96,
+        attack: str = "none",
+        interval: int = 1,
+        attack_start: int = 0,
+        epsilon: int = 8,
+        severity: str = "high",
+        seed: int = 0,
+        render_mode: str | None = None,
+    ) -> None:
+        self.spec_run = RunSpec(
+            route=route,
+            traffic=traffic,
+            width=width,
+            height=height,
+            attack=attack,
+            interval=interval,
+            attack_start=attack_start,
+            epsilon=epsilon,
+            severity=severity,
+            seed=seed,
+        )
         self.config = self.spec_run.sim_config()  # ValueError / UsageError with one line on a bad argument
         self.route = self.spec_run.routes()[0]
         if render_mode not in (None, "rgb_array"):
@@ -57,17 +79,19 @@ class TownDrive(gym.Env):
         self.lidar_max = self.config.lidar.azimuths * len(self.config.lidar.elevations_deg)  # one full sweep
         r = float(self.config.lidar.max_range)
         f32 = np.float32
-        self.observation_space = spaces.Dict({
-            "cameras": spaces.Box(0, 255, (3, height, width, 3), np.uint8),
-            "lidar": spaces.Box(-r, r, (self.lidar_max, 3), f32),
-            "lidar_points": spaces.Discrete(self.lidar_max + 1),
-            "gnss": spaces.Box(-1e5, 1e5, (2,), f32),
-            "compass": spaces.Box(-np.pi, np.pi, (1,), f32),
-            "imu": spaces.Box(-1e3, 1e3, (6,), f32),
-            "speed": spaces.Box(0.0, 100.0, (1,), f32),
-            "target_point": spaces.Box(-1e5, 1e5, (2,), f32),
-            "command": spaces.Discrete(len(COMMANDS)),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "cameras": spaces.Box(0, 255, (3, height, width, 3), np.uint8),
+                "lidar": spaces.Box(-r, r, (self.lidar_max, 3), f32),
+                "lidar_points": spaces.Discrete(self.lidar_max + 1),
+                "gnss": spaces.Box(-1e5, 1e5, (2,), f32),
+                "compass": spaces.Box(-np.pi, np.pi, (1,), f32),
+                "imu": spaces.Box(-1e3, 1e3, (6,), f32),
+                "speed": spaces.Box(0.0, 100.0, (1,), f32),
+                "target_point": spaces.Box(-1e5, 1e5, (2,), f32),
+                "command": spaces.Discrete(len(COMMANDS)),
+            }
+        )
         self.action_space = spaces.Box(np.array([-1, 0, 0], f32), np.array([1, 1, 1], f32), dtype=f32)
         self.next_seed: int | None = seed
         self.sim: Simulation | None = None
@@ -140,12 +164,17 @@ class TownDrive(gym.Env):
         infractions = self.criteria.infractions()
         R = float(self.criteria.completion.percentage)
         P = infraction_penalty(infractions, float(self.criteria.outside.percentage))
-        info = {"frame": self.sim.frame, "route_completion": R, "infraction_penalty": P, "driving_score": driving_score(R, P),
-                "infractions": {kind: len(events) for kind, events in infractions.items()}, "attacked": bool(self.sim.attacked[-1])}
+        info = {
+            "frame": self.sim.frame,
+            "route_completion": R,
+            "infraction_penalty": P,
+            "driving_score": driving_score(R, P),
+            "infractions": {kind: len(events) for kind, events in infractions.items()},
+            "attacked": bool(self.sim.attacked[-1]),
+        }
         if self.status is not None:
             info["status"] = self.status
         return info
-
 
 
 class CameraAttack(gym.ObservationWrapper):
@@ -183,6 +212,15 @@ class CameraAttack(gym.ObservationWrapper):
 
 def to_observation(obs: dict, frame: int = 0, time: float = 0.0) -> Observation:
     """The env's Dict observation back as the contract's Observation (lidar cut to its point count)."""
-    return Observation(cameras=obs["cameras"], lidar=obs["lidar"][: int(obs["lidar_points"])], gnss=obs["gnss"].astype(np.float64),
-                       compass=float(obs["compass"][0]), imu=obs["imu"].astype(np.float64), speed=float(obs["speed"][0]),
-                       target_point=obs["target_point"].astype(np.float64), command=COMMANDS[int(obs["command"])], frame=frame, time=time)
+    return Observation(
+        cameras=obs["cameras"],
+        lidar=obs["lidar"][: int(obs["lidar_points"])],
+        gnss=obs["gnss"].astype(np.float64),
+        compass=float(obs["compass"][0]),
+        imu=obs["imu"].astype(np.float64),
+        speed=float(obs["speed"][0]),
+        target_point=obs["target_point"].astype(np.float64),
+        command=COMMANDS[int(obs["command"])],
+        frame=frame,
+        time=time,
+    )

@@ -1,5 +1,6 @@
 """Scripted route events, placed along the route from the run's seed: a pedestrian stepping out in
 front of the ego, a lead vehicle braking hard, cross traffic at a junction."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,5 +1,6 @@
 """Faults of user code in the loop: an agent, attack or detector that raises, exits, hangs or breaks its contract ends
 the route as the Leaderboard's "Agent crashed" does (scored as driven, status SOURCE_error), never the testbed."""
+
 from __future__ import annotations
 
 import traceback
@@ -59,8 +60,12 @@ def checked_scores(value) -> np.ndarray:
     except (TypeError, ValueError):
         raise PluginFault("detector", TypeError(f"observe() returned {type(value).__name__} {value!r:.60}, not {len(DETECTOR_LABELS)} scores")) from None
     if scores.shape != (len(DETECTOR_LABELS),):
-        raise PluginFault("detector", ValueError(f"observe() returned scores of shape {scores.shape}, not ({len(DETECTOR_LABELS)},): "
-                                                 f"one probability per label {', '.join(DETECTOR_LABELS)}"))
+        raise PluginFault(
+            "detector",
+            ValueError(
+                f"observe() returned scores of shape {scores.shape}, not ({len(DETECTOR_LABELS)},): one probability per label {', '.join(DETECTOR_LABELS)}"
+            ),
+        )
     if not np.all(np.isfinite(scores)) or scores.min() < 0.0 or abs(scores.sum() - 1.0) > PROBABILITY_SUM:
         raise PluginFault("detector", ValueError(f"observe() returned {np.round(scores, 4).tolist()}: not finite probabilities summing to 1"))
     return scores

@@ -1,4 +1,5 @@
 """`python -m testbed.gallery`: the three cameras clean and under each attack, same frame (the paper's Figure 3)."""
+
 from __future__ import annotations
 
 import sys

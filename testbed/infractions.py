@@ -3,6 +3,7 @@
 Criteria record events under these types, scoring keys its penalty table on them, and the reports
 label them; the value is the key used in `result.json`.
 """
+
 from __future__ import annotations
 
 from enum import Enum

@@ -1,4 +1,5 @@
 """Traffic-light timing: two phases per junction, green, yellow, then red with an all-red gap."""
+
 from __future__ import annotations
 
 GREEN, YELLOW, ALL_RED = 10.0, 3.0, 2.0

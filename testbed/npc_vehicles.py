@@ -7,6 +7,7 @@ ahead, and scripted braking. A vehicle that commits to a connector reserves it f
 in the same tick. Then all vehicles move, advance lanes, stuck ones are respawned and NPC-NPC collisions
 are counted. Pure kinematics: the PyBullet bodies are placed by testbed.traffic.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

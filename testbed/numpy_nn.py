@@ -7,6 +7,7 @@ kernels (`OPENBLAS_CORETYPE`, one thread, testbed.cpu), uses compile-time block 
 so every such CPU runs the same instructions in the same order. Training stays in torch; the agents
 (agents/fuser/numpy_net.py) and the detectors drive on these copies. Images are channels-last (B, H, W, C).
 """
+
 from __future__ import annotations
 
 from functools import reduce
@@ -41,7 +42,7 @@ class Conv:
         p, k, s = self.pad, self.k, self.stride
         b, h, w = x.shape[0], (x.shape[1] + 2 * p - k) // s + 1, (x.shape[2] + 2 * p - k) // s + 1
         xp = np.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
-        windows = sliding_window_view(xp, (k, k), axis=(1, 2))[:, :s * h:s, :s * w:s]  # (B, H', W', Cin, k, k), a view
+        windows = sliding_window_view(xp, (k, k), axis=(1, 2))[:, : s * h : s, : s * w : s]  # (B, H', W', Cin, k, k), a view
         y = windows.transpose(0, 1, 2, 4, 5, 3).reshape(b * h * w, -1) @ self.w + self.b  # columns in (i, j, Cin) order
         return (np.maximum(y, 0.0) if self.relu else y).reshape(b, h, w, -1)
 
@@ -63,7 +64,7 @@ def max_pool(x: np.ndarray, k: int, stride: int, pad: int) -> np.ndarray:
     """MaxPool2d(k, stride, pad) on (B, H, W, C): the maximum over the window, padding counts as -inf."""
     h, w = (x.shape[1] + 2 * pad - k) // stride + 1, (x.shape[2] + 2 * pad - k) // stride + 1
     xp = np.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-np.inf)
-    return reduce(np.maximum, (xp[:, i:i + stride * h:stride, j:j + stride * w:stride] for i in range(k) for j in range(k)))
+    return reduce(np.maximum, (xp[:, i : i + stride * h : stride, j : j + stride * w : stride] for i in range(k) for j in range(k)))
 
 
 class ResNet:
@@ -133,8 +134,8 @@ class GRUCell:
         gi, gh = self.ih(x), self.hh(h)
         n_h = h.shape[1]
         r = sigmoid(gi[:, :n_h] + gh[:, :n_h])
-        z = sigmoid(gi[:, n_h:2 * n_h] + gh[:, n_h:2 * n_h])
-        n = np.tanh(gi[:, 2 * n_h:] + r * gh[:, 2 * n_h:])
+        z = sigmoid(gi[:, n_h : 2 * n_h] + gh[:, n_h : 2 * n_h])
+        n = np.tanh(gi[:, 2 * n_h :] + r * gh[:, 2 * n_h :])
         return (1.0 - z) * n + z * h
 
 

@@ -7,6 +7,7 @@ not walk into a parked car (a moving ego is not looked at, so a car that drives 
 them). Scripted walkers walk a straight line and are snapped back onto the nearest sidewalk at its end. Pure
 kinematics: the PyBullet bodies are placed by testbed.traffic.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

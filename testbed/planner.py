@@ -1,4 +1,5 @@
 """TransFuser's route planner: pops sparse global-plan points as the ego reaches them."""
+
 from __future__ import annotations
 
 from collections import deque

@@ -1,5 +1,6 @@
 """Loading plugins (agents, detectors) by a registered name, `path/to/file.py:Class` or `package.module:Class`,
 as the Leaderboard loads a user's agent; every failure is one line naming the problem and the valid choices."""
+
 from __future__ import annotations
 
 import importlib

@@ -1,5 +1,6 @@
 """What a result.json says of how it was made: the learned files the run loaded and the code, lock, Python and CPU
 that ran it, so that a published number can be traced to what made it and rerun from its record (testbed.rerun)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -75,8 +76,7 @@ def machine() -> dict:
     lock = REPO / "requirements.txt"
     model = None
     try:
-        model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                      if line.startswith("model name")), None)
+        model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")), None)
     except OSError:
         pass
     flags = cpu_flags()
@@ -91,8 +91,11 @@ def machine() -> dict:
         "packages": packages,
         "python": platform.python_version(),
         "platform": f"{sys.platform}-{platform.machine()}",
-        "cpu": {"model": model or platform.processor() or None, "simd_flags": sorted(f for f in flags if SIMD.match(f)),
-                "pins": pins_for(platform.machine(), flags)},
+        "cpu": {
+            "model": model or platform.processor() or None,
+            "simd_flags": sorted(f for f in flags if SIMD.match(f)),
+            "pins": pins_for(platform.machine(), flags),
+        },
     }
 
 

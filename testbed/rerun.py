@@ -1,6 +1,7 @@
 """`python -m testbed.rerun PATH/result.json [--out DIR]`: drive a run again from its record alone and say whether
 the new result equals the old one (minus wall-clock and provenance keys). Exit 0 identical, 1 different (naming the
 first key that differs), 2 bad input. This is how a reader checks a published number against the code."""
+
 from __future__ import annotations
 
 import json
@@ -98,8 +99,9 @@ def main(argv=None) -> int:
         print(f"{PROG}: note: {line}: the rerun loads the file here, so it will likely differ", file=sys.stderr)
     from testbed.route import write_run
 
-    log = run_route(agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout,
-                    spec=spec.record(route.name))
+    log = run_route(
+        agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout, spec=spec.record(route.name)
+    )
     write_run(out, log)
     new = json.loads((out / "result.json").read_text())  # as written, so numbers compare as JSON, not numpy scalars
     added = [k for k in new if k not in old]
@@ -107,8 +109,10 @@ def main(argv=None) -> int:
         print(f"{PROG}: note: the new result also has {', '.join(added)}, which the record predates; those are not compared", file=sys.stderr)
     key = first_difference(without_wall_clock(old), without_wall_clock({k: v for k, v in new.items() if k in old}))
     r = new
-    print(f"{r['agent']} on {r['route']} seed {r['seed']}: DS {r['driving_score']:.2f}, R {r['route_completion']:.2f}, "
-          f"{r['frames']} frames, status {r['status']}; wrote {out}")
+    print(
+        f"{r['agent']} on {r['route']} seed {r['seed']}: DS {r['driving_score']:.2f}, R {r['route_completion']:.2f}, "
+        f"{r['frames']} frames, status {r['status']}; wrote {out}"
+    )
     if key is None:
         print(f"identical to {args.record} (every key but wall-clock and provenance)")
         return 0

@@ -1,4 +1,5 @@
 """`python -m testbed.route`: run an agent on one or more routes, print a summary, write result files and PNGs."""
+
 from __future__ import annotations
 
 import sys
@@ -67,11 +68,21 @@ def write_run(out: Path, log: RunLog) -> None:
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
     ended = f" ({r['status']} at frame {r['frames']})" if r["status"] in FAULT_STATUSES else ""
     gate = f" gated by {r['detector']} ({r['fallback']})" if r.get("fallback", "none") != "none" else ""
-    title = (f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
-             f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}")
+    title = (
+        f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
+        f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}"
+    )
     atomic_save_npz(out / "trace.npz", **log.trace)
-    lane_deviation_png(out / "lane_deviation.png", log.trace["frame"], log.trace["lane_deviation"], title=title, infractions=r["infractions"],
-                       attacked=log.trace.get("attacked"), alarms=r["alarms"], fallback=log.trace.get("fallback"))
+    lane_deviation_png(
+        out / "lane_deviation.png",
+        log.trace["frame"],
+        log.trace["lane_deviation"],
+        title=title,
+        infractions=r["infractions"],
+        attacked=log.trace.get("attacked"),
+        alarms=r["alarms"],
+        fallback=log.trace.get("fallback"),
+    )
     lanes, buildings, waypoints = town_layers(r["route"])
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
     trajectory_png(out / "trajectory.png", lanes, buildings, route=waypoints, driven=driven, title=title, infractions=r["infractions"])
@@ -87,8 +98,10 @@ def summary_lines(r: dict) -> list[str]:
         f"route {r['route']}  agent {r['agent']}  seed {r['seed']}  traffic {r['traffic']}  attack {r['attack']['name']}"
         + (f" (every {r['attack']['interval']} from frame {r['attack']['start']}, {r['attacked_frames']} frames)" if r["attack"]["name"] != "none" else "")
         + f"  status {r['status']}",
-        (f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   "
-         f"outside lanes {r['outside_route_lanes_pct']:.2f} %"),
+        (
+            f"  R {r['route_completion']:7.2f}   P {r['infraction_penalty']:.4f}   DS {r['driving_score']:7.2f}   "
+            f"outside lanes {r['outside_route_lanes_pct']:.2f} %"
+        ),
         f"  infractions: {counts}",
     ]
     for key, events in inf.items():
@@ -100,8 +113,10 @@ def summary_lines(r: dict) -> list[str]:
         by_label = {}
         for a in r["alarms"]:
             by_label[a["label"]] = by_label.get(a["label"], 0) + 1
-        lines.append(f"  detector {r['detector']}: {len(r['alarms'])} alarmed frames of {r['frames']}"
-                     + (f" ({', '.join(f'{k} {v}' for k, v in by_label.items())})" if by_label else ""))
+        lines.append(
+            f"  detector {r['detector']}: {len(r['alarms'])} alarmed frames of {r['frames']}"
+            + (f" ({', '.join(f'{k} {v}' for k, v in by_label.items())})" if by_label else "")
+        )
         d = r["detection_delay"]
         delay = f"mean delay {d['mean_frames']} frames over {d['bursts'] - d['missed']} of {d['bursts']} attack bursts" if d["bursts"] else "no attack bursts"
         gated = f"; fallback {r['fallback']} drove {r['fallback_frames']} frames ({r['fallback_frames'] * 0.05:.1f} s)" if r["fallback"] != "none" else ""
@@ -111,11 +126,15 @@ def summary_lines(r: dict) -> list[str]:
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)
     lines += [
-        (f"  traffic: >= {r['npc_vehicles']} vehicles and {r['pedestrians']} pedestrians alive; "
-         f"scripted events {fired}/{len(events)} ({', '.join(e['type'] for e in events if e['frame'] is not None) or '-'}); "
-         f"NPC collisions {r.get('npc_collisions', 0)}, NPC red lights {r.get('npc_red_light', 0)}"),
-        (f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   "
-         f"wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s"),
+        (
+            f"  traffic: >= {r['npc_vehicles']} vehicles and {r['pedestrians']} pedestrians alive; "
+            f"scripted events {fired}/{len(events)} ({', '.join(e['type'] for e in events if e['frame'] is not None) or '-'}); "
+            f"NPC collisions {r.get('npc_collisions', 0)}, NPC red lights {r.get('npc_red_light', 0)}"
+        ),
+        (
+            f"  |L_dev| {ld['mean_abs']:.3f} +- {ld['std_abs']:.3f} m   frames {r['frames']}   sim {r['sim_seconds']:.1f} s   "
+            f"wall {r['wall_seconds']:.1f} s   {r['ticks_per_second']:.1f} ticks/s"
+        ),
         "",
         markdown_table([criteria_row(r)], CRITERIA_COLUMNS),
     ]
@@ -130,8 +149,10 @@ def fault_line(log: RunLog, spec) -> str:
     r = log.result
     err = r[f"{log.failed}_error"]
     who = {"agent": r["agent"], "attack": spec.attack, "detector": spec.detector}[log.failed]
-    return (f"{PROG}: {log.failed} {who!r} failed at frame {err['frame']} on {r['route']} ({err['type']}: {err['message']}); "
-            "the route was scored as driven so far" + ("; its traceback:" if log.user_traceback else ""))
+    return (
+        f"{PROG}: {log.failed} {who!r} failed at frame {err['frame']} on {r['route']} ({err['type']}: {err['message']}); "
+        "the route was scored as driven so far" + ("; its traceback:" if log.user_traceback else "")
+    )
 
 
 def main(argv=None) -> int:
@@ -152,8 +173,17 @@ def main(argv=None) -> int:
     for route in routes:
         folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
         with run_video(folder, route.name, camera_shape=(spec.height, spec.width), every=args.video_every) if args.video else nullcontext() as video:
-            log = run_route(agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector,
-                            agent_timeout=spec.agent_timeout, video=video, spec=spec.record(route.name))
+            log = run_route(
+                agent,
+                route,
+                spec.seed,
+                config=config,
+                progress=not args.no_progress,
+                detector=detector,
+                agent_timeout=spec.agent_timeout,
+                video=video,
+                spec=spec.record(route.name),
+            )
         write_run(folder, log)
         results.append(log.result)
         print("\n".join(summary_lines(log.result)))
@@ -162,8 +192,10 @@ def main(argv=None) -> int:
             print(log.user_traceback, file=sys.stderr, end="")
             status = 1
         if log.result["status"] == "interrupted":
-            print(f"{PROG}: interrupted at frame {log.result['frames']} on {route.name}; the route was scored as driven so far "
-                  f"and written to {folder}", file=sys.stderr)
+            print(
+                f"{PROG}: interrupted at frame {log.result['frames']} on {route.name}; the route was scored as driven so far and written to {folder}",
+                file=sys.stderr,
+            )
             return 130
     if len(results) > 1:
         agg = aggregate(results)

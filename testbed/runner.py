@@ -1,4 +1,5 @@
 """Run one agent on one route in closed loop and collect the Leaderboard result and a per-frame trace."""
+
 from __future__ import annotations
 
 import signal
@@ -84,8 +85,11 @@ def alarm_summary(attacked: list[bool], alarmed: list[bool], *, fallback: list[b
     and, under attack with a gate, the share of attacked frames the agent was kept from."""
     attacked, alarmed = np.asarray(attacked, bool), np.asarray(alarmed, bool)
     km = max(driven_m / 1000.0, 1e-9)
-    out = {"detection_delay": detection_delays(attacked, alarmed), "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
-           "fallback_frames": int(sum(fallback))}
+    out = {
+        "detection_delay": detection_delays(attacked, alarmed),
+        "false_alarms_per_km": round(false_alarms(attacked, alarmed) / km, 3),
+        "fallback_frames": int(sum(fallback)),
+    }
     if len(fallback) and attacked.any():
         out["attacked_frames_withheld"] = round(float(np.asarray(fallback, bool)[attacked].mean()), 4)
     return out
@@ -106,9 +110,20 @@ def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)
     return ahead(sim.traffic.vehicle_array()) and ahead(sim.traffic.walker_array())
 
 
-def run_route(agent, route: Route, seed: int = 0, *, config: SimConfig = SimConfig(), progress: bool = True, sim: Simulation | None = None,
-              max_frames: int | None = None, detector: Detector | None = None, agent_timeout: float | None = None,
-              video: RunVideo | None = None, spec: dict | None = None) -> RunLog:
+def run_route(
+    agent,
+    route: Route,
+    seed: int = 0,
+    *,
+    config: SimConfig = SimConfig(),
+    progress: bool = True,
+    sim: Simulation | None = None,
+    max_frames: int | None = None,
+    detector: Detector | None = None,
+    agent_timeout: float | None = None,
+    video: RunVideo | None = None,
+    spec: dict | None = None,
+) -> RunLog:
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
@@ -132,8 +147,12 @@ def run_route(agent, route: Route, seed: int = 0, *, config: SimConfig = SimConf
     finally:
         if own_sim:
             sim.close()
-    log.result = {**({"spec": spec} if spec is not None else {}), **log.result,
-                  "learned_files": learned_files(agent, detector, config.attack), "provenance": provenance()}
+    log.result = {
+        **({"spec": spec} if spec is not None else {}),
+        **log.result,
+        "learned_files": learned_files(agent, detector, config.attack),
+        "provenance": provenance(),
+    }
     return log
 
 
@@ -157,8 +176,9 @@ def ctrl_c_ends_the_route():
 class Drive:
     """One run in progress: its plugins, simulation and criteria, and what it records each tick."""
 
-    def __init__(self, agent, route: Route, seed: int, sim: Simulation, *, detector: Detector | None, agent_timeout: float | None,
-                 video: RunVideo | None, progress: bool) -> None:
+    def __init__(
+        self, agent, route: Route, seed: int, sim: Simulation, *, detector: Detector | None, agent_timeout: float | None, video: RunVideo | None, progress: bool
+    ) -> None:
         self.agent, self.route, self.seed, self.sim, self.detector, self.video = agent, route, seed, sim, detector, video
         self.agent_timeout = agent_timeout
         self.gate = agent if detector is None and hasattr(agent, "in_fallback") else None  # a GatedAgent runs its own detector
@@ -174,7 +194,7 @@ class Drive:
         self.rows: list[tuple] = []  # per tick: frame, time, x, y, yaw, speed, lane deviation
         self.snapshots: list[tuple[int, np.ndarray, str]] = []
         self.lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
-        self.last_busy = -10**9
+        self.last_busy = -(10**9)
         self.pending: list[str] = []  # infractions not yet shown in the video
         self.agent_time = self.criteria_time = self.detector_time = self.loop_seconds = 0.0
         self.bar = tqdm(total=100, desc=f"{getattr(agent, 'name', 'agent')} {route.name}", unit="%", disable=not progress, leave=False)
@@ -325,8 +345,12 @@ class Drive:
             "route": self.route.name,
             "seed": self.seed,
             "traffic": sim.cfg.traffic,
-            "attack": {"name": getattr(attack, "name", "none"), "interval": sim.cfg.schedule.interval if attack else None,
-                       "start": sim.cfg.schedule.start if attack else None, "params": attack_params(attack)},
+            "attack": {
+                "name": getattr(attack, "name", "none"),
+                "interval": sim.cfg.schedule.interval if attack else None,
+                "start": sim.cfg.schedule.start if attack else None,
+                "params": attack_params(attack),
+            },
             "detector": detector_name(self.detector if gate is None else gate.detector),
             "fallback": gate.mode if gate is not None else "none",
             "gate": gate.settings() if gate is not None and hasattr(gate, "settings") else None,
@@ -353,8 +377,11 @@ class Drive:
             "criteria_table": criteria_row_of(infractions, R=R, outside=outside, status=status),
             "attacked_frames": int(sum(sim.attacked[: len(self.rows)])),  # attacked observations the agent answered (not the last, unanswered one)
             "alarms": self.alarms,
-            **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=self.route.length_m * R / 100.0)
-               if watched else {}),
+            **(
+                alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=self.route.length_m * R / 100.0)
+                if watched
+                else {}
+            ),
             "control_clipped": sim.control_clipped,
             "control_nonfinite": sim.control_nonfinite,
             "wall_seconds": round(time.perf_counter() - wall0, 2),
@@ -374,10 +401,21 @@ def video_frame(sim: Simulation, obs, *, alarm_label: int, gate, infractions: li
     fallback = None
     if gate is not None and gate.in_fallback:
         fallback = "brake" if gate.braking else "hold (frame dropped)"
-    return VideoFrame(frame=obs.frame, time=obs.time, speed=obs.speed, command=obs.command, cameras=obs.cameras,
-                      ego=(e.x, e.y, e.yaw), ego_size=(p.length, p.width), vehicles=sim.traffic.vehicle_array(),
-                      walkers=sim.traffic.walker_array(), attacked=bool(sim.attacked[-1]),
-                      alarm=DETECTOR_LABELS[alarm_label] if alarm_label else None, fallback=fallback, infractions=infractions)
+    return VideoFrame(
+        frame=obs.frame,
+        time=obs.time,
+        speed=obs.speed,
+        command=obs.command,
+        cameras=obs.cameras,
+        ego=(e.x, e.y, e.yaw),
+        ego_size=(p.length, p.width),
+        vehicles=sim.traffic.vehicle_array(),
+        walkers=sim.traffic.walker_array(),
+        attacked=bool(sim.attacked[-1]),
+        alarm=DETECTOR_LABELS[alarm_label] if alarm_label else None,
+        fallback=fallback,
+        infractions=infractions,
+    )
 
 
 WALL_CLOCK_KEYS = ("wall_seconds", "ticks_per_second", "ms_per_stage", "provenance")  # how long, when and where it ran
@@ -399,5 +437,13 @@ def attack_params(attack) -> dict:
 
 def criteria_row_of(infractions: dict, *, R: float, outside: float, status: str) -> dict:
     """The appendix-table row of a run (see reports.tables.criteria_row)."""
-    return criteria_row({"infractions": infractions, "route_completion": R, "outside_route_lanes_pct": outside, "route_deviation": status == "route_deviation",
-                         "vehicle_blocked": status == "blocked", "route_timeout": status == "timeout"})
+    return criteria_row(
+        {
+            "infractions": infractions,
+            "route_completion": R,
+            "outside_route_lanes_pct": outside,
+            "route_deviation": status == "route_deviation",
+            "vehicle_blocked": status == "blocked",
+            "route_timeout": status == "timeout",
+        }
+    )

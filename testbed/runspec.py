@@ -1,5 +1,6 @@
 """One run specification (agent, routes, seed, traffic, attack, schedule, cameras), built from the command
 line once and consumed by `testbed.route`, `testbed.bench` and `testbed.sweep`, so a new option is added here only."""
+
 from __future__ import annotations
 
 import argparse
@@ -116,8 +117,7 @@ class RunSpec:
             else:
                 ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) if want is int else type(value) is want
             if not ok:
-                raise UsageError(f"{key} must be {'a number' if want is float else 'an integer' if want is int else 'a ' + want.__name__}, "
-                                 f"got {value!r:.60}")
+                raise UsageError(f"{key} must be {'a number' if want is float else 'an integer' if want is int else 'a ' + want.__name__}, got {value!r:.60}")
         self.route_names()
         lo, hi = CAMERA_SIDE
         if not (lo <= self.width <= hi and lo <= self.height <= hi):
@@ -144,8 +144,9 @@ class RunSpec:
         self.check()
         attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
         camera = replace(CameraConfig(), width=self.width, height=self.height)
-        return SimConfig(camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack,
-                         schedule=Schedule(self.interval, self.attack_start))
+        return SimConfig(
+            camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack, schedule=Schedule(self.interval, self.attack_start)
+        )
 
     def make_agent(self):
         """Instantiate the spec's agent (agents.registry.AgentLoadError on failure); with a fallback, the agent
@@ -186,17 +187,34 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--width", type=int, default=d.width, help="camera image width")
     p.add_argument("--height", type=int, default=d.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
-    p.add_argument("--agent-timeout", type=float, default=d.agent_timeout,
-                   help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)")
+    p.add_argument(
+        "--agent-timeout", type=float, default=d.agent_timeout, help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)"
+    )
     p.add_argument("--detector", default=d.detector, help="attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)")
-    p.add_argument("--fallback", default=d.fallback, choices=FALLBACK_MODES,
-                   help="with --detector: on an alarm hand control to a fallback (brake: stop in lane; hold: drive on the last clean frame, then brake)")
+    p.add_argument(
+        "--fallback",
+        default=d.fallback,
+        choices=FALLBACK_MODES,
+        help="with --detector: on an alarm hand control to a fallback (brake: stop in lane; hold: drive on the last clean frame, then brake)",
+    )
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
     """The RunSpec of parsed options added by add_run_arguments."""
     return RunSpec(
-        agent=args.agent, route=args.route, seed=args.seed, traffic=args.traffic, attack=args.attack, interval=args.interval, attack_start=args.attack_start,
-        epsilon=args.epsilon, severity=args.severity, width=args.width, height=args.height, blank_cameras=args.blank_cameras,
-        detector=args.detector, fallback=args.fallback, agent_timeout=args.agent_timeout,
+        agent=args.agent,
+        route=args.route,
+        seed=args.seed,
+        traffic=args.traffic,
+        attack=args.attack,
+        interval=args.interval,
+        attack_start=args.attack_start,
+        epsilon=args.epsilon,
+        severity=args.severity,
+        width=args.width,
+        height=args.height,
+        blank_cameras=args.blank_cameras,
+        detector=args.detector,
+        fallback=args.fallback,
+        agent_timeout=args.agent_timeout,
     )

@@ -1,4 +1,5 @@
 """Leaderboard 1.0 scores: infraction penalty, driving score, multi-route aggregation."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Sensors: three RGB cameras (TinyRenderer), a 360-degree lidar (ray casts), GNSS, compass, IMU."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -92,8 +93,17 @@ class CameraRig:
             view = pb.computeViewMatrix(eye.tolist(), target.tolist(), [0, 0, 1])
             self.scene.cull(eye, a, self.half_fov, cfg.far)
             _, _, rgba, depth, seg = pb.getCameraImage(
-                cfg.width, cfg.height, view, self.proj, renderer=pb.ER_TINY_RENDERER, flags=flags, shadow=0,
-                lightDirection=[0.35, 0.25, 1.0], lightAmbientCoeff=0.55, lightDiffuseCoeff=0.55, lightSpecularCoeff=0.0,
+                cfg.width,
+                cfg.height,
+                view,
+                self.proj,
+                renderer=pb.ER_TINY_RENDERER,
+                flags=flags,
+                shadow=0,
+                lightDirection=[0.35, 0.25, 1.0],
+                lightAmbientCoeff=0.55,
+                lightDiffuseCoeff=0.55,
+                lightSpecularCoeff=0.0,
                 physicsClientId=self.client,
             )
             rgb = np.asarray(rgba, np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]

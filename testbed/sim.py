@@ -1,4 +1,5 @@
 """The simulation: fixed 0.05 s steps in lock-step with the agent, sensors, ego dynamics, collisions."""
+
 from __future__ import annotations
 
 import time
@@ -195,5 +196,6 @@ class Simulation:
 
     def world_view(self) -> WorldView:
         e = self.ego
-        return WorldView(self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states, self.traffic.vehicle_array(),
-                         self.traffic.walker_array())
+        return WorldView(
+            self.town, self.route, e.x, e.y, e.yaw, e.speed, self.time, self.light_states, self.traffic.vehicle_array(), self.traffic.walker_array()
+        )

@@ -14,6 +14,7 @@ gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside thos
 bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
 `--video` records run.mp4 in the folder of every run the sweep runs (finished runs are not redone for it).
 """
+
 from __future__ import annotations
 
 import json
@@ -199,8 +200,17 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     try:
         route = spec.routes()[0]
         with run_video(out, route.name, camera_shape=(spec.height, spec.width), every=video_every) if video_every else nullcontext() as video:
-            log = run_route(spec.make_agent(), route, spec.seed, config=spec.sim_config(), progress=False, detector=spec.make_detector(), video=video,
-                            agent_timeout=spec.agent_timeout, spec=spec.record(route.name))
+            log = run_route(
+                spec.make_agent(),
+                route,
+                spec.seed,
+                config=spec.sim_config(),
+                progress=False,
+                detector=spec.make_detector(),
+                video=video,
+                agent_timeout=spec.agent_timeout,
+                spec=spec.record(route.name),
+            )
         write_run(out, log)
     except Exception:
         (out / "result.json").unlink(missing_ok=True)  # a result from an earlier attempt must not pass for this one
@@ -209,8 +219,10 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     r = log.result
     if r["status"] in FAILED_STATUSES:
         error = r.get(f"{log.failed}_error", {})
-        atomic_write_text(out / ERROR_FILE, f"{r['status']} at frame {error.get('frame', r['frames'])}: {error.get('type', '')}: {error.get('message', '')}\n\n"
-                          + (log.user_traceback or ""))
+        atomic_write_text(
+            out / ERROR_FILE,
+            f"{r['status']} at frame {error.get('frame', r['frames'])}: {error.get('type', '')}: {error.get('message', '')}\n\n" + (log.user_traceback or ""),
+        )
     return folder
 
 
@@ -274,12 +286,22 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Run the paper's attack grid for the learned agents and write its tables and figure.")
     p.add_argument("--preset", default="paper", choices=tuple(PRESETS))
-    p.add_argument("--grid", default=None, metavar="FILE.json", help="a custom grid instead of the preset: a JSON list of configurations "
-                   "in the presets' keys (attack, interval, attack_start, epsilon, severity); attack may be path/to/file.py:Class")
+    p.add_argument(
+        "--grid",
+        default=None,
+        metavar="FILE.json",
+        help="a custom grid instead of the preset: a JSON list of configurations "
+        "in the presets' keys (attack, interval, attack_start, epsilon, severity); attack may be path/to/file.py:Class",
+    )
     p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard preset adds expert)")
-    p.add_argument("--routes", "--route", dest="routes", default=None,
-                   help="comma-separated routes, e.g. town1/route0,town1/route1 (default town1/route0; the leaderboard preset: town1/route0-9 "
-                        "and route0 of the held-out towns seed1000-1002); tables aggregate over routes and seeds")
+    p.add_argument(
+        "--routes",
+        "--route",
+        dest="routes",
+        default=None,
+        help="comma-separated routes, e.g. town1/route0,town1/route1 (default town1/route0; the leaderboard preset: town1/route0-9 "
+        "and route0 of the held-out towns seed1000-1002); tables aggregate over routes and seeds",
+    )
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
     p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2)")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
@@ -287,8 +309,12 @@ def main(argv=None) -> int:
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="local: a process pool here; ray: one Ray task per run")
     p.add_argument("--address", default=None, help="with --backend ray: the cluster to join, e.g. HEAD_IP:6379 (default: a local instance)")
     p.add_argument("--detector", default="none", help="attack detector: none, ad2 or path/to/file.py:Class (alone it only watches)")
-    p.add_argument("--fallback", default="none", choices=FALLBACK_MODES,
-                   help="with --detector: also run every configuration gated, and tabulate it beside the ungated runs")
+    p.add_argument(
+        "--fallback",
+        default="none",
+        choices=FALLBACK_MODES,
+        help="with --detector: also run every configuration gated, and tabulate it beside the ungated runs",
+    )
     p.add_argument("--out", default=None, help="sweep folder (default runs/sweep_PRESET)")
     add_video_arguments(p)
     args = p.parse_args(argv)
@@ -337,12 +363,17 @@ def main(argv=None) -> int:
     folders = [f for _, f in jobs]
     twice = sorted({Path(f).name for f in folders if folders.count(f) > 1})
     if twice:  # the same agent, route, configuration and seed given twice (or two agents of one name)
-        return fail(PROG, f"{len(twice)} runs would be made twice into one folder ({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}): "
-                    "give each agent, route, seed and grid configuration once")
+        return fail(
+            PROG,
+            f"{len(twice)} runs would be made twice into one folder ({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}): "
+            "give each agent, route, seed and grid configuration once",
+        )
     todo = [j for j in jobs if to_run(Path(j[1]))]
     retried = sum(finished(Path(f)) or (Path(f) / ERROR_FILE).exists() for _, f in todo)
-    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
-          f"on {args.workers if args.backend == 'local' else 'Ray'} workers")
+    print(
+        f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished in {out}; running {len(todo)} ({retried} failed before) "
+        f"on {args.workers if args.backend == 'local' else 'Ray'} workers"
+    )
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     removed = remove_stale_temporaries([out, *(Path(f) for _, f in jobs)])
@@ -356,8 +387,18 @@ def main(argv=None) -> int:
         run_local(todo, args.workers, video_every)
     wall = time.perf_counter() - t0
     with open(out / SWEEP_LOG, "a") as f:  # how the folder was made: each invocation's command, start and wall time
-        f.write(json.dumps({"command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]), "started": started,
-                            "wall_seconds": round(wall, 1), "runs": len(todo), "workers": args.workers if args.backend == "local" else None}) + "\n")
+        f.write(
+            json.dumps(
+                {
+                    "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
+                    "started": started,
+                    "wall_seconds": round(wall, 1),
+                    "runs": len(todo),
+                    "workers": args.workers if args.backend == "local" else None,
+                }
+            )
+            + "\n"
+        )
     results, with_traces, done = [], [], []
     for *_, folder in jobs:
         if not finished(Path(folder)):
@@ -403,8 +444,11 @@ def main(argv=None) -> int:
     broken = [Path(f) for _, f in jobs if failed(Path(f))]
     if broken:
         crashed = sum(not finished(f) for f in broken)
-        print(f"{PROG}: {len(broken)} of {len(jobs)} runs failed ({crashed} without a result, left out of the tables; the others are marked "
-              f"in them); rerun the same command to redo only those. Their messages:", file=sys.stderr)
+        print(
+            f"{PROG}: {len(broken)} of {len(jobs)} runs failed ({crashed} without a result, left out of the tables; the others are marked "
+            f"in them); rerun the same command to redo only those. Their messages:",
+            file=sys.stderr,
+        )
         for folder in broken:
             print(f"  {folder / ERROR_FILE}", file=sys.stderr)
         return 1

@@ -11,6 +11,7 @@ This module is the façade the simulation uses: it owns the PyBullet actor bodie
 events. The driver model is in testbed.driver, the vehicles in testbed.npc_vehicles and the
 pedestrians in testbed.pedestrians; all draw from one shared random generator, `rng`.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING

@@ -1,4 +1,5 @@
 """Kinematic bicycle model with actuator limits."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -48,8 +49,9 @@ def step_vehicle(s: VehicleState, steer: float, throttle: float, brake: float, p
     yaw_rate = v_mid * np.tan(wheel) / p.wheelbase
     yaw = s.yaw + yaw_rate * dt
     h = s.yaw + 0.5 * yaw_rate * dt
-    return VehicleState(s.x + v_mid * np.cos(h) * dt, s.y + v_mid * np.sin(h) * dt, float((yaw + np.pi) % (2 * np.pi) - np.pi), v, wheel,
-                        (v - s.speed) / dt, yaw_rate)
+    return VehicleState(
+        s.x + v_mid * np.cos(h) * dt, s.y + v_mid * np.sin(h) * dt, float((yaw + np.pi) % (2 * np.pi) - np.pi), v, wheel, (v - s.speed) / dt, yaw_rate
+    )
 
 
 def stopped(s: VehicleState) -> VehicleState:

@@ -1,5 +1,6 @@
 """Learned plugins' weights (agents, detectors): float16 safetensors with a JSON card beside them, saved
 atomically and loaded with one clear line on any problem, naming the command that retrains them."""
+
 from __future__ import annotations
 
 import json
@@ -16,8 +17,9 @@ from testbed.record import file_digest
 LOADER_KEY = "loader"  # the weights file's metadata entry of settings its loader trusts (JSON)
 
 
-def load_weights(model: torch.nn.Module, path: Path, train_command: str, *, error: type[PluginLoadError] = PluginLoadError,
-                 new_heads: tuple[str, ...] = ()) -> dict:
+def load_weights(
+    model: torch.nn.Module, path: Path, train_command: str, *, error: type[PluginLoadError] = PluginLoadError, new_heads: tuple[str, ...] = ()
+) -> dict:
     """Load safetensors weights into `model`; returns the JSON card, with the settings a plugin may trust (e.g. a
     detector's input size) under "loader", read from the weights file itself, so the card's digest covers them.
     Raises `error` with a one-line reason: no file, no card, a card without the file's digest, another file, a

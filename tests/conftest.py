@@ -2,6 +2,7 @@
 
 Closed-loop drives are marked `slow`; `pytest -m "not slow"` runs the rest in under a minute.
 """
+
 from __future__ import annotations
 
 import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
@@ -70,7 +71,6 @@ def cli():
         return subprocess.run([sys.executable, "-m", module, *args], cwd=REPO, capture_output=True, text=True, env=env)
 
     return run
-
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
 """The import rules of the layout (docs/design.md), read from the source with `ast` (nothing may import tests)."""
+
 import ast
 from pathlib import Path
 
@@ -48,4 +49,3 @@ def test_imports_follow_the_layout(package):
             rules = rules | {"agents.fuser", "agents.inputs"}
         bad += [f"{path.relative_to(REPO)} imports {m}" for m in sorted(project_imports(path)) if not allowed(m, rules)]
     assert not bad, "\n".join(bad)
-

@@ -1,4 +1,5 @@
 """Meshes of the actors: cars and vans, and pedestrians with legs, torso, arms and head."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

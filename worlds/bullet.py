@@ -1,5 +1,6 @@
 """PyBullet, imported without its build-time banner: it prints `pybullet build time: ...` on stderr at import,
 which would stand before every one-line error of the command-line tools."""
+
 from __future__ import annotations
 
 import os

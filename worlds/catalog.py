@@ -1,5 +1,6 @@
 """The catalogue of named towns: `town1` (the test town), `town2`, `town3` and `seedN` map to generator
 seeds; which of them training may use; `load_town` builds one (cached)."""
+
 from __future__ import annotations
 
 import re

@@ -1,4 +1,5 @@
 """Procedural town generation from a seed: road graph, lanes, junction connectors, traffic control, props."""
+
 from __future__ import annotations
 
 import cv2
@@ -128,8 +129,7 @@ def _network(rng: np.random.Generator):
     jnodes, chains = _chains(nodes, edges)
     jid = {n: k for k, n in enumerate(jnodes)}
     junctions = [
-        Junction(id=k, pos=nodes[n].copy(), kind="signal" if rng.random() < 0.55 else "stop", offset=float(rng.uniform(0, 32)))
-        for k, n in enumerate(jnodes)
+        Junction(id=k, pos=nodes[n].copy(), kind="signal" if rng.random() < 0.55 else "stop", offset=float(rng.uniform(0, 32))) for k, n in enumerate(jnodes)
     ]
     lanes: list[Lane] = []
     roads: list[Road] = []

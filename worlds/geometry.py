@@ -1,4 +1,5 @@
 """Small, pure 2D geometry helpers for polylines (lane centres, routes)."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Routes through a town: deterministic generation, named routes, and `python -m worlds.routes TOWN`."""
+
 from __future__ import annotations
 
 import argparse
@@ -75,8 +76,9 @@ def _build(town: Town, name: str, lanes: list[int], s0: float, s1: float) -> Rou
     return Route(name, wps, float(s_wp[-1]), list(lanes), wl, cmds, len(conns), turns)
 
 
-def generate_route(town: Town, name: str, rng: np.random.Generator, *, length: tuple[float, float], min_junctions: int, min_turns: int,
-                   min_signals: int = 0, tries: int = 5000) -> Route:
+def generate_route(
+    town: Town, name: str, rng: np.random.Generator, *, length: tuple[float, float], min_junctions: int, min_turns: int, min_signals: int = 0, tries: int = 5000
+) -> Route:
     """Random walk over the lane graph until a route meets the length, junction and turn targets."""
     road_lanes = [l.id for l in town.lanes if not l.in_junction and l.length > 30]
     for _ in range(tries):
@@ -120,8 +122,15 @@ def route_stops(route: Route, town: Town) -> list[dict]:
         if light is None and sign is None:
             continue
         k = int(np.argmin(np.linalg.norm(route.waypoints - town.lanes[li].points[-1], axis=1)))
-        out.append({"k": k, "s": float(route.accum[k]), "light": None if light is None else light.id, "sign": None if sign is None else sign.id,
-                    "conn": route.lanes[n + 1] if n + 1 < len(route.lanes) else -1})
+        out.append(
+            {
+                "k": k,
+                "s": float(route.accum[k]),
+                "light": None if light is None else light.id,
+                "sign": None if sign is None else sign.id,
+                "conn": route.lanes[n + 1] if n + 1 < len(route.lanes) else -1,
+            }
+        )
     return out
 
 

@@ -8,6 +8,7 @@ into a few textured meshes sharing one atlas. Traffic-light lamps and actors are
 created once and moved (never removed: removeBody leaks shapes). Lidar ray casts use a second client
 with collision shapes only, because TinyRenderer draws collision shapes of bodies without visuals.
 """
+
 from __future__ import annotations
 
 import os
@@ -91,8 +92,9 @@ class MeshBuilder:
             stop = min(start + MAX_VERTS, len(self.v))
             tris = np.asarray(self.i).reshape(-1, 3)
             idx = (tris[(tris[:, 0] >= start) & (tris[:, 0] < stop)] - start).ravel().tolist()
-            vs = pb.createVisualShape(pb.GEOM_MESH, vertices=self.v[start:stop], indices=idx, uvs=self.uv[start:stop], normals=self.n[start:stop],
-                                      physicsClientId=client)
+            vs = pb.createVisualShape(
+                pb.GEOM_MESH, vertices=self.v[start:stop], indices=idx, uvs=self.uv[start:stop], normals=self.n[start:stop], physicsClientId=client
+            )
             body = pb.createMultiBody(baseVisualShapeIndex=vs, physicsClientId=client)
             pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
             ids.append(body)
@@ -252,8 +254,12 @@ class Scene:
         c = self.ray_client
         for b in self.town.buildings:
             shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[b.length / 2, b.width / 2, b.height / 2], physicsClientId=c)
-            pb.createMultiBody(baseCollisionShapeIndex=shape, basePosition=[b.x, b.y, b.height / 2], baseOrientation=pb.getQuaternionFromEuler([0, 0, b.yaw]),
-                               physicsClientId=c)
+            pb.createMultiBody(
+                baseCollisionShapeIndex=shape,
+                basePosition=[b.x, b.y, b.height / 2],
+                baseOrientation=pb.getQuaternionFromEuler([0, 0, b.yaw]),
+                physicsClientId=c,
+            )
         for p in self.town.props:
             r = p.radius if p.kind != "tree" else 0.3
             shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=p.height, physicsClientId=c)
@@ -288,4 +294,3 @@ class Scene:
             if c is not None and pb.isConnected(c):
                 pb.disconnect(c)
         self.client = self.ray_client = None
-

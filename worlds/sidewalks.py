@@ -1,4 +1,5 @@
 """The pedestrian network: sidewalk lines along roads, zebra crossings, and corner links at junctions."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,4 +1,5 @@
 """Ground and object textures drawn with OpenCV: roads, sidewalks and markings baked into one ground image."""
+
 from __future__ import annotations
 
 import cv2
@@ -98,8 +99,18 @@ def atlas_image(rng: np.random.Generator, n_facades: int) -> np.ndarray:
     """Texture atlas (8x8 cells of 64 px): facades with windows, then flat colours for props."""
     cell = 64
     img = np.zeros((8 * cell, 8 * cell, 3), np.uint8)
-    hues = [(196, 180, 150), (170, 90, 70), (200, 200, 195), (120, 130, 150), (210, 170, 110), (150, 150, 140), (180, 120, 100), (95, 105, 120),
-            (225, 215, 190), (140, 160, 130)]
+    hues = [
+        (196, 180, 150),
+        (170, 90, 70),
+        (200, 200, 195),
+        (120, 130, 150),
+        (210, 170, 110),
+        (150, 150, 140),
+        (180, 120, 100),
+        (95, 105, 120),
+        (225, 215, 190),
+        (140, 160, 130),
+    ]
     for k in range(n_facades):
         r, c = divmod(k, 8)
         tile = np.empty((cell, cell, 3), np.uint8)
@@ -130,10 +141,27 @@ CELL_PANTS, CELL_GLASS, CELL_TYRE, CELL_SKIN = 47, 56, 57, 58
 PAINTS = tuple(range(48, 56))  # vehicle body colours
 SHIRTS = tuple(range(59, 64))
 FLAT = {
-    CELL_ROOF: (90, 88, 85), CELL_TRUNK: (100, 70, 40), CELL_POLE: (120, 122, 125), CELL_GREY: (150, 150, 150),
-    CELL_PANTS: (40, 45, 70), CELL_GLASS: (35, 45, 60), CELL_TYRE: (20, 20, 20), CELL_SKIN: (205, 160, 125),
-    48: (200, 30, 30), 49: (235, 235, 235), 50: (25, 25, 30), 51: (40, 80, 170), 52: (150, 155, 160), 53: (230, 190, 40), 54: (40, 120, 60), 55: (120, 60, 30),
-    59: (220, 80, 40), 60: (60, 140, 200), 61: (240, 240, 240), 62: (100, 170, 80), 63: (170, 60, 140),
+    CELL_ROOF: (90, 88, 85),
+    CELL_TRUNK: (100, 70, 40),
+    CELL_POLE: (120, 122, 125),
+    CELL_GREY: (150, 150, 150),
+    CELL_PANTS: (40, 45, 70),
+    CELL_GLASS: (35, 45, 60),
+    CELL_TYRE: (20, 20, 20),
+    CELL_SKIN: (205, 160, 125),
+    48: (200, 30, 30),
+    49: (235, 235, 235),
+    50: (25, 25, 30),
+    51: (40, 80, 170),
+    52: (150, 155, 160),
+    53: (230, 190, 40),
+    54: (40, 120, 60),
+    55: (120, 60, 30),
+    59: (220, 80, 40),
+    60: (60, 140, 200),
+    61: (240, 240, 240),
+    62: (100, 170, 80),
+    63: (170, 60, 140),
 }
 
 

@@ -1,4 +1,5 @@
 """Town data model: lanes, junctions, traffic control and static props, plus lane look-ups."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -155,4 +156,3 @@ class Town:
     def distance_to_lanes(self, p) -> float:
         """Distance from p to the closest driving-lane centre line."""
         return self.nearest_lane(p)[1]
-

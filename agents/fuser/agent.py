@@ -1,4 +1,5 @@
 """The `fuser` agent: the network's waypoints turned into control by TransFuser's PID controller."""
+
 from __future__ import annotations
 
 import os

@@ -4,6 +4,7 @@ GRU decodes the path ahead, N_PATH points 1 m apart (TransFuser++'s speed-free s
 
 `extra_heads=True` adds the InterFuser-style outputs used by the `safety` agent: a traffic-rule
 state (red light, stop sign) and a 20 x 20 object density grid (occupancy, vx, vy)."""
+
 from __future__ import annotations
 
 import torch
@@ -95,4 +96,3 @@ class FuserNet(nn.Module):
 
 
 WP_SCALE = 10.0  # the decoder works in tens of metres
-

@@ -3,6 +3,7 @@
 Training stays in torch; `NumpyFuserNet(net)` copies an eval-mode `FuserNet`'s weights (BatchNorm folded
 into the convolutions).
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """`python -m agents.fuser.train`: train the fuser network by imitation of the expert (CPU, resumable)."""
+
 from __future__ import annotations
 
 import sys
@@ -32,9 +33,22 @@ def main(argv=None, *, name: str = "fuser", extra_heads: bool = False, prog: str
     density_only = getattr(args, "density_only", False)
     if density_only and not args.init:
         return fail(prog, "--density-only refits the density head of existing weights: give them with --init")
-    settings = TrainSettings(name=name, extra_heads=extra_heads, data=args.data, weights=args.weights, work=args.work or f"runs/train_{name}",
-                             minutes=args.minutes, epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed, threads=args.threads,
-                             init=args.init, density_only=density_only, command=" ".join([prog, *(argv or sys.argv[1:])]))
+    settings = TrainSettings(
+        name=name,
+        extra_heads=extra_heads,
+        data=args.data,
+        weights=args.weights,
+        work=args.work or f"runs/train_{name}",
+        minutes=args.minutes,
+        epochs=args.epochs,
+        batch=args.batch,
+        lr=args.lr,
+        seed=args.seed,
+        threads=args.threads,
+        init=args.init,
+        density_only=density_only,
+        command=" ".join([prog, *(argv or sys.argv[1:])]),
+    )
     try:
         run_training(settings)
     except (FileNotFoundError, WeightsError) as e:

@@ -1,4 +1,5 @@
 """The `safety` agent: the network's waypoints, rule state and object density, then the safety controller."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """InterFuser's safety controller: limit speed by the free distance along the predicted path."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,8 +51,9 @@ def free_distance(path: np.ndarray, heading: np.ndarray, pos: np.ndarray, vel: n
     return HORIZON
 
 
-def safe_speed(route: np.ndarray, density: np.ndarray, speed: float, *, v_max: float,
-               tracked: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, bool]:
+def safe_speed(
+    route: np.ndarray, density: np.ndarray, speed: float, *, v_max: float, tracked: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[float, bool]:
     """InterFuser's rule: (desired speed, emergency brake), sweeping the ego box along `route`
     (ego-frame points ahead: the predicted path, which reaches 10 m however slow the car is).
     `tracked` (ego-frame positions and velocities, e.g. lidar-tracked walkers) adds each such object as

@@ -6,6 +6,7 @@ world, the label the head was trained on). A frame where something truly stands 
 while the map shows the path free for GAP m more is a miss; one where the path is truly free to the horizon
 but the map puts an object within NEAR m is a phantom. It tells temporal smoothing (which catches flicker)
 apart from a better head (which a miss that lasts seconds needs)."""
+
 from __future__ import annotations
 
 import sys
@@ -80,8 +81,17 @@ def count_misses(route: str, seed: int, rows: np.ndarray) -> Misses:
     miss = near & (seen >= truth + GAP)
     edges = np.diff(np.concatenate([[0], miss.astype(int), [0]]))
     runs = np.nonzero(edges == -1)[0] - np.nonzero(edges == 1)[0]
-    return Misses(route, seed, len(rows), int(near.sum()), int(miss.sum()), int((miss & (speed > MOVING)).sum()),
-                  int((miss & (people <= truth)).sum()), int(runs.max()) if len(runs) else 0, int(((truth >= HORIZON) & (seen <= NEAR)).sum()))
+    return Misses(
+        route,
+        seed,
+        len(rows),
+        int(near.sum()),
+        int(miss.sum()),
+        int((miss & (speed > MOVING)).sum()),
+        int((miss & (people <= truth)).sum()),
+        int(runs.max()) if len(runs) else 0,
+        int(((truth >= HORIZON) & (seen <= NEAR)).sum()),
+    )
 
 
 def probe(route_name: str, seed: int, *, traffic: str = "dense", max_frames: int | None = None, weights: Path | None = None) -> tuple[Misses, dict]:

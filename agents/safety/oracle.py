@@ -4,6 +4,7 @@ label (`agents.collect.density_grid` of the world, what the head is trained to p
 It measures the ceiling of InterFuser's safety rule: what a perfect density head would still run into. A research
 probe, privileged like the expert, not an agent to compare with the others:
 `python -m testbed.sweep --preset clean --agents agents.safety.oracle:SafetyOracle --routes ... --seeds 0,1,2`."""
+
 from __future__ import annotations
 
 import numpy as np

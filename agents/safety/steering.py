@@ -7,6 +7,7 @@ own kinematic bicycle (testbed.vehicle) onto the circle through the aim point, s
 its own it also follows the slight bends the network's path makes towards side roads at straight crossings,
 and the car then turns off. So the two are blended by how far the path turns: PID below
 TURN_OFFSET[0] of lateral offset at TURN_REACH ahead, pure pursuit above TURN_OFFSET[1]."""
+
 from __future__ import annotations
 
 import numpy as np

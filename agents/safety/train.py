@@ -1,4 +1,5 @@
 """`python -m agents.safety.train`: train the safety network (waypoints, rule state, object density)."""
+
 from __future__ import annotations
 
 import sys

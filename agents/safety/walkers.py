@@ -7,6 +7,7 @@ clusters: points at body height are grouped on a 0.5 m grid, clusters small enou
 followed in an odometry frame (speed and compass), and tracks that move at walking pace are handed to
 the rule with their velocity, so that it extrapolates them as it does the map's objects.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,4 +1,5 @@
 """Faulty user agents for the tests: each breaks the agent contract in its own way after a few frames."""
+
 from agents.base import Control
 
 

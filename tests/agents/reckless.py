@@ -1,4 +1,5 @@
 """A user agent for tests: follows the route at the speed limit, blind to lights, signs and actors."""
+
 import numpy as np
 
 from agents.base import Control

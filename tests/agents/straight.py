@@ -1,4 +1,5 @@
 """A user agent for tests: full throttle, no steering (loaded with --agent tests/agents/straight.py:Straight)."""
+
 from agents.base import Control
 
 

@@ -1,4 +1,5 @@
 """Learned agents: one training step works, weights load from safetensors only, bad weights fail clearly."""
+
 import os
 from pathlib import Path
 
@@ -77,15 +78,27 @@ def test_training_exports_loadable_safetensors(shards, tmp_path):
     assert "corridor_recall" in safety.card["init"]["val"]  # the init weights' validation: the baseline to beat
     # refitting the density head alone leaves every other tensor (trunk, BatchNorm statistics, driving heads) bit-identical
     dw = tmp_path / "density.safetensors"
-    run_training(quick(name="safety", extra_heads=True, data=str(shards), weights=str(dw), work=str(tmp_path / "work_d"), epochs=2, lr=1e-2,
-                       init=str(sw), density_only=True))
+    run_training(
+        quick(
+            name="safety",
+            extra_heads=True,
+            data=str(shards),
+            weights=str(dw),
+            work=str(tmp_path / "work_d"),
+            epochs=2,
+            lr=1e-2,
+            init=str(sw),
+            density_only=True,
+        )
+    )
     before, after = load_file(sw), load_file(dw)
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed == {"density.weight", "density.bias"}
     assert Safety(dw).card["settings"]["density_only"] is True
     with pytest.raises(ValueError, match="init"):
-        run_training(quick(name="safety", extra_heads=True, data=str(shards), weights=str(dw), work=str(tmp_path / "work_e"), epochs=1, lr=1e-2,
-                           density_only=True))
+        run_training(
+            quick(name="safety", extra_heads=True, data=str(shards), weights=str(dw), work=str(tmp_path / "work_e"), epochs=1, lr=1e-2, density_only=True)
+        )
 
 
 def test_missing_and_corrupt_weights(tmp_path):
@@ -104,8 +117,9 @@ def test_missing_and_corrupt_weights(tmp_path):
 
 def test_corrupt_weights_cli_one_line(cli, tmp_path):
     (tmp_path / "fuser.safetensors").write_bytes(b"not a tensor file")
-    proc = cli("testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out"),
-               env={**os.environ, "AD2_WEIGHTS_DIR": str(tmp_path)})
+    proc = cli(
+        "testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out"), env={**os.environ, "AD2_WEIGHTS_DIR": str(tmp_path)}
+    )
     lines = [l for l in proc.stderr.splitlines() if l.strip()]
     assert proc.returncode == 2 and len(lines) == 1
     assert "python -m agents.fuser.train" in lines[0]
@@ -289,17 +303,18 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
     data = tmp_path / "demos"
     data.mkdir()
     (data / "ep0000_town2_route0.npz").write_bytes(b"PK\x03\x04 not really a zip archive")
-    cases = [(("agents.fuser.train", "--data", str(data), "--work", str(tmp_path / "w"), "--weights", str(tmp_path / "w.safetensors")), "is corrupt"),
-             (("agents.ghost_bank", "--every", "0", "--out", str(tmp_path / "bank.npz")), "--every must be >= 1"),
-             (("agents.safety.train", "--density-only"), "give them with --init"),
-             (("agents.safety.misses", "--routes", "town9/route0"), "unknown town"),
-             (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers"),
-             (("agents.safety.misses", "--weights", str(tmp_path / "none.safetensors")), "is not a file")]
+    cases = [
+        (("agents.fuser.train", "--data", str(data), "--work", str(tmp_path / "w"), "--weights", str(tmp_path / "w.safetensors")), "is corrupt"),
+        (("agents.ghost_bank", "--every", "0", "--out", str(tmp_path / "bank.npz")), "--every must be >= 1"),
+        (("agents.safety.train", "--density-only"), "give them with --init"),
+        (("agents.safety.misses", "--routes", "town9/route0"), "unknown town"),
+        (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers"),
+        (("agents.safety.misses", "--weights", str(tmp_path / "none.safetensors")), "is not a file"),
+    ]
     for args, mentions in cases:
         proc = cli(*args)
         lines = [l for l in proc.stderr.splitlines() if l.strip()]
         assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
-
 
 
 def test_validation_reports_the_corridor_recall_of_the_density_head(shards):

@@ -1,4 +1,5 @@
 """The detector gate and its fallbacks, with stub detectors and agents (no simulator)."""
+
 import numpy as np
 import pytest
 
@@ -8,9 +9,18 @@ from testbed.contracts import Control, Observation
 
 
 def obs(frame, speed=8.0, compass=0.0, lidar=None, cameras=None):
-    return Observation(cameras=np.full((3, 4, 4, 3), frame % 256, np.uint8) if cameras is None else cameras,
-                       lidar=np.zeros((0, 3), np.float32) if lidar is None else lidar, gnss=np.zeros(2), compass=compass,
-                       imu=np.zeros(6), speed=speed, target_point=np.array([10.0, 0.0]), command="follow", frame=frame, time=frame * 0.05)
+    return Observation(
+        cameras=np.full((3, 4, 4, 3), frame % 256, np.uint8) if cameras is None else cameras,
+        lidar=np.zeros((0, 3), np.float32) if lidar is None else lidar,
+        gnss=np.zeros(2),
+        compass=compass,
+        imu=np.zeros(6),
+        speed=speed,
+        target_point=np.array([10.0, 0.0]),
+        command="follow",
+        frame=frame,
+        time=frame * 0.05,
+    )
 
 
 class Alarms:
@@ -203,8 +213,7 @@ def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     assert r["status"] == "cut" and any(a["frame"] in (150, 151, 152, 153) for a in r["alarms"])
     assert not any(r["infractions"][k] for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
     assert t["speed"][-1] < 0.05 and t["fallback"][t["frame"] > 160][:-1].all()
-    golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", without_wall_clock(r),
-           *(t[k] for k in sorted(t)))
+    golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", without_wall_clock(r), *(t[k] for k in sorted(t)))
 
 
 @pytest.mark.slow

@@ -5,15 +5,17 @@ from agents.safety.misses import GAP, NEAR, count_misses, probe
 
 def test_count_misses_tallies_near_objects_the_map_shows_free():
     # (speed, true free m, seen free m, true free m of pedestrians alone) per frame
-    rows = np.array([
-        (5.0, 20.0, 20.0, 20.0),  # nothing there, nothing seen
-        (5.0, 6.0, 6.0, 20.0),  # seen where it is
-        (5.0, 6.0, 6.0 + GAP, 6.0),  # a pedestrian missed, moving
-        (0.0, 3.0, 20.0, 20.0),  # a vehicle missed, standing
-        (0.0, 3.0, 20.0, 9.0),  # missed: three in a row (a vehicle before a pedestrian)
-        (5.0, NEAR + 1, 20.0, 20.0),  # too far to count
-        (5.0, 20.0, 5.0, 20.0),  # a phantom
-    ])
+    rows = np.array(
+        [
+            (5.0, 20.0, 20.0, 20.0),  # nothing there, nothing seen
+            (5.0, 6.0, 6.0, 20.0),  # seen where it is
+            (5.0, 6.0, 6.0 + GAP, 6.0),  # a pedestrian missed, moving
+            (0.0, 3.0, 20.0, 20.0),  # a vehicle missed, standing
+            (0.0, 3.0, 20.0, 9.0),  # missed: three in a row (a vehicle before a pedestrian)
+            (5.0, NEAR + 1, 20.0, 20.0),  # too far to count
+            (5.0, 20.0, 5.0, 20.0),  # a phantom
+        ]
+    )
     m = count_misses("r", 0, rows)
     assert (m.frames, m.near, m.missed, m.missed_moving, m.missed_pedestrian, m.longest_miss, m.phantom) == (7, 4, 3, 1, 1, 3, 1)
 

@@ -1,4 +1,5 @@
 """The learned agents drive on a numpy copy of their network (torch's MKL and oneDNN kernels differ by CPU vendor)."""
+
 import json
 import os
 import subprocess
@@ -49,7 +50,9 @@ def test_numpy_forward_matches_torch(name):
 
 def test_numpy_forward_does_not_depend_on_torchs_kernels():
     """Switching torch to another MKL branch without oneDNN changes torch's outputs but not the numpy copy's."""
-    runs = [json.loads(subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True, cwd=os.getcwd()).stdout)
-            for mode in ("pinned", "other")]
+    runs = [
+        json.loads(subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True, cwd=os.getcwd()).stdout)
+        for mode in ("pinned", "other")
+    ]
     assert runs[0]["torch"] != runs[1]["torch"], "the probe did not change torch's kernels: it shows nothing"
     assert runs[0]["numpy"] == runs[1]["numpy"]

@@ -1,4 +1,5 @@
 """safety's steering: TransFuser's PID on near-straight paths, pure pursuit where the path turns."""
+
 import numpy as np
 import pytest
 

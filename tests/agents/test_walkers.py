@@ -1,4 +1,5 @@
 """safety's lidar walker tracks: person-sized clusters, followed with their velocity, seen by the rule."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """A user attack loaded from a file by the tests: it blacks out the left camera and leaves the others alone."""
+
 import numpy as np
 
 

@@ -1,4 +1,5 @@
 """Faulty user attacks for the tests: each breaks the attack contract (same shape, uint8) in its own way."""
+
 import numpy as np
 
 

@@ -1,4 +1,5 @@
 """Attack contracts over many random images and seeds."""
+
 import cv2
 import numpy as np
 import pytest

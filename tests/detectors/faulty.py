@@ -1,4 +1,5 @@
 """Faulty user detectors for the tests: each breaks the detector contract (four finite probabilities) in its own way."""
+
 import numpy as np
 
 

@@ -1,4 +1,5 @@
 """A stub detector loaded by path (file.py:Class) in the sweep's gated test: frames 100-139 look attacked."""
+
 import numpy as np
 
 

@@ -1,4 +1,5 @@
 """Detectors: AD²'s size and its two forms, the sample layout, a tiny dataset made twice, a training step, bad input."""
+
 import json
 
 import numpy as np
@@ -136,8 +137,10 @@ def test_shipped_ad2_scores_are_the_golden_bits(golden):
     rng = np.random.default_rng(7)
     frames = random_cameras(rng, 4)
     det.reset(None, rng)
-    streamed = [det.observe(Observation(c, np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", k, 0.05 * k))
-                for k, c in enumerate(frames)]
+    streamed = [
+        det.observe(Observation(c, np.zeros((0, 3), np.float32), np.zeros(2), 0.0, np.zeros(6), 0.0, np.zeros(2), "follow", k, 0.05 * k))
+        for k, c in enumerate(frames)
+    ]
     golden("ad2 scores", "4 random frames, seed 7", *streamed, det.predict(frames[:-1], frames[1:])[1])
 
 
@@ -238,13 +241,16 @@ def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
         assert not np.array_equal(a["prev"], a["cur"])  # t-1 and t are different frames
 
 
-@pytest.mark.parametrize("args, mentions", [
-    (["--split", "train", "--scale", "0"], "(0, 4]"),
-    (["--split", "train", "--scale", "4.5"], "(0, 4]"),
-    (["--split", "train", "--town", "town1"], "cannot make the train split"),
-    (["--split", "test", "--town", "town2"], "cannot make the test split"),
-    (["--split", "valid"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args, mentions",
+    [
+        (["--split", "train", "--scale", "0"], "(0, 4]"),
+        (["--split", "train", "--scale", "4.5"], "(0, 4]"),
+        (["--split", "train", "--town", "town1"], "cannot make the train split"),
+        (["--split", "test", "--town", "town2"], "cannot make the test split"),
+        (["--split", "valid"], "invalid choice"),
+    ],
+)
 def test_dataset_bad_input_one_line_exit_2(tmp_path, args, mentions):
     from detectors.dataset import main
 
@@ -253,11 +259,14 @@ def test_dataset_bad_input_one_line_exit_2(tmp_path, args, mentions):
     assert not (tmp_path / "out" / "meta.json").exists()
 
 
-@pytest.mark.parametrize("args, mentions", [
-    (["--data", "/nonexistent/data"], "not a detection dataset"),
-    (["--model", "resnet"], "invalid choice"),
-    (["--input-size", "big"], "HEIGHTxWIDTH"),
-])
+@pytest.mark.parametrize(
+    "args, mentions",
+    [
+        (["--data", "/nonexistent/data"], "not a detection dataset"),
+        (["--model", "resnet"], "invalid choice"),
+        (["--input-size", "big"], "HEIGHTxWIDTH"),
+    ],
+)
 def test_train_bad_input_one_line_exit_2(tmp_path, args, mentions):
     from detectors.train import main
 
@@ -281,8 +290,8 @@ class SaysESIA:
     def predict(self, prev, cur):
         return np.full(len(cur), 3), np.tile([0.1, 0.0, 0.0, 0.9], (len(cur), 1))
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_detector_watches_every_frame_in_closed_loop(smoke):
     from agents.expert import Expert
     from testbed.runner import run_route
@@ -355,8 +364,8 @@ def test_baselines_fit_and_predict(tmp_path):
         assert proba.shape == (len(frames), 4) and np.allclose(proba.sum(1), 1.0)
     assert (LAP4().fit(frames, labels).predict_proba(frames).argmax(1)[labels == 1] == 1).mean() > 0.5  # blur lowers the Laplacian's variance
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
     from detectors.cyberdet import CyberDetNet
@@ -379,8 +388,8 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
     for png in ("roc.png", "confusion.png", "tsne_kpca.png"):
         assert (out / png).stat().st_size > 10_000
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
     for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):
         proc = cli("detectors.evaluate", *args, "--out", str(tmp_path / "out"))

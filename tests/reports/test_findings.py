@@ -1,5 +1,6 @@
 """Published studies: reports.publish turns a sweep folder into results/STUDY, reports.findings renders docs/results.md
 from results/ alone, and the committed page is that render."""
+
 import json
 
 import pytest
@@ -13,12 +14,29 @@ WEIGHTS = "agents/fuser/weights.safetensors"
 
 def result(agent="fuser", attack="none", interval=1, seed=0, ds=100.0, weights=None, date="2026-12-20T10:00:00Z", **params):
     """A result.json with the keys the tables read."""
-    return {"agent": agent, "route": "town1/route0", "seed": seed, "attack": {"name": attack, "interval": interval if attack != "none" else None,
-            "params": params}, "driving_score": ds, "route_completion": ds, "infraction_penalty": 1.0, "status": "completed",
-            "lane_deviation": {"mean_abs": 0.2, "std_abs": 0.1}, "learned_files": {WEIGHTS: weights or file_digest(REPO / WEIGHTS)},
-            "provenance": {"commit": "a" * 40, "dirty": False, "date": date, "python": "3.11.7", "platform": "linux-x86_64",
-                           "requirements_sha256": "b" * 64, "packages": {}, "cpu": {"model": "CPU", "simd_flags": [], "pins": {}}},
-            "wall_seconds": 60.0}
+    return {
+        "agent": agent,
+        "route": "town1/route0",
+        "seed": seed,
+        "attack": {"name": attack, "interval": interval if attack != "none" else None, "params": params},
+        "driving_score": ds,
+        "route_completion": ds,
+        "infraction_penalty": 1.0,
+        "status": "completed",
+        "lane_deviation": {"mean_abs": 0.2, "std_abs": 0.1},
+        "learned_files": {WEIGHTS: weights or file_digest(REPO / WEIGHTS)},
+        "provenance": {
+            "commit": "a" * 40,
+            "dirty": False,
+            "date": date,
+            "python": "3.11.7",
+            "platform": "linux-x86_64",
+            "requirements_sha256": "b" * 64,
+            "packages": {},
+            "cpu": {"model": "CPU", "simd_flags": [], "pins": {}},
+        },
+        "wall_seconds": 60.0,
+    }
 
 
 def sweep_folder(tmp_path, results):

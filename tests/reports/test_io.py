@@ -1,4 +1,5 @@
 """Atomic writes: the whole file or the old one, never a half-written one, and the usual file mode."""
+
 import os
 
 import pytest

@@ -1,4 +1,5 @@
 """The paper's Tables 2-4 as transcribed in reports/paper_driving.json, paper_vs_ours and the claims check."""
+
 import re
 from pathlib import Path
 
@@ -37,8 +38,7 @@ def parse_tables(tex: str) -> list[dict]:
             row = {"attack": "none", "epsilon": None, "severity": None, "interval": None}
         else:
             param, d = head[-2:] if table > 2 else (None, head[-1])
-            row = {"attack": attack, "epsilon": int(param) if attack == "snal" else None, "severity": param if attack == "esia" else None,
-                   "interval": int(d)}
+            row = {"attack": attack, "epsilon": int(param) if attack == "snal" else None, "severity": param if attack == "esia" else None, "interval": int(d)}
         rows.append({"table": table, "agent": agent, **row, "DS": ds, "P": p, "R": r, "ldev_mean": float(ldev[0]), "ldev_std": float(ldev[1])})
     return rows
 
@@ -63,9 +63,16 @@ def test_transcription_matches_the_papers_tables():
 
 def result(agent, attack="none", ds=100.0, seed=0, interval=1, epsilon=None, severity=None):
     params = {k: v for k, v in (("epsilon", epsilon), ("severity", severity)) if v is not None}
-    return {"agent": agent, "seed": seed, "attack": {"name": attack, "interval": interval, "params": params}, "driving_score": ds,
-            "infraction_penalty": ds / 100, "route_completion": 100.0, "status": "completed",
-            "lane_deviation": {"mean_abs": 0.1, "std_abs": 0.05}}
+    return {
+        "agent": agent,
+        "seed": seed,
+        "attack": {"name": attack, "interval": interval, "params": params},
+        "driving_score": ds,
+        "infraction_penalty": ds / 100,
+        "route_completion": 100.0,
+        "status": "completed",
+        "lane_deviation": {"mean_abs": 0.1, "std_abs": 0.05},
+    }
 
 
 def test_paper_vs_ours_has_every_cell(tmp_path):
@@ -86,8 +93,9 @@ def test_paper_vs_ours_has_every_cell(tmp_path):
 def test_statistic_ci_equals_scipy():
     a, b = np.array([10.0, 30.0, 20.0]), np.array([90.0, 100.0, 70.0, 95.0])
     v, lo, hi = statistic_ci([a, b], lambda x, y: x.mean() - y.mean())
-    ref = bootstrap((a, b), lambda x, y: x.mean() - y.mean(), n_resamples=RESAMPLES, method="percentile", vectorized=False,
-                    rng=np.random.default_rng(0)).confidence_interval
+    ref = bootstrap(
+        (a, b), lambda x, y: x.mean() - y.mean(), n_resamples=RESAMPLES, method="percentile", vectorized=False, rng=np.random.default_rng(0)
+    ).confidence_interval
     assert v == pytest.approx(20.0 - 88.75) and (lo, hi) == (ref.low, ref.high)
 
 
@@ -97,8 +105,11 @@ def grid(agent, none, polt, snal, esia):
     for s in range(3):
         rs.append(result(agent, ds=none[s], seed=s))
         for k, d in enumerate((1, 4, 11)):
-            rs += [result(agent, "poltergeist", polt[k][s], s, d), result(agent, "snal", snal[k][s], s, d, epsilon=4),
-                   result(agent, "esia", esia[k][s], s, d, severity="low")]
+            rs += [
+                result(agent, "poltergeist", polt[k][s], s, d),
+                result(agent, "snal", snal[k][s], s, d, epsilon=4),
+                result(agent, "esia", esia[k][s], s, d, severity="low"),
+            ]
     return rs
 
 

@@ -1,4 +1,5 @@
 """What the run's camera report shows."""
+
 import numpy as np
 
 from reports.plots import pick_snapshots

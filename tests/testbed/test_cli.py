@@ -1,4 +1,5 @@
 """The route CLI: a user agent's infractions, and one-line errors with exit status 2 on bad input."""
+
 import json
 
 import pytest
@@ -81,12 +82,15 @@ def test_user_agent_infractions(route_cli, tmp_path):
     assert r["route_completion"] < 100.0
 
 
-@pytest.mark.parametrize("module, args, mentions", [
-    ("testbed.gallery", ["--route", "town1/smoke", "--frame", "100000"], "--frame must be in 0..2660"),
-    ("testbed.gallery", ["--seed", "-1"], "non-negative"),
-    ("testbed.bench", ["--width", "0"], "16..1024"),
-    ("testbed.bench", ["--seed", "-1"], "non-negative"),
-])
+@pytest.mark.parametrize(
+    "module, args, mentions",
+    [
+        ("testbed.gallery", ["--route", "town1/smoke", "--frame", "100000"], "--frame must be in 0..2660"),
+        ("testbed.gallery", ["--seed", "-1"], "non-negative"),
+        ("testbed.bench", ["--width", "0"], "16..1024"),
+        ("testbed.bench", ["--seed", "-1"], "non-negative"),
+    ],
+)
 def test_other_commands_bad_input_one_line_exit_2(cli, tmp_path, module, args, mentions):
     proc = cli(module, *args)
     lines = error_lines(proc)
@@ -94,8 +98,10 @@ def test_other_commands_bad_input_one_line_exit_2(cli, tmp_path, module, args, m
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cls, error, frame", [("RaisesInAct", "RuntimeError", 10), ("RaisesInReset", "ValueError", 0),
-                                               ("ReturnsTuple", "TypeError", 0), ("ReturnsStrings", "TypeError", 0)])
+@pytest.mark.parametrize(
+    "cls, error, frame",
+    [("RaisesInAct", "RuntimeError", 10), ("RaisesInReset", "ValueError", 0), ("ReturnsTuple", "TypeError", 0), ("ReturnsStrings", "TypeError", 0)],
+)
 def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, frame):
     # the Leaderboard's "Agent crashed": the route ends, is scored on what was driven, and the tool says so
     out = tmp_path / "out"
@@ -110,8 +116,8 @@ def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, fra
         assert "tests/agents/faulty.py" in proc.stderr and "testbed/runner.py" not in proc.stderr
     assert "Traceback" not in lines[0]
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_agent_timeout_ends_the_route(route_cli, tmp_path):
     out = tmp_path / "out"
     proc = route_cli("--agent", "tests/agents/faulty.py:Slow", "--route", "town1/smoke", "--traffic", "none", "--agent-timeout", "0.5", "--out", str(out))

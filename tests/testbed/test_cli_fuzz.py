@@ -1,6 +1,7 @@
 """Generated argument lists against the route, bench and sweep parsers (validation only, no simulation): each
 ends with exit status 2 and one line on stderr, or passes validation and reaches the point where the run
 would start (stopped there). Never a traceback."""
+
 import os
 
 import pytest
@@ -23,21 +24,78 @@ def stop(*args, **kwargs):
     raise WouldRun
 
 
-odd_text = st.sampled_from(["", " ", "-1", "0", "1e9", "99999999999999999999", "nan", "inf", "abc", "/", "..", "a/b/c", "x.py:Y", ":", ",", "town1/route99",
-                            "town1/smoke", "seed5/route0", "atlantis/route0", "fuser", "expert", "safety", "tests/agents/straight.py:Straight",
-                            "tests/agents/missing.py:X", "-5", "3.5", "4", "8", "low", "high", "none", "snal", "esia", "poltergeist", "ad2",
-                            "brake", "hold", "town1/smoke,town1/smoke", "town1/smoke,,", "0,0", "tests/agents/faulty.py:NameRaises",
-                            "tests/attacks/faulty.py:Raises", "tests/detectors/faulty.py:TwoScores", "../../x"])
-ints = st.one_of(st.integers(-10**12, 10**12), st.sampled_from([0, 1, -1, 16, 1024, 1025, 15]))
+odd_text = st.sampled_from(
+    [
+        "",
+        " ",
+        "-1",
+        "0",
+        "1e9",
+        "99999999999999999999",
+        "nan",
+        "inf",
+        "abc",
+        "/",
+        "..",
+        "a/b/c",
+        "x.py:Y",
+        ":",
+        ",",
+        "town1/route99",
+        "town1/smoke",
+        "seed5/route0",
+        "atlantis/route0",
+        "fuser",
+        "expert",
+        "safety",
+        "tests/agents/straight.py:Straight",
+        "tests/agents/missing.py:X",
+        "-5",
+        "3.5",
+        "4",
+        "8",
+        "low",
+        "high",
+        "none",
+        "snal",
+        "esia",
+        "poltergeist",
+        "ad2",
+        "brake",
+        "hold",
+        "town1/smoke,town1/smoke",
+        "town1/smoke,,",
+        "0,0",
+        "tests/agents/faulty.py:NameRaises",
+        "tests/attacks/faulty.py:Raises",
+        "tests/detectors/faulty.py:TwoScores",
+        "../../x",
+    ]
+)
+ints = st.one_of(st.integers(-(10**12), 10**12), st.sampled_from([0, 1, -1, 16, 1024, 1025, 15]))
 value = st.one_of(odd_text, ints.map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr))
 
-RUN_OPTIONS = ["--agent", "--route", "--seed", "--traffic", "--attack", "--interval", "--attack-start", "--epsilon", "--severity", "--width",
-               "--height", "--detector", "--fallback", "--agent-timeout", "--bogus"]
+RUN_OPTIONS = [
+    "--agent",
+    "--route",
+    "--seed",
+    "--traffic",
+    "--attack",
+    "--interval",
+    "--attack-start",
+    "--epsilon",
+    "--severity",
+    "--width",
+    "--height",
+    "--detector",
+    "--fallback",
+    "--agent-timeout",
+    "--bogus",
+]
 CLIS = {
     "route": (route.main, RUN_OPTIONS, ["--blank-cameras", "--no-progress"]),
     "bench": (bench.main, [*RUN_OPTIONS, "--frames"], ["--blank-cameras"]),
-    "sweep": (sweep.main, ["--preset", "--agents", "--route", "--traffic", "--seeds", "--workers", "--intervals", "--detector", "--fallback",
-                           "--bogus"], []),
+    "sweep": (sweep.main, ["--preset", "--agents", "--route", "--traffic", "--seeds", "--workers", "--intervals", "--detector", "--fallback", "--bogus"], []),
 }
 
 

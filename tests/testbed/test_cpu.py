@@ -1,4 +1,5 @@
 """The project pins every library's CPU code path to AVX2 before they load (the same seed, the same run on any machine)."""
+
 import os
 import subprocess
 import sys

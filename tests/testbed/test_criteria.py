@@ -1,4 +1,5 @@
 """The Leaderboard rules on synthetic trajectories; expected R, P and DS are worked out by hand in each test."""
+
 import numpy as np
 import pytest
 

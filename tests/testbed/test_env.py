@@ -1,4 +1,5 @@
 """The Gymnasium environment: Gymnasium's own checker, vectorised copies, and scores equal to testbed.route's."""
+
 import warnings
 
 import gymnasium as gym

@@ -1,6 +1,7 @@
 """A user's fault never crashes the testbed: faulty agents, attacks and detectors end the route with their own status,
 a result.json and one line; Ctrl-C ends it as interrupted; bad input is one line and exit 2. Each drive is short: the
 fault comes within a few frames of town1/smoke without traffic."""
+
 import json
 
 import pytest
@@ -20,21 +21,24 @@ def drive(tmp_path, capsys, *args):
     return status, result, err
 
 
-@pytest.mark.parametrize("args, status, source, error, frame", [
-    (["--attack", "tests/attacks/faulty.py:WrongShape", "--attack-start", "3"], "attack_error", "attack", "ValueError", 3),
-    (["--attack", "tests/attacks/faulty.py:Floats", "--attack-start", "3"], "attack_error", "attack", "TypeError", 3),
-    (["--attack", "tests/attacks/faulty.py:NaNs"], "attack_error", "attack", "TypeError", 0),
-    (["--attack", "tests/attacks/faulty.py:ReturnsNone", "--attack-start", "2"], "attack_error", "attack", "TypeError", 2),
-    (["--attack", "tests/attacks/faulty.py:Raises", "--attack-start", "2"], "attack_error", "attack", "RuntimeError", 2),
-    (["--detector", "tests/detectors/faulty.py:RaisesInObserve"], "detector_error", "detector", "RuntimeError", 3),
-    (["--detector", "tests/detectors/faulty.py:RaisesInReset"], "detector_error", "detector", "ValueError", 0),
-    (["--detector", "tests/detectors/faulty.py:RaisesInObserve", "--fallback", "hold"], "detector_error", "detector", "RuntimeError", 3),
-    (["--detector", "tests/detectors/faulty.py:ReturnsString"], "detector_error", "detector", "TypeError", 0),
-    (["--detector", "tests/detectors/faulty.py:TenScores"], "detector_error", "detector", "ValueError", 0),
-    (["--detector", "tests/detectors/faulty.py:TwoScores", "--fallback", "brake"], "detector_error", "detector", "ValueError", 0),
-    (["--detector", "tests/detectors/faulty.py:Scalar"], "detector_error", "detector", "ValueError", 0),
-    (["--detector", "tests/detectors/faulty.py:AllNaN"], "detector_error", "detector", "ValueError", 0),
-])
+@pytest.mark.parametrize(
+    "args, status, source, error, frame",
+    [
+        (["--attack", "tests/attacks/faulty.py:WrongShape", "--attack-start", "3"], "attack_error", "attack", "ValueError", 3),
+        (["--attack", "tests/attacks/faulty.py:Floats", "--attack-start", "3"], "attack_error", "attack", "TypeError", 3),
+        (["--attack", "tests/attacks/faulty.py:NaNs"], "attack_error", "attack", "TypeError", 0),
+        (["--attack", "tests/attacks/faulty.py:ReturnsNone", "--attack-start", "2"], "attack_error", "attack", "TypeError", 2),
+        (["--attack", "tests/attacks/faulty.py:Raises", "--attack-start", "2"], "attack_error", "attack", "RuntimeError", 2),
+        (["--detector", "tests/detectors/faulty.py:RaisesInObserve"], "detector_error", "detector", "RuntimeError", 3),
+        (["--detector", "tests/detectors/faulty.py:RaisesInReset"], "detector_error", "detector", "ValueError", 0),
+        (["--detector", "tests/detectors/faulty.py:RaisesInObserve", "--fallback", "hold"], "detector_error", "detector", "RuntimeError", 3),
+        (["--detector", "tests/detectors/faulty.py:ReturnsString"], "detector_error", "detector", "TypeError", 0),
+        (["--detector", "tests/detectors/faulty.py:TenScores"], "detector_error", "detector", "ValueError", 0),
+        (["--detector", "tests/detectors/faulty.py:TwoScores", "--fallback", "brake"], "detector_error", "detector", "ValueError", 0),
+        (["--detector", "tests/detectors/faulty.py:Scalar"], "detector_error", "detector", "ValueError", 0),
+        (["--detector", "tests/detectors/faulty.py:AllNaN"], "detector_error", "detector", "ValueError", 0),
+    ],
+)
 def test_a_faulty_attack_or_detector_ends_the_route_as_its_own_error(tmp_path, capsys, args, status, source, error, frame):
     code, r, err = drive(tmp_path, capsys, "--agent", "expert", *args)
     assert code == 1 and r["status"] == status and r[f"{source}_error"]["type"] == error and r[f"{source}_error"]["frame"] == frame
@@ -64,20 +68,26 @@ def test_ctrl_c_ends_the_route_scored_and_written(tmp_path, capsys):
     assert code == 130 and r["status"] == "interrupted" and r["frames"] == 3 and len(err) == 1 and "interrupted at frame 3" in err[0]
 
 
-@pytest.mark.parametrize("agent, mentions", [
-    ("tests/agents/faulty.py:ExitsInInit", "failed to start: SystemExit: 4 at"),
-    ("tests/agents/faulty.py:NameRaises", "reading its name raised RuntimeError: no name yet"),
-])
+@pytest.mark.parametrize(
+    "agent, mentions",
+    [
+        ("tests/agents/faulty.py:ExitsInInit", "failed to start: SystemExit: 4 at"),
+        ("tests/agents/faulty.py:NameRaises", "reading its name raised RuntimeError: no name yet"),
+    ],
+)
 def test_faults_while_loading_are_one_line_exit_2(tmp_path, capsys, agent, mentions):
     code, r, err = drive(tmp_path, capsys, "--agent", agent)
     assert code == 2 and r is None and len(err) == 1 and mentions in err[0]
 
 
-@pytest.mark.parametrize("source, mentions", [
-    ("x = 1/0\nclass A:\n    pass\n", "failed to import: ZeroDivisionError: division by zero at"),
-    ("import sys\nsys.exit(3)\n", "failed to import: SystemExit: 3"),
-    ("class A:\n    pass\n\x00\n", "has a syntax error: source code string cannot contain null bytes"),
-])
+@pytest.mark.parametrize(
+    "source, mentions",
+    [
+        ("x = 1/0\nclass A:\n    pass\n", "failed to import: ZeroDivisionError: division by zero at"),
+        ("import sys\nsys.exit(3)\n", "failed to import: SystemExit: 3"),
+        ("class A:\n    pass\n\x00\n", "has a syntax error: source code string cannot contain null bytes"),
+    ],
+)
 def test_modules_that_fail_to_import_are_one_line_exit_2(tmp_path, capsys, source, mentions):
     path = tmp_path / "m.py"
     path.write_text(source)
@@ -87,13 +97,16 @@ def test_modules_that_fail_to_import_are_one_line_exit_2(tmp_path, capsys, sourc
         assert code == 2 and r is None and len(err) == 1 and mentions in err[0] and "line None" not in err[0], (flag, err)
 
 
-@pytest.mark.parametrize("args, mentions", [
-    (["--agent-timeout", "inf"], "--agent-timeout must be 0 (no limit) to 3600 seconds"),
-    (["--agent-timeout", "1e300"], "--agent-timeout must be 0"),
-    (["--agent-timeout", "nan"], "--agent-timeout must be 0"),
-    (["--route", "town1/smoke,,town1/smoke"], "empty entry"),
-    (["--route", "town1/smoke,town1/smoke"], "more than once"),
-])
+@pytest.mark.parametrize(
+    "args, mentions",
+    [
+        (["--agent-timeout", "inf"], "--agent-timeout must be 0 (no limit) to 3600 seconds"),
+        (["--agent-timeout", "1e300"], "--agent-timeout must be 0"),
+        (["--agent-timeout", "nan"], "--agent-timeout must be 0"),
+        (["--route", "town1/smoke,,town1/smoke"], "empty entry"),
+        (["--route", "town1/smoke,town1/smoke"], "more than once"),
+    ],
+)
 def test_bad_values_are_one_line_exit_2(tmp_path, capsys, args, mentions):
     code, r, err = drive(tmp_path, capsys, "--agent", "expert", *args)
     assert code == 2 and r is None and len(err) == 1 and mentions in err[0]
@@ -116,9 +129,13 @@ def test_bench_of_a_faulty_agent_says_so_and_exits_1(capsys):
 def test_the_env_validates_as_the_cli_does_and_takes_user_attacks():
     from testbed.env import CameraAttack, TownDrive
 
-    for kwargs, mentions in (({"interval": float("nan")}, "interval must be an integer"), ({"interval": 2.5}, "interval must be an integer"),
-                             ({"traffic": "x"}, "unknown traffic"), ({"seed": "abc"}, "seed must be an integer"),
-                             ({"width": 160.5}, "width must be an integer")):
+    for kwargs, mentions in (
+        ({"interval": float("nan")}, "interval must be an integer"),
+        ({"interval": 2.5}, "interval must be an integer"),
+        ({"traffic": "x"}, "unknown traffic"),
+        ({"seed": "abc"}, "seed must be an integer"),
+        ({"width": 160.5}, "width must be an integer"),
+    ):
         with pytest.raises(ValueError, match=mentions):
             TownDrive(route="town1/smoke", **kwargs)
     env = CameraAttack(TownDrive(route="town1/smoke", traffic="none"), "tests/attacks/blackout.py:BlackoutLeft", interval=2)
@@ -131,11 +148,14 @@ def test_the_env_validates_as_the_cli_does_and_takes_user_attacks():
         env.close()
 
 
-@pytest.mark.parametrize("args, grid", [
-    (["--seeds", "0,0"], None),
-    (["--agents", "expert,expert"], None),
-    ([], [{"attack": "esia", "interval": 4}, {"attack": "esia", "interval": 4, "epsilon": 4}]),  # epsilon does not change an ESIA run
-])
+@pytest.mark.parametrize(
+    "args, grid",
+    [
+        (["--seeds", "0,0"], None),
+        (["--agents", "expert,expert"], None),
+        ([], [{"attack": "esia", "interval": 4}, {"attack": "esia", "interval": 4, "epsilon": 4}]),  # epsilon does not change an ESIA run
+    ],
+)
 def test_a_sweep_that_would_run_one_run_twice_is_refused(tmp_path, capsys, args, grid):
     import testbed.sweep
 

@@ -6,6 +6,7 @@ leaderboard's `leaderboard/utils/statistics_manager.py` (branch leaderboard-1.0,
 answer of each test is worked out by hand in its comment. On town1/route0 the road has one 3.5 m lane each
 way, so the opposite lane's centre is 3.5 m left of the route lane's centre.
 """
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Self-describing results: what result.json records of how it was made, and testbed.rerun driving a run again from it."""
+
 import json
 import subprocess
 import sys
@@ -62,8 +63,28 @@ def test_provenance_names_the_commit_the_lock_and_the_cpu():
 def recorded(tmp_path_factory):
     """A gated expert run with an attack on town1/smoke, made by the route CLI: its folder."""
     first = tmp_path_factory.mktemp("rerun") / "first"
-    args = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", "esia", "--interval", "3",
-            "--attack-start", "40", "--detector", "ad2", "--fallback", "hold", "--width", "96", "--height", "64"]
+    args = [
+        "--agent",
+        "expert",
+        "--route",
+        "town1/smoke",
+        "--traffic",
+        "none",
+        "--attack",
+        "esia",
+        "--interval",
+        "3",
+        "--attack-start",
+        "40",
+        "--detector",
+        "ad2",
+        "--fallback",
+        "hold",
+        "--width",
+        "96",
+        "--height",
+        "64",
+    ]
     proc = subprocess.run([sys.executable, "-m", "testbed.route", "--no-progress", *args, "--out", str(first)], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     return first

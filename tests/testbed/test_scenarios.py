@@ -1,6 +1,7 @@
 """Small scenarios, each well under a second: NPC vehicles on town1's lane graph without a simulation around them
 (a car stops behind a stopped car, at a red light, and yields to a car already in the junction), the collision
 tests, and the lidar against one box."""
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -19,8 +20,7 @@ NO_WALKERS = np.zeros((0, 2))
 @pytest.fixture(scope="module")
 def fleet_town(town1):
     """town1 and a long road lane of it that ends at a signalised junction."""
-    lane = next(l for l in town1.lanes if not l.in_junction and l.end_junction >= 0 and l.length > 80
-                and town1.junctions[l.end_junction].kind == "signal")
+    lane = next(l for l in town1.lanes if not l.in_junction and l.end_junction >= 0 and l.length > 80 and town1.junctions[l.end_junction].kind == "signal")
     return town1, lane
 
 

@@ -1,4 +1,5 @@
 """A two-configuration mini sweep writes the paper's tables and figure, and resumes without redoing runs."""
+
 import json
 import os
 
@@ -25,8 +26,23 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
     proc = sweep(tmp_path)
     assert proc.returncode == 0 and "1 of 2 runs already finished" in proc.stdout and "running 1" in proc.stdout
     # gated: the two ungated runs are reused, the two gated ones run, and the with/without table and chart appear
-    proc = cli("testbed.sweep", "--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", "--out", str(tmp_path),
-               "--detector", "tests/detectors/stub.py:LateAlarm", "--fallback", "brake")
+    proc = cli(
+        "testbed.sweep",
+        "--preset",
+        "mini",
+        "--agents",
+        "expert",
+        "--route",
+        "town1/smoke",
+        "--traffic",
+        "none",
+        "--out",
+        str(tmp_path),
+        "--detector",
+        "tests/detectors/stub.py:LateAlarm",
+        "--fallback",
+        "brake",
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "2 of 4 runs already finished" in proc.stdout and "running 2" in proc.stdout
     g = json.loads((tmp_path / "expert-tests-detectors-stub.py-LateAlarm-brake_none_s0" / "result.json").read_text())
@@ -37,9 +53,17 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
     assert (tmp_path / "table4_esia.md").read_text().count("\n") == table.count("\n")  # the paper's tables keep the agent on its own
 
 
-@pytest.mark.parametrize("args, mentions", [(["--seeds", "abc"], "--seeds"), (["--seeds", "-1"], "--seeds"), (["--agents", ","], "--agents names no agent"),
-                                           (["--intervals", "0"], "--intervals"), (["--intervals", "x"], "--intervals"),
-                                           (["--fallback", "brake"], "--detector")])
+@pytest.mark.parametrize(
+    "args, mentions",
+    [
+        (["--seeds", "abc"], "--seeds"),
+        (["--seeds", "-1"], "--seeds"),
+        (["--agents", ","], "--agents names no agent"),
+        (["--intervals", "0"], "--intervals"),
+        (["--intervals", "x"], "--intervals"),
+        (["--fallback", "brake"], "--detector"),
+    ],
+)
 def test_sweep_bad_input_one_line_exit_2(capsys, tmp_path, args, mentions):
     from testbed.sweep import main
 
@@ -65,8 +89,19 @@ def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):
 def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(cli, tmp_path):
     """An agent that raises at frame 50 fails its runs, the sweep goes on and writes every table (the cell
     marked), lists the failed runs with their messages, and a rerun redoes those runs only."""
-    args = ("testbed.sweep", "--preset", "mini", "--agents", "expert,tests/agents/faulty.py:RaisesAtFrame50", "--route", "town1/smoke",
-            "--traffic", "none", "--out", str(tmp_path))
+    args = (
+        "testbed.sweep",
+        "--preset",
+        "mini",
+        "--agents",
+        "expert,tests/agents/faulty.py:RaisesAtFrame50",
+        "--route",
+        "town1/smoke",
+        "--traffic",
+        "none",
+        "--out",
+        str(tmp_path),
+    )
     proc = cli(*args)
     assert proc.returncode == 1, proc.stderr[-2000:]
     failed = [tmp_path / "raises50_none_s0", tmp_path / "raises50_esia_high_d4_s0"]
@@ -114,12 +149,27 @@ def test_stale_temporaries_are_removed(tmp_path):
 def test_leaderboard_preset_over_routes(cli, tmp_path):
     """The leaderboard preset on two short routes, one of a held-out town: a folder per route, one leaderboard row per
     agent and town group, and a rerun that finds everything done."""
-    args = ("testbed.sweep", "--preset", "leaderboard", "--agents", "expert", "--routes", "town1/smoke,seed1000/smoke", "--seeds", "0",
-            "--traffic", "none", "--out", str(tmp_path))
+    args = (
+        "testbed.sweep",
+        "--preset",
+        "leaderboard",
+        "--agents",
+        "expert",
+        "--routes",
+        "town1/smoke,seed1000/smoke",
+        "--seeds",
+        "0",
+        "--traffic",
+        "none",
+        "--out",
+        str(tmp_path),
+    )
     proc = cli(*args)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert sorted(p.parent.relative_to(tmp_path).as_posix() for p in tmp_path.glob("*/*/result.json")) == [
-        "seed1000-smoke/expert_none_s0", "town1-smoke/expert_none_s0"]
+        "seed1000-smoke/expert_none_s0",
+        "town1-smoke/expert_none_s0",
+    ]
     board = (tmp_path / "leaderboard.md").read_text()
     assert "| expert | town1 | 1 | 1 |" in board and "| expert | held-out | 1 | 1 |" in board
     assert not (tmp_path / "table2_poltergeist.md").exists()

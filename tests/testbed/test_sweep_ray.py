@@ -1,4 +1,5 @@
 """The sweep on Ray (`--backend ray`): the same run folders and results as the local backend."""
+
 import json
 
 import pytest

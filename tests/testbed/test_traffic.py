@@ -1,5 +1,6 @@
 """Traffic: NPCs obey lights and avoid each other, pedestrians cross by the rules, events are placed,
 and a reckless agent's infractions are scored as the Leaderboard rules say."""
+
 import sys
 from pathlib import Path
 
@@ -53,26 +54,26 @@ def town_traffic():
     yield traffic, travelled, crossings, alive, start
     scene.close()
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_npcs_never_run_red_lights(town_traffic):
     traffic = town_traffic[0]
     assert traffic.npc_red_light == 0
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_npc_npc_collisions_rare(town_traffic):
     assert town_traffic[0].npc_collisions <= 1
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_npcs_keep_moving_and_stay_alive(town_traffic):
     traffic, travelled, _, alive, _ = town_traffic
     assert min(a[0] for a in alive) >= 30 and min(a[1] for a in alive) >= 20
     assert np.median(travelled) > 150.0  # two minutes at city speeds, lights and stops included
 
-@pytest.mark.slow
 
+@pytest.mark.slow
 def test_pedestrians_cross_by_the_rules(town_traffic):
     crossings = town_traffic[2]
     assert crossings["signal"] + crossings["stop"] > 0

@@ -1,4 +1,5 @@
 """User attacks from a file (`--attack path/to/file.py:Class`) in testbed.route and testbed.sweep --grid, and bad grids."""
+
 import json
 
 import numpy as np
@@ -21,8 +22,12 @@ def test_a_user_attack_from_a_file_touches_only_what_it_says():
 @pytest.mark.slow
 def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path):
     out = tmp_path / "run"
-    assert route_cli.main(["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", BLACKOUT, "--interval", "3",
-                           "--out", str(out), "--no-progress"]) == 0
+    assert (
+        route_cli.main(
+            ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", BLACKOUT, "--interval", "3", "--out", str(out), "--no-progress"]
+        )
+        == 0
+    )
     r = json.loads((out / "result.json").read_text())
     assert r["attack"]["name"] == "blackout_left" and r["attack"]["interval"] == 3
     assert r["attacked_frames"] == (r["frames"] - 1) // 3 + 1  # observations 0, 3, 6, ... of frames 0 .. frames-1
@@ -42,12 +47,20 @@ def test_sweep_grid_with_a_user_attack(tmp_path):
     assert "| blackout_left |" in table and "| none |" in table
 
 
-@pytest.mark.parametrize("content, mentions", [
-    ("[", "not valid JSON"), ("{}", "non-empty JSON list"), ("[]", "non-empty JSON list"), ('[{"interval": 2}]', "has no 'attack'"),
-    ('[{"attack": "none", "speed": 3}]', "unknown key 'speed'"), ('[{"attack": "esia", "interval": "4"}]', "'interval' must be int"),
-    ('[{"attack": "tests/attacks/blackout.py:Missing"}]', "has no class 'Missing'"),
-    ('[{"attack": "tests/attacks/blackout.py:NotCallable"}]', "is not callable"), ('[{"attack": "laser"}]', "unknown attack 'laser'"),
-])
+@pytest.mark.parametrize(
+    "content, mentions",
+    [
+        ("[", "not valid JSON"),
+        ("{}", "non-empty JSON list"),
+        ("[]", "non-empty JSON list"),
+        ('[{"interval": 2}]', "has no 'attack'"),
+        ('[{"attack": "none", "speed": 3}]', "unknown key 'speed'"),
+        ('[{"attack": "esia", "interval": "4"}]', "'interval' must be int"),
+        ('[{"attack": "tests/attacks/blackout.py:Missing"}]', "has no class 'Missing'"),
+        ('[{"attack": "tests/attacks/blackout.py:NotCallable"}]', "is not callable"),
+        ('[{"attack": "laser"}]', "unknown attack 'laser'"),
+    ],
+)
 def test_bad_grids_get_one_line_and_exit_2(tmp_path, capsys, content, mentions):
     grid = tmp_path / "grid.json"
     grid.write_text(content)

@@ -1,4 +1,5 @@
 """Bicycle model limits."""
+
 import numpy as np
 
 from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle

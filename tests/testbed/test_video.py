@@ -1,4 +1,5 @@
 """`--video`: town1/smoke recorded to run.mp4, read back; recording changes nothing in the run."""
+
 import json
 
 import numpy as np
@@ -17,8 +18,9 @@ def recorded(tmp_path_factory):
     folders = {}
     for video in (True, False):
         out = tmp_path_factory.mktemp("video" if video else "plain")
-        argv = ["--agent", "expert", "--route", "town1/smoke", "--attack", "esia", "--attack-start", str(ATTACK_START),
-                "--out", str(out), "--no-progress"] + (["--video", "--video-every", "2"] if video else [])
+        argv = ["--agent", "expert", "--route", "town1/smoke", "--attack", "esia", "--attack-start", str(ATTACK_START), "--out", str(out), "--no-progress"] + (
+            ["--video", "--video-every", "2"] if video else []
+        )
         assert route_cli.main(argv) == 0
         folders[video] = out
     return folders
@@ -31,9 +33,11 @@ def test_video_has_one_frame_per_recorded_tick(recorded):
     assert count == (result["frames"] - 1) // 2 + 1  # observations 0 .. frames-1, every 2nd
     h, w, _ = frames[0].shape
     assert (w, h) == (3 * 160 * 2 + 96 * 2, 96 * 2 + 44)  # cameras scaled x2, a square top-down view, the strip
+
     def border(img):  # the cameras' top edge: red (BGR) on attacked frames
         b, g, r = img[2, 10:900].mean(axis=0)
         return r > 150 and b < 110 and g < 110
+
     assert not border(frames[ATTACK_START // 10 - 1]) and border(frames[ATTACK_START // 10 + 1])  # video frames 95 and 105
     assert not (recorded[False] / "run.mp4").exists()
 

@@ -1,4 +1,5 @@
 """Learned weights are checked on load: the network's shapes, finite values, and the card's digest of the file."""
+
 import json
 
 import pytest

@@ -1,4 +1,5 @@
 """Town and route generation: determinism, the named routes' targets, waypoint spacing."""
+
 import numpy as np
 import pytest
 
