@@ -65,7 +65,8 @@ def test_unwritable_out(route_cli, tmp_path):
 @pytest.mark.slow
 def test_user_agent_infractions(route_cli, tmp_path):
     out = tmp_path / "straight"
-    proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town1/smoke", "--out", str(out))
+    small = ("--traffic", "none", "--width", "64", "--height", "48")  # it drives to the route's timeout: cheap frames
+    proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town1/smoke", *small, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     for name in ("result.json", "lane_deviation.png", "trajectory.png", "cameras.png"):
         assert (out / name).stat().st_size > 0

@@ -11,6 +11,7 @@ import testbed  # noqa: F401 - registers ad2testbed/TownDrive-v0
 from agents.expert import Expert
 from testbed.env import ENV_ID, CameraAttack, to_observation
 from testbed.runner import AGENT_STREAM, run_route
+from testbed.runspec import RunSpec
 from worlds.routes import load_route
 
 
@@ -80,7 +81,8 @@ def test_reset_reuses_the_world_bit_for_bit():
 @pytest.mark.slow
 def test_expert_episode_scores_as_testbed_route():
     seed, route = 3, load_route("town1/smoke")
-    env = gym.make(ENV_ID, route="town1/smoke")
+    small = {"traffic": "light", "width": 64, "height": 48}  # the expert ignores the cameras: cheap frames
+    env = gym.make(ENV_ID, route="town1/smoke", **small)
     expert = Expert()
     try:
         obs, info = env.reset(seed=seed)
@@ -94,7 +96,7 @@ def test_expert_episode_scores_as_testbed_route():
             done = terminated or truncated
     finally:
         env.close()
-    r = run_route(Expert(), route, seed=seed, progress=False).result
+    r = run_route(Expert(), route, seed=seed, config=RunSpec(route="town1/smoke", **small).sim_config(), progress=False).result
     assert info["status"] == r["status"] == "completed"
     assert round(info["route_completion"], 4) == r["route_completion"]
     assert round(info["infraction_penalty"], 6) == r["infraction_penalty"]

@@ -61,30 +61,10 @@ def test_provenance_names_the_commit_the_lock_and_the_cpu():
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """A gated expert run with an attack on town1/smoke, made by the route CLI: its folder."""
+    """A gated expert run with an attack and a user detector on town1/smoke, made by the route CLI: its folder."""
     first = tmp_path_factory.mktemp("rerun") / "first"
-    args = [
-        "--agent",
-        "expert",
-        "--route",
-        "town1/smoke",
-        "--traffic",
-        "none",
-        "--attack",
-        "esia",
-        "--interval",
-        "3",
-        "--attack-start",
-        "40",
-        "--detector",
-        "ad2",
-        "--fallback",
-        "hold",
-        "--width",
-        "96",
-        "--height",
-        "64",
-    ]
+    args = "--agent expert --route town1/smoke --traffic none --attack esia --interval 3 --attack-start 40".split()
+    args += ["--detector", "tests/detectors/stub.py:LateAlarm", "--fallback", "hold", "--width", "64", "--height", "48"]
     proc = subprocess.run([sys.executable, "-m", "testbed.route", "--no-progress", *args, "--out", str(first)], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     return first
@@ -93,8 +73,9 @@ def recorded(tmp_path_factory):
 @pytest.mark.slow
 def test_the_record_holds_the_spec_the_gate_and_the_learned_files(recorded):
     record = json.loads((recorded / "result.json").read_text())
-    assert record["spec"]["fallback"] == "hold" and record["spec"]["width"] == 96 and record["spec"]["attack_start"] == 40
-    assert record["gate"]["threshold"] > 0 and set(record["learned_files"]) == {"detectors/ad2.safetensors"}
+    assert record["spec"]["fallback"] == "hold" and record["spec"]["width"] == 64 and record["spec"]["attack_start"] == 40
+    assert record["spec"]["detector"] == "tests/detectors/stub.py:LateAlarm" and record["gate"]["threshold"] > 0
+    assert record["learned_files"] == {} and record["alarms"]  # the stub loads nothing and alarms on frames 100-139
     assert record["attacked_frames"] == len(range(40, record["frames"], 3))  # the last observation is never answered
 
 

@@ -18,9 +18,8 @@ def recorded(tmp_path_factory):
     folders = {}
     for video in (True, False):
         out = tmp_path_factory.mktemp("video" if video else "plain")
-        argv = ["--agent", "expert", "--route", "town1/smoke", "--attack", "esia", "--attack-start", str(ATTACK_START), "--out", str(out), "--no-progress"] + (
-            ["--video", "--video-every", "2"] if video else []
-        )
+        argv = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "light", "--attack", "esia", "--attack-start", str(ATTACK_START)]
+        argv += ["--width", "96", "--height", "64", "--out", str(out), "--no-progress"] + (["--video", "--video-every", "2"] if video else [])
         assert route_cli.main(argv) == 0
         folders[video] = out
     return folders
@@ -32,7 +31,7 @@ def test_video_has_one_frame_per_recorded_tick(recorded):
     count, frames = read_frames(recorded[True] / "run.mp4", every=5)
     assert count == (result["frames"] - 1) // 2 + 1  # observations 0 .. frames-1, every 2nd
     h, w, _ = frames[0].shape
-    assert (w, h) == (3 * 160 * 2 + 96 * 2, 96 * 2 + 44)  # cameras scaled x2, a square top-down view, the strip
+    assert (w, h) == (3 * 96 * 3 + 192, 192 + 44)  # the cameras (96 x 64) scaled to 192 px high, a 192 px top-down view, the strip
 
     def border(img):  # the cameras' top edge: red (BGR) on attacked frames
         b, g, r = img[2, 10:900].mean(axis=0)
