@@ -79,6 +79,8 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append(f"d{spec.interval}")
         if spec.attack_start:  # a grid may start the attack mid-route
             parts.append(f"from{spec.attack_start}")
+    if (spec.width, spec.height) != (RunSpec.width, RunSpec.height):
+        parts.append(f"{spec.width}x{spec.height}")
     return "_".join(parts) + f"_s{spec.seed}"
 
 
@@ -303,6 +305,8 @@ def main(argv=None) -> int:
         "and route0 of the held-out towns seed1000-1002); tables aggregate over routes and seeds",
     )
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
+    p.add_argument("--width", type=int, default=RunSpec.width, help="camera image width (a size other than 160x96 is in the run folders' names)")
+    p.add_argument("--height", type=int, default=RunSpec.height, help="camera image height")
     p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2)")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
@@ -325,7 +329,7 @@ def main(argv=None) -> int:
         from agents.registry import AgentLoadError
         from detectors import DetectorLoadError
 
-        base = RunSpec(route=args.routes, traffic=args.traffic)
+        base = RunSpec(route=args.routes, traffic=args.traffic, width=args.width, height=args.height)
         base.routes()
         routes = base.route_names()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]

@@ -299,7 +299,9 @@ def test_controller_holds_a_tight_right_turn(monkeypatch):
     assert _drive_right_turn() > 0.5  # ... run wide even with a perfect path
 
 
-def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
+def test_bad_input_of_the_offline_drivers_one_line_exit_2(tmp_path, capsys):
+    import importlib
+
     data = tmp_path / "demos"
     data.mkdir()
     (data / "ep0000_town2_route0.npz").write_bytes(b"PK\x03\x04 not really a zip archive")
@@ -311,10 +313,13 @@ def test_bad_input_of_the_offline_drivers_one_line_exit_2(cli, tmp_path):
         (("agents.safety.misses", "--seeds", "x"), "--seeds must be integers"),
         (("agents.safety.misses", "--weights", str(tmp_path / "none.safetensors")), "is not a file"),
     ]
-    for args, mentions in cases:
-        proc = cli(*args)
-        lines = [l for l in proc.stderr.splitlines() if l.strip()]
-        assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+    for (module, *args), mentions in cases:
+        try:  # in this process, through the same main() as python -m MODULE
+            status = importlib.import_module(module).main(list(args))
+        except SystemExit as e:  # argparse's own errors
+            status = e.code
+        lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+        assert status == 2 and len(lines) == 1 and mentions in lines[0], (module, lines)
 
 
 def test_validation_reports_the_corridor_recall_of_the_density_head(shards):

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from agents.safety.misses import GAP, NEAR, count_misses, probe
 
@@ -20,6 +21,7 @@ def test_count_misses_tallies_near_objects_the_map_shows_free():
     assert (m.frames, m.near, m.missed, m.missed_moving, m.missed_pedestrian, m.longest_miss, m.phantom) == (7, 4, 3, 1, 1, 3, 1)
 
 
+@pytest.mark.slow
 def test_the_probe_drives_exactly_as_safety_and_records_every_frame():
     """Reading the truth must not change the drive: the probe's result equals testbed.route's for the same run."""
     from agents.safety.agent import Safety

@@ -3,11 +3,14 @@ a result.json and one line; Ctrl-C ends it as interrupted; bad input is one line
 fault comes within a few frames of town1/smoke without traffic."""
 
 import json
+import re
 
+import numpy as np
 import pytest
 
 import testbed.bench
 import testbed.route
+from testbed.faults import PluginFault, checked_cameras, checked_scores
 
 QUICK = ["--no-progress", "--route", "town1/smoke", "--traffic", "none"]
 
@@ -21,22 +24,18 @@ def drive(tmp_path, capsys, *args):
     return status, result, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, status, source, error, frame",
     [
         (["--attack", "tests/attacks/faulty.py:WrongShape", "--attack-start", "3"], "attack_error", "attack", "ValueError", 3),
-        (["--attack", "tests/attacks/faulty.py:Floats", "--attack-start", "3"], "attack_error", "attack", "TypeError", 3),
-        (["--attack", "tests/attacks/faulty.py:NaNs"], "attack_error", "attack", "TypeError", 0),
-        (["--attack", "tests/attacks/faulty.py:ReturnsNone", "--attack-start", "2"], "attack_error", "attack", "TypeError", 2),
+        (["--attack", "tests/attacks/faulty.py:NaNs"], "attack_error", "attack", "TypeError", 0),  # on the first frame: no snapshot
         (["--attack", "tests/attacks/faulty.py:Raises", "--attack-start", "2"], "attack_error", "attack", "RuntimeError", 2),
         (["--detector", "tests/detectors/faulty.py:RaisesInObserve"], "detector_error", "detector", "RuntimeError", 3),
         (["--detector", "tests/detectors/faulty.py:RaisesInReset"], "detector_error", "detector", "ValueError", 0),
-        (["--detector", "tests/detectors/faulty.py:RaisesInObserve", "--fallback", "hold"], "detector_error", "detector", "RuntimeError", 3),
-        (["--detector", "tests/detectors/faulty.py:ReturnsString"], "detector_error", "detector", "TypeError", 0),
         (["--detector", "tests/detectors/faulty.py:TenScores"], "detector_error", "detector", "ValueError", 0),
+        (["--detector", "tests/detectors/faulty.py:RaisesInObserve", "--fallback", "hold"], "detector_error", "detector", "RuntimeError", 3),
         (["--detector", "tests/detectors/faulty.py:TwoScores", "--fallback", "brake"], "detector_error", "detector", "ValueError", 0),
-        (["--detector", "tests/detectors/faulty.py:Scalar"], "detector_error", "detector", "ValueError", 0),
-        (["--detector", "tests/detectors/faulty.py:AllNaN"], "detector_error", "detector", "ValueError", 0),
     ],
 )
 def test_a_faulty_attack_or_detector_ends_the_route_as_its_own_error(tmp_path, capsys, args, status, source, error, frame):
@@ -49,6 +48,7 @@ def test_a_faulty_attack_or_detector_ends_the_route_as_its_own_error(tmp_path, c
         assert len(err) == 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fallback", ["none", "brake"])
 def test_an_agent_that_fails_in_reset_under_a_detector_is_reported_as_the_agents(tmp_path, capsys, fallback):
     code, r, err = drive(tmp_path, capsys, "--agent", "tests/agents/faulty.py:RaisesInReset", "--detector", "ad2", "--fallback", fallback)
@@ -56,6 +56,7 @@ def test_an_agent_that_fails_in_reset_under_a_detector_is_reported_as_the_agents
     assert r["detection_delay"] == {"bursts": 0, "missed": 0, "mean_frames": None, "max_frames": None} and "no map" in err[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls, error", [("ExitsInAct", "SystemExit"), ("InterruptsInAct", "KeyboardInterrupt")])
 def test_user_code_that_exits_or_raises_keyboardinterrupt_is_its_fault(tmp_path, capsys, cls, error):
     code, r, err = drive(tmp_path, capsys, "--agent", f"tests/agents/faulty.py:{cls}")
@@ -63,6 +64,7 @@ def test_user_code_that_exits_or_raises_keyboardinterrupt_is_its_fault(tmp_path,
     assert err[0].startswith("python -m testbed.route: agent ")
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_the_route_scored_and_written(tmp_path, capsys):
     code, r, err = drive(tmp_path, capsys, "--agent", "tests/agents/faulty.py:CtrlC")
     assert code == 130 and r["status"] == "interrupted" and r["frames"] == 3 and len(err) == 1 and "interrupted at frame 3" in err[0]
@@ -112,6 +114,7 @@ def test_bad_values_are_one_line_exit_2(tmp_path, capsys, args, mentions):
     assert code == 2 and r is None and len(err) == 1 and mentions in err[0]
 
 
+@pytest.mark.slow
 def test_an_agents_name_never_leaves_its_folder(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert testbed.route.main([*QUICK, "--agent", str(testbed.route.Path(__file__).parents[1] / "agents/faulty.py:EvilName")]) == 1
@@ -119,6 +122,7 @@ def test_an_agents_name_never_leaves_its_folder(tmp_path, capsys, monkeypatch):
     assert len(made) == 1 and made[0].startswith("runs/") and made[0].count("/") == 2 and "evil-name" in made[0], made
 
 
+@pytest.mark.slow
 def test_bench_of_a_faulty_agent_says_so_and_exits_1(capsys):
     code = testbed.bench.main(["--agent", "tests/agents/faulty.py:RaisesInAct", "--route", "town1/smoke", "--traffic", "none", "--frames", "50"])
     err = capsys.readouterr()
@@ -126,6 +130,7 @@ def test_bench_of_a_faulty_agent_says_so_and_exits_1(capsys):
     assert "ticks/s" not in err.out
 
 
+@pytest.mark.slow
 def test_the_env_validates_as_the_cli_does_and_takes_user_attacks():
     from testbed.env import CameraAttack, TownDrive
 
@@ -165,3 +170,38 @@ def test_a_sweep_that_would_run_one_run_twice_is_refused(tmp_path, capsys, args,
     code = testbed.sweep.main(["--preset", "mini", "--agents", "expert", "--route", "town1/smoke", *args, "--out", str(tmp_path / "sweep")])
     err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
     assert code == 2 and len(err) == 1 and "would be made twice into one folder" in err[0], err
+
+
+@pytest.mark.parametrize(
+    "value, mentions",
+    [
+        (np.zeros((3, 10, 160, 3), np.uint8), "shape (3, 10, 160, 3), not (3, 96, 160, 3)"),
+        (np.zeros((3, 96, 160, 3)), "float64 cameras, not uint8"),
+        (np.full((3, 96, 160, 3), np.nan), "float64 cameras, not uint8"),
+        (None, "returned NoneType, not a numpy array"),
+        ([[0]], "returned list, not a numpy array"),
+    ],
+)
+def test_each_broken_attack_output_is_named(value, mentions):
+    with pytest.raises(PluginFault, match=re.escape(mentions)) as caught:
+        checked_cameras(value, np.zeros((3, 96, 160, 3), np.uint8))
+    assert caught.value.source == "attack" and caught.value.frames == ""
+
+
+@pytest.mark.parametrize(
+    "value, mentions",
+    [
+        ("benign", "returned str 'benign', not 4 scores"),
+        (np.full(10, 0.1), "shape (10,), not (4,)"),
+        (np.array([0.5, 0.5]), "shape (2,), not (4,)"),
+        (1.0, "shape (), not (4,)"),
+        (np.full(4, np.nan), "not finite probabilities summing to 1"),
+        ([0.5, 0.5, 0.5, 0.5], "not finite probabilities summing to 1"),
+        ([1.5, -0.5, 0.0, 0.0], "not finite probabilities summing to 1"),
+    ],
+)
+def test_each_broken_detector_output_is_named(value, mentions):
+    with pytest.raises(PluginFault, match=re.escape(mentions)) as caught:
+        checked_scores(value)
+    assert caught.value.source == "detector"
+    assert checked_scores([0.25, 0.25, 0.25, 0.25]).shape == (4,)

@@ -8,7 +8,7 @@ from testbed import sweep
 from testbed.runner import without_wall_clock
 
 ray = pytest.importorskip("ray", reason="the optional extra: pip install '.[ray]'")
-ARGS = ["--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "light", "--seeds", "1"]
+ARGS = ["--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "light", "--seeds", "1", "--width", "64", "--height", "48"]
 
 
 def results(folder) -> dict:

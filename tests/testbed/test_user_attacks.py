@@ -40,8 +40,9 @@ def test_sweep_grid_with_a_user_attack(tmp_path):
     grid = tmp_path / "grid.json"
     grid.write_text(json.dumps([{"attack": "none"}, {"attack": BLACKOUT, "interval": 2}]))
     out = tmp_path / "sweep"
-    assert sweep.main(["--grid", str(grid), "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", "--out", str(out)]) == 0
-    r = json.loads((out / "expert_tests-attacks-blackout.py-BlackoutLeft_d2_s0" / "result.json").read_text())
+    small = ["--width", "64", "--height", "48"]  # the expert ignores its cameras: cheap frames
+    assert sweep.main(["--grid", str(grid), "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", *small, "--out", str(out)]) == 0
+    r = json.loads((out / "expert_tests-attacks-blackout.py-BlackoutLeft_d2_64x48_s0" / "result.json").read_text())
     assert r["attack"]["name"] == "blackout_left" and r["attacked_frames"] > 0
     table = (out / "table_blackout_left.md").read_text()
     assert "| blackout_left |" in table and "| none |" in table
