@@ -73,12 +73,13 @@ def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
     commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
     cpus = "; ".join(f"{x['cpu']['model']}, Python {x['python']}" for x in m.get("machines", []))
-    hours = m.get("wall_seconds", 0.0) / 3600.0
+    hours = (m.get("wall_seconds") or 0.0) / 3600.0
+    timing = f"{hours:.1f} h of wall time" if hours else f"{(m.get('run_seconds') or 0.0) / 3600.0:.1f} h of run time (summed over workers)"
     cmds = "; ".join(f"`{c}`" for c in m.get("commands", [])) or "-"
     dates = f"{(m.get('first_run') or '?')[:10]} to {(m.get('last_run') or '?')[:10]}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
-        f"Made by {cmds} at commit {commits}{dirty}, {dates}, {hours:.1f} h of wall time on {cpus}. "
+        f"Made by {cmds} at commit {commits}{dirty}, {dates}, {timing} on {cpus}. "
         f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
     )
 

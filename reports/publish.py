@@ -69,7 +69,7 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
     }
 
 
-def publish(source: Path, dest: Path, planned: int) -> dict:
+def publish(source: Path, dest: Path, planned: int, command: str | None = None) -> dict:
     """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest."""
     runs = read_runs(source)
     if not runs:
@@ -77,6 +77,8 @@ def publish(source: Path, dest: Path, planned: int) -> dict:
     results = [r for _, r in runs]
     log = source / SWEEP_LOG
     invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+    if command and not any(i.get("command") == command for i in invocations):  # e.g. a sweep still running, which logs when it ends
+        invocations.append({"command": command, "note": "given to reports.publish"})
     info = manifest(results, invocations=invocations, planned=planned, study=dest.name)
     if (dest / RUNS).is_dir():
         shutil.rmtree(dest / RUNS)
@@ -96,13 +98,14 @@ def main(argv=None) -> int:
     p.add_argument("source", help="the sweep folder, e.g. runs/sweep_paper")
     p.add_argument("dest", help="the study folder, e.g. results/paper")
     p.add_argument("--planned", type=int, required=True, help="how many runs the study is meant to have (a partial one shows k of N)")
+    p.add_argument("--command", default=None, help="the command that makes the study, where the sweep's log does not hold it yet")
     args = p.parse_args(argv)
     try:
         if not Path(args.source).is_dir():
             raise PublishError(f"{args.source} is not a folder")
         if args.planned < 1:
             raise PublishError(f"--planned must be >= 1, got {args.planned}")
-        info = publish(Path(args.source), Path(args.dest), args.planned)
+        info = publish(Path(args.source), Path(args.dest), args.planned, args.command)
     except PublishError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2

@@ -16,7 +16,7 @@ from worlds.routes import load_route
 
 
 def test_gymnasium_env_checker_passes_without_warnings():
-    env = gym.make(ENV_ID)
+    env = gym.make(ENV_ID, route="town1/smoke", traffic="none", width=64, height=48)  # each of its resets builds a world: a small one
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
