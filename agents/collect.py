@@ -64,7 +64,7 @@ def label_valid(frames: np.ndarray, noisy: np.ndarray) -> np.ndarray:
     return np.array([f + HORIZON[-1] < n and not noisy[f : f + HORIZON[-1] + 1].any() for f in frames], bool)
 
 
-def run_episode(town: str, k: int, seed: int, *, noise: float, path: str, max_seconds: float = MAX_SIM_SECONDS) -> dict:
+def run_episode(town: str, k: int, seed: int, noise: float, path: str, *, max_seconds: float = MAX_SIM_SECONDS) -> dict:
     """Drive one episode and write its shard; returns a summary."""
     t0 = time.perf_counter()
     route = load_route(f"{town}/route{k}")

@@ -72,7 +72,7 @@ def heading(title: str, study: Study) -> str:
 def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
     commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
-    cpus = "; ".join(f"{x['cpu']['model']}, Python {x['python']}" for x in m.get("machines", []))
+    cpus = "; ".join(f"{(x.get('cpu') or {}).get('model') or 'an unknown CPU'}, Python {x.get('python') or '?'}" for x in m.get("machines", []))
     hours = (m.get("wall_seconds") or 0.0) / 3600.0
     timing = f"{hours:.1f} h of wall time" if hours else f"{(m.get('run_seconds') or 0.0) / 3600.0:.1f} h of run time (summed over workers)"
     cmds = "; ".join(f"`{c}`" for c in m.get("commands", [])) or "-"

@@ -71,6 +71,8 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
 
 def publish(source: Path, dest: Path, planned: int, command: str | None = None) -> dict:
     """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest."""
+    if source.resolve() == dest.resolve():
+        raise PublishError(f"{source} is the study folder itself: publish a sweep folder into it")
     runs = read_runs(source)
     if not runs:
         raise PublishError(f"{source} holds no finished run (result.json)")

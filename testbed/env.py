@@ -193,13 +193,13 @@ class CameraAttack(gym.ObservationWrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated, {**info, "attacked": self.attacked}
+        return obs, reward, terminated, truncated, {**info, "attacked": bool(info.get("attacked")) or self.attacked}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.rng = np.random.default_rng([self.env.unwrapped.sim.seed, ATTACK_STREAM])
         obs = self.observation(obs)
-        return obs, {**info, "attacked": self.attacked}
+        return obs, {**info, "attacked": bool(info.get("attacked")) or self.attacked}
 
     def observation(self, observation: dict) -> dict:
         """The observation, attacked on the scheduled frames (`attacked` says whether this one was, for `info`)."""

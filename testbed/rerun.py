@@ -5,7 +5,6 @@ first key that differs), 2 bad input. This is how a reader checks a published nu
 from __future__ import annotations
 
 import json
-import re
 import sys
 import time
 from pathlib import Path
@@ -45,37 +44,41 @@ def changed_files(recorded: dict) -> list[str]:
     return lines
 
 
-def first_difference(old, new, where: str = "") -> str | None:
-    """The first key path (in the old record's order) at which two JSON values differ, or None if they are equal."""
+def first_difference(old, new, where: tuple = ()) -> tuple | None:
+    """The key path (keys and list indices, in the old record's order) of the first value the old record holds that the
+    new result does not reproduce, or None. Keys only the new result has (a newer version records more) are not compared."""
     if isinstance(old, dict) and isinstance(new, dict):
-        for key in [*old, *(k for k in new if k not in old)]:
-            if key not in old or key not in new:
-                return f"{where}{key}"
-            found = first_difference(old[key], new[key], f"{where}{key}.")
+        for key in old:
+            if key not in new:
+                return (*where, key)
+            found = first_difference(old[key], new[key], (*where, key))
             if found is not None:
                 return found
         return None
     if isinstance(old, list) and isinstance(new, list):
         for i, (a, b) in enumerate(zip(old, new)):
-            found = first_difference(a, b, f"{where.rstrip('.')}[{i}].")
+            found = first_difference(a, b, (*where, i))
             if found is not None:
                 return found
-        return None if len(old) == len(new) else f"{where.rstrip('.')}[{min(len(old), len(new))}]"
-    return None if old == new and type(old) is type(new) else where.rstrip(".") or "the whole result"
+        return None if len(old) == len(new) else (*where, min(len(old), len(new)))
+    return None if old == new and type(old) is type(new) else where
 
 
-def value_at(result: dict, key: str):
-    """The value at a key path first_difference gave (None where it does not exist)."""
-    value = result
-    for part in re.findall(r"\[\d+\]|[^.\[\]]+", key):
-        if part.startswith("[") and isinstance(value, list):
-            i = int(part[1:-1])
-            value = value[i] if i < len(value) else None
-        elif isinstance(value, dict):
-            value = value.get(part)
+def key_name(path: tuple) -> str:
+    """A key path as text, e.g. infractions.collisions_vehicle[0].frame."""
+    return "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if i else str(p)) for i, p in enumerate(path)) or "the whole result"
+
+
+def value_at(result, path: tuple):
+    """The value at a key path (None where it does not exist)."""
+    for part in path:
+        if isinstance(part, int) and isinstance(result, list) and part < len(result):
+            result = result[part]
+        elif isinstance(part, str) and isinstance(result, dict):
+            result = result.get(part)
         else:
             return None
-    return value
+    return result
 
 
 def main(argv=None) -> int:
@@ -104,10 +107,13 @@ def main(argv=None) -> int:
     )
     write_run(out, log)
     new = json.loads((out / "result.json").read_text())  # as written, so numbers compare as JSON, not numpy scalars
+    if new["status"] == "interrupted":
+        print(f"{PROG}: interrupted at frame {new['frames']}; nothing compared", file=sys.stderr)
+        return 130
     added = [k for k in new if k not in old]
     if added:  # a newer version records more; every number the record holds must still come out the same
         print(f"{PROG}: note: the new result also has {', '.join(added)}, which the record predates; those are not compared", file=sys.stderr)
-    key = first_difference(without_wall_clock(old), without_wall_clock({k: v for k, v in new.items() if k in old}))
+    key = first_difference(without_wall_clock(old), without_wall_clock(new))
     r = new
     print(
         f"{r['agent']} on {r['route']} seed {r['seed']}: DS {r['driving_score']:.2f}, R {r['route_completion']:.2f}, "
@@ -116,7 +122,7 @@ def main(argv=None) -> int:
     if key is None:
         print(f"identical to {args.record} (every key but wall-clock and provenance)")
         return 0
-    print(f"differs from {args.record}: first at {key} (recorded {value_at(old, key)!r:.200}, now {value_at(new, key)!r:.200})")
+    print(f"differs from {args.record}: first at {key_name(key)} (recorded {value_at(old, key)!r:.200}, now {value_at(new, key)!r:.200})")
     return 1
 
 

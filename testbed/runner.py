@@ -150,7 +150,7 @@ def run_route(
     log.result = {
         **({"spec": spec} if spec is not None else {}),
         **log.result,
-        "learned_files": learned_files(agent, detector, config.attack),
+        "learned_files": learned_files(agent, detector, sim.cfg.attack),
         "provenance": provenance(),
     }
     return log

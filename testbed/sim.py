@@ -64,6 +64,10 @@ class Simulation:
         self.times = StageTimes()
         self.control_clipped = 0
         self.control_nonfinite = 0
+        self.frame, self.time = 0, 0.0  # what a run that ends before reset() (Ctrl-C in an agent's reset) reports
+        self.attacked: list[bool] = []
+        self.min_alive = (0, 0)
+        self.events = EventRunner(route, [])
 
     # ---- lifecycle ---------------------------------------------------------------------
     def reset(self) -> Observation:

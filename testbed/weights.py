@@ -49,6 +49,8 @@ def load_weights(
             raise RuntimeError(f"missing {missing[:3]} unexpected {unexpected[:3]}")
         with safe_open(str(path), "pt") as f:
             trusted = json.loads((f.metadata() or {}).get(LOADER_KEY, "{}"))
+        if not isinstance(trusted, dict):
+            raise ValueError(f"its {LOADER_KEY!r} metadata is not a JSON object")
     except (SafetensorError, RuntimeError, ValueError, OSError) as e:
         reason = str(e).splitlines()[0][:120]
         raise error(f"weights file {path} is corrupt or does not match the model ({reason}); retrain with: {train_command}") from None

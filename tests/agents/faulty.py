@@ -140,3 +140,15 @@ class NameRaises(ExitsInAct):
 
 class EvilName(ExitsInAct):
     name = "../../evil/name"
+
+
+class CtrlCInReset(ExitsInAct):
+    """A real SIGINT while it loads its model in reset(), before the world's first frame."""
+
+    name = "ctrl-c-in-reset"
+
+    def reset(self, route, rng):
+        import os
+        import signal
+
+        os.kill(os.getpid(), signal.SIGINT)

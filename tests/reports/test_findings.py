@@ -64,6 +64,14 @@ def test_publish_keeps_results_and_tables_and_says_how_they_were_made(tmp_path):
     assert json.loads((dest / "manifest.json").read_text()) == info
 
 
+def test_a_study_is_not_published_onto_itself(tmp_path):
+    dest = tmp_path / "results" / "paper"
+    publish(sweep_folder(tmp_path, [result()]), dest, planned=1)
+    with pytest.raises(PublishError, match="the study folder itself"):
+        publish(dest, dest, planned=1)
+    assert (dest / "table2_poltergeist.md").is_file()
+
+
 def test_a_study_of_two_weights_is_refused(tmp_path):
     with pytest.raises(PublishError, match="two versions"):
         publish(sweep_folder(tmp_path, [result(seed=0), result(seed=1, weights="0" * 64)]), tmp_path / "out", planned=2)

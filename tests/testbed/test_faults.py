@@ -65,9 +65,10 @@ def test_user_code_that_exits_or_raises_keyboardinterrupt_is_its_fault(tmp_path,
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_the_route_scored_and_written(tmp_path, capsys):
-    code, r, err = drive(tmp_path, capsys, "--agent", "tests/agents/faulty.py:CtrlC")
-    assert code == 130 and r["status"] == "interrupted" and r["frames"] == 3 and len(err) == 1 and "interrupted at frame 3" in err[0]
+@pytest.mark.parametrize("cls, frame", [("CtrlC", 3), ("CtrlCInReset", 0)])
+def test_ctrl_c_ends_the_route_scored_and_written(tmp_path, capsys, cls, frame):
+    code, r, err = drive(tmp_path, capsys, "--agent", f"tests/agents/faulty.py:{cls}")
+    assert code == 130 and r["status"] == "interrupted" and r["frames"] == frame and len(err) == 1 and f"interrupted at frame {frame}" in err[0]
 
 
 @pytest.mark.parametrize(

@@ -8,19 +8,22 @@ import pytest
 
 from testbed.cli import UsageError
 from testbed.record import REPO, file_digest, learned_files, provenance
-from testbed.rerun import changed_files, first_difference, value_at
+from testbed.rerun import changed_files, first_difference, key_name, value_at
 from testbed.runspec import RunSpec
 
 
 def test_first_difference_names_the_first_key_path_that_differs():
-    old = {"a": 1, "b": {"c": [1, {"d": 2.5}], "e": "x"}, "f": True}
+    old = {"a": 1, "b": {"c": [1, {"d": 2.5}], "e": "x"}, "f": True, "learned_files": {"detectors/ad2.safetensors": "0"}}
     assert first_difference(old, json.loads(json.dumps(old))) is None
-    assert first_difference(old, {**old, "a": 2}) == "a"
-    assert first_difference(old, {**old, "b": {"c": [1, {"d": 2.6}], "e": "x"}}) == "b.c[1].d"
-    assert first_difference(old, {**old, "b": {"c": [1], "e": "x"}}) == "b.c[1]"
-    assert first_difference(old, {**old, "f": 1}) == "f"  # true is not 1 in a record
-    assert first_difference(old, {k: v for k, v in old.items() if k != "f"}) == "f"
-    assert value_at(old, "b.c[1].d") == 2.5 and value_at(old, "b.c[7]") is None
+    assert first_difference(old, {**old, "a": 2}) == ("a",)
+    assert first_difference(old, {**old, "b": {"c": [1, {"d": 2.6}], "e": "x"}}) == ("b", "c", 1, "d")
+    assert key_name(("b", "c", 1, "d")) == "b.c[1].d" and value_at(old, ("b", "c", 1, "d")) == 2.5 and value_at(old, ("b", "c", 7)) is None
+    assert first_difference(old, {**old, "b": {"c": [1], "e": "x"}}) == ("b", "c", 1)
+    assert first_difference(old, {**old, "f": 1}) == ("f",)  # true is not 1 in a record
+    assert first_difference(old, {k: v for k, v in old.items() if k != "f"}) == ("f",)
+    path = first_difference(old, {**old, "learned_files": {"detectors/ad2.safetensors": "1"}})  # a key with dots in it
+    assert key_name(path) == "learned_files.detectors/ad2.safetensors" and value_at(old, path) == "0"
+    assert first_difference(old, {**old, "b": {**old["b"], "new": 3}, "g": 4}) is None  # what a newer version adds is not compared
 
 
 def test_a_spec_survives_its_record_and_a_foreign_one_is_refused():

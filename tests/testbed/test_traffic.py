@@ -102,9 +102,8 @@ def test_reckless_agent_is_penalised():
 
 @pytest.mark.slow
 def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
-    """A car that keeps its throttle on against a pedestrian it hit used to renew the pedestrian's 5 s
-    freeze every tick, so neither ever moved again (safety was 'blocked' 180 s later). The freeze now starts once
-    per contact: the pedestrian walks on and the car drives on."""
+    """A car that keeps its throttle on against a pedestrian it hit must not renew the pedestrian's 5 s freeze every
+    tick (neither would ever move again): the freeze starts once per contact, the pedestrian walks on and the car drives on."""
     from testbed.contracts import Control
     from testbed.sim import WALKER_FREEZE, SimConfig, Simulation
 
@@ -159,8 +158,8 @@ def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
 
 
 def test_walker_does_not_walk_into_a_standing_car(crowd):
-    """Walkers used to walk into a car that had stood for seconds. A walker now stops short of a standing
-    ego and turns back; a moving ego is not looked at, so a car that drives into someone still hits them."""
+    """A walker stops short of a standing ego and turns back; a moving ego is not looked at, so a car that
+    drives into someone still hits them."""
     from testbed.pedestrians import EGO_CLEARANCE
     from worlds.actors import WALKER_RADIUS
 
