@@ -62,9 +62,8 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
         "learned_files": one_set_of_learned_files(results),
         "first_run": dates[0] if dates else None,
         "last_run": dates[-1] if dates else None,
-        "wall_seconds": round(sum(i.get("wall_seconds", 0.0) for i in invocations), 1)
-        if invocations
-        else round(sum(r.get("wall_seconds", 0.0) for r in results), 1),
+        "wall_seconds": round(sum(i["wall_seconds"] for i in invocations if "wall_seconds" in i), 1),  # of the sweep invocations that ended
+        "run_seconds": round(sum(r.get("wall_seconds", 0.0) for r in results), 1),  # the runs' own wall time, summed over workers
         "machines": [json.loads(m) for m in sorted(machines)],
     }
 

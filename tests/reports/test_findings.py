@@ -58,7 +58,7 @@ def test_publish_keeps_results_and_tables_and_says_how_they_were_made(tmp_path):
     info = publish(sweep_folder(tmp_path, runs), dest, planned=38)
     published = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
     assert published == ["manifest.json", "runs/fuser_none_dNone_s0/result.json", "runs/fuser_poltergeist_d1_s0/result.json", "table2_poltergeist.md"]
-    assert info["runs"] == 2 and info["planned_runs"] == 38 and info["wall_seconds"] == 3600.0
+    assert info["runs"] == 2 and info["planned_runs"] == 38 and info["wall_seconds"] == 3600.0 and info["run_seconds"] == 120.0
     assert info["learned_files"] == {WEIGHTS: file_digest(REPO / WEIGHTS)} and info["commits"] == ["a" * 40]
     assert (info["first_run"], info["last_run"]) == ("2026-12-20T10:00:00Z", "2026-12-20T11:00:00Z")
     assert json.loads((dest / "manifest.json").read_text()) == info
