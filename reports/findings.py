@@ -20,7 +20,7 @@ from reports.paper import check_claims, group_cells, paper_driving, paper_vs_our
 from reports.publish import MANIFEST, read_runs
 from reports.sweep import gate_rows
 from reports.tables import markdown_table
-from testbed.record import REPO, file_digest
+from testbed.record import REPO, changed_learned_files
 
 PROG = "python -m reports.findings"
 STUDIES = {  # folder under results/ -> heading, and the command that makes it when it is missing
@@ -49,12 +49,7 @@ def load_study(folder: Path) -> Study | None:
 
 def stale_files(manifest: dict) -> list[str]:
     """The learned files the study was made with that are not, byte for byte, the files shipped now."""
-    out = []
-    for name, digest in manifest.get("learned_files", {}).items():
-        path = REPO / name
-        if not path.is_file() or file_digest(path) != digest:
-            out.append(name)
-    return out
+    return list(changed_learned_files(manifest.get("learned_files", {})))
 
 
 def heading(title: str, study: Study) -> str:

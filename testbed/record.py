@@ -50,6 +50,18 @@ def learned_files(*plugins) -> dict[str, str]:
     return dict(sorted(out.items()))
 
 
+def changed_learned_files(recorded: dict[str, str]) -> dict[str, str | None]:
+    """{file: its sha256 here, or None when it is not here} for each recorded learned file that is not, byte for byte,
+    the file here (a record names repository files relative to the repository)."""
+    changed = {}
+    for name, digest in (recorded or {}).items():
+        path = Path(name) if Path(name).is_absolute() else REPO / name
+        now = file_digest(path) if path.is_file() else None
+        if now != digest:
+            changed[name] = now
+    return changed
+
+
 def _git(*args: str) -> str | None:
     try:
         done = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, timeout=10)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.plugins import PluginLoadError
-from testbed.record import REPO, file_digest
+from testbed.record import changed_learned_files
 from testbed.runner import run_route, without_wall_clock
 from testbed.runspec import RunSpec
 from testbed.sweep import run_name
@@ -34,14 +34,12 @@ def read_record(path: Path) -> dict:
 
 def changed_files(recorded: dict) -> list[str]:
     """One line for each learned file of the record that is not, byte for byte, the file here."""
-    lines = []
-    for name, digest in (recorded or {}).items():
-        path = Path(name) if Path(name).is_absolute() else REPO / name
-        if not path.is_file():
-            lines.append(f"{name} is not here (the record's sha256 {digest[:12]}...)")
-        elif file_digest(path) != digest:
-            lines.append(f"{name} differs from the record's (sha256 {file_digest(path)[:12]}... here, {digest[:12]}... recorded)")
-    return lines
+    return [
+        f"{name} is not here (the record's sha256 {recorded[name][:12]}...)"
+        if now is None
+        else f"{name} differs from the record's (sha256 {now[:12]}... here, {recorded[name][:12]}... recorded)"
+        for name, now in changed_learned_files(recorded).items()
+    ]
 
 
 def first_difference(old, new, where: tuple = ()) -> tuple | None:
