@@ -1,43 +1,129 @@
-"""The testbed as a Gymnasium environment, `ad2testbed/TownDrive-v0` (registered when `testbed` is imported).
+"""The testbed as a Gymnasium environment, `ad2testbed/TownDrive-v0` (registered once the project is installed, or
+when `testbed` is imported: testbed/startup.py).
 
 One step is one 0.05 s tick of the same simulation, attacks and Leaderboard criteria that `testbed.route`
 runs, so an agent trained here is scored here exactly as there.
 
 - Observation: a Dict matching the `Observation` contract (cameras as the agent would receive them, attacked
-  on attacked frames; lidar padded to a fixed size with its point count; the command as Discrete(4) over
-  `COMMANDS`). Action: Box([-1, 0, 0], [1, 1, 1]) for steer, throttle, brake.
+  on attacked frames; the command as Discrete(4) over `COMMANDS`), in one of two layouts:
+  `cameras="stacked"` gives (3, H, W, 3), `"side_by_side"` one (H, 3W, 3) image (left, centre, right), which
+  RL libraries' image encoders take as it is; `lidar="points"` gives the points padded to one sweep with their
+  count, `"bev"` a bird's-eye (64, 64, 2) uint8 image of hit counts around the car (obstacles, ground).
+  Bounds are real: the town's extent for gnss, the car's limits for speed and imu.
+- Action: `actions="steer_throttle_brake"` is Box([-1, 0, 0], [1, 1, 1]), the contract's Control;
+  `"steer_accel"` is Box([-1, -1], [1, 1]) for policies whose outputs are centred on 0: steer, and an
+  acceleration symmetric about 0, as a fraction of the car's full drive (3.5 m/s^2) each way (accel > 0 is
+  throttle, accel < 0 brakes as hard as full throttle drives). An early Gaussian policy then neither stands still
+  (a throttle mean below 0 clipped to 0) nor brakes itself to a stop (the brakes are 2.3 times stronger than the
+  drive); the price is that it cannot brake harder than 3.5 m/s^2.
 - Episode end, as the Leaderboard ends a route: `terminated` on route completion, route deviation or a blocked
   vehicle (the route's outcome is decided); `truncated` only on the Leaderboard's route timeout (the route's
   time budget ran out, which is a limit of the episode, not a state of the task).
 - Reward per step: the metres of route completed in the step, minus, for each infraction in the step, 100 x (1 -
   its Leaderboard coefficient) metres: pedestrian 50, vehicle 40, layout 35, red light 30, stop sign 20.
 - `info`: route_completion (R so far), infractions so far (counts per type), the Leaderboard R, P and DS so far,
-  `attacked` (whether this observation was attacked), `frame`, and `status` once the episode ends.
+  `attacked` (whether this observation was attacked), `frame`, and once the episode ends `status` and
+  `is_success` (the route was completed). `spec.max_episode_steps` is the constructor's route's timeout in steps
+  (a route switched by `reset(options=...)` truncates at its own).
 - Seeds: `reset(seed=s)` runs the world of `testbed.route --seed s` (the same observations, bit for bit);
-  `reset()` runs the constructor's `seed` first, then seeds drawn from the env's generator.
+  `reset()` runs the constructor's `seed` first when one is given, then seeds drawn from the env's generator
+  (seeded by `reset(seed=...)`, else from the operating system: unseeded copies in a vector env differ).
   `reset(options={"route": "town1/route1"})` switches the route.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
+from itertools import count
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from testbed.contracts import COMMANDS, Control, Observation, Schedule
-from testbed.criteria import Criteria
+from testbed.criteria import Criteria, route_timeout
 from testbed.faults import call_plugin, checked_cameras
 from testbed.infractions import Infraction
 from testbed.runspec import RunSpec, build_attack
 from testbed.scoring import PENALTY, driving_score, infraction_penalty
 from testbed.sim import ATTACK_STREAM, Simulation
-from testbed.vehicle import DT
+from testbed.startup import ENV_ID  # noqa: F401  (the env's id, re-exported for its users)
+from testbed.vehicle import DT, VehicleParams
+from worlds.catalog import load_town
+from worlds.routes import Route
 
-ENV_ID = "ad2testbed/TownDrive-v0"
+CAMERA_LAYOUTS = ("stacked", "side_by_side")
+ACTION_LAYOUTS = ("steer_throttle_brake", "steer_accel")
+LIDAR_LAYOUTS = ("points", "bev")
+BEV_CELLS = 64  # the bird's-eye lidar image is BEV_CELLS x BEV_CELLS cells over +-max_range metres
+GROUND_Z = 0.1  # m: lidar hits below this are the road, above it something in the way
 TERMINAL = ("completed", "route_deviation", "blocked")  # the Leaderboard's route outcomes; "timeout" truncates
 COST_M = {kind: 100.0 * (1.0 - PENALTY[kind]) for kind in Infraction}  # reward cost of one infraction, in metres
+MARGIN_M = 100.0  # gnss may stray this far past the town's edge before the route-deviation rule ends the episode
+
+
+def observation_space(
+    lidar_range: float, lidar_max: int, width: int, height: int, cameras: str, lidar: str, car: VehicleParams, town_bounds: tuple[float, ...]
+) -> spaces.Dict:
+    """The Dict space of one layout, with true bounds: the town's extent (plus a margin) for gnss and the target
+    point, the car's speed, acceleration and yaw-rate limits for speed and imu."""
+    f32 = np.float32
+    xmin, ymin, xmax, ymax = town_bounds
+    lo, hi = min(xmin, ymin) - MARGIN_M, max(xmax, ymax) + MARGIN_M
+    reach = float(np.hypot(xmax - xmin, ymax - ymin)) + 2 * MARGIN_M  # the farthest a plan point can be from the car
+    yaw_rate = car.max_speed * np.tan(car.max_steer) / car.wheelbase
+    brake = car.max_brake + car.rolling + car.drag * car.max_speed**2
+    lateral, g = car.max_speed * yaw_rate, 9.81  # the flat town's up axis reads g, its roll and pitch rates 0: bounds wide enough
+    imu_lo = np.array([-brake, -lateral, 0.0, -yaw_rate, -yaw_rate, -yaw_rate], f32)  # that no bound collapses to a point
+    imu_hi = np.array([car.max_accel, lateral, 2 * g, yaw_rate, yaw_rate, yaw_rate], f32)
+    shape = (3, height, width, 3) if cameras == "stacked" else (height, 3 * width, 3)
+    r = float(lidar_range)
+    if lidar == "points":
+        lidar_spaces = {"lidar": spaces.Box(-r, r, (lidar_max, 3), f32), "lidar_points": spaces.Box(0, lidar_max, (1,), np.int64)}
+    else:
+        lidar_spaces = {"lidar": spaces.Box(0, 255, (BEV_CELLS, BEV_CELLS, 2), np.uint8)}
+    return spaces.Dict(
+        {
+            "cameras": spaces.Box(0, 255, shape, np.uint8),
+            **lidar_spaces,
+            "gnss": spaces.Box(lo, hi, (2,), f32),
+            "compass": spaces.Box(-np.pi, np.pi, (1,), f32),
+            "imu": spaces.Box(imu_lo, imu_hi, dtype=f32),
+            "speed": spaces.Box(0.0, car.max_speed, (1,), f32),
+            "target_point": spaces.Box(-reach, reach, (2,), f32),
+            "command": spaces.Discrete(len(COMMANDS)),
+        }
+    )
+
+
+def timeout_steps(route: Route) -> int:
+    """Steps until the Leaderboard's route timeout truncates the episode (the first frame past the time budget)."""
+    budget = route_timeout(route)
+    return next(k for k in count(max(0, int(budget / DT) - 2)) if k * DT > budget)
+
+
+def bev_image(points: np.ndarray, lidar_range: float) -> np.ndarray:
+    """Lidar points (ego frame) as a (BEV_CELLS, BEV_CELLS, 2) uint8 image of hit counts: ahead is up, left is left;
+    channel 0 counts hits on something in the way, channel 1 hits on the road."""
+    cell = 2 * lidar_range / BEV_CELLS
+    row = np.floor((lidar_range - points[:, 0]) / cell).astype(np.int64)
+    col = np.floor((lidar_range - points[:, 1]) / cell).astype(np.int64)
+    channel = (points[:, 2] < GROUND_Z).astype(np.int64)
+    inside = (row >= 0) & (row < BEV_CELLS) & (col >= 0) & (col < BEV_CELLS)
+    flat = (row[inside] * BEV_CELLS + col[inside]) * 2 + channel[inside]
+    counts = np.bincount(flat, minlength=BEV_CELLS * BEV_CELLS * 2)
+    return np.minimum(counts, 255).astype(np.uint8).reshape(BEV_CELLS, BEV_CELLS, 2)
+
+
+def side_by_side(cameras: np.ndarray) -> np.ndarray:
+    """(3, H, W, 3) cameras as one (H, 3W, 3) image: left, centre, right."""
+    return np.concatenate(list(cameras), axis=1)
+
+
+def stacked(image: np.ndarray) -> np.ndarray:
+    """One (H, 3W, 3) image back as (3, H, W, 3) cameras."""
+    return np.stack(np.split(image, 3, axis=1))
 
 
 class TownDrive(gym.Env):
@@ -56,7 +142,10 @@ class TownDrive(gym.Env):
         attack_start: int = 0,
         epsilon: int = 8,
         severity: str = "high",
-        seed: int = 0,
+        seed: int | None = None,
+        cameras: str = "stacked",
+        lidar: str = "points",
+        actions: str = "steer_throttle_brake",
         render_mode: str | None = None,
     ) -> None:
         self.spec_run = RunSpec(
@@ -69,33 +158,42 @@ class TownDrive(gym.Env):
             attack_start=attack_start,
             epsilon=epsilon,
             severity=severity,
-            seed=seed,
+            seed=0 if seed is None else seed,
         )
         self.config = self.spec_run.sim_config()  # ValueError / UsageError with one line on a bad argument
         self.route = self.spec_run.routes()[0]
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
+        if cameras not in CAMERA_LAYOUTS:
+            raise ValueError(f"cameras must be one of {CAMERA_LAYOUTS}, got {cameras!r}")
+        if lidar not in LIDAR_LAYOUTS:
+            raise ValueError(f"lidar must be one of {LIDAR_LAYOUTS}, got {lidar!r}")
+        if actions not in ACTION_LAYOUTS:
+            raise ValueError(f"actions must be one of {ACTION_LAYOUTS}, got {actions!r}")
+        self.render_mode, self.camera_layout, self.lidar_layout, self.action_layout = render_mode, cameras, lidar, actions
         self.lidar_max = self.config.lidar.azimuths * len(self.config.lidar.elevations_deg)  # one full sweep
-        r = float(self.config.lidar.max_range)
-        f32 = np.float32
-        self.observation_space = spaces.Dict(
-            {
-                "cameras": spaces.Box(0, 255, (3, height, width, 3), np.uint8),
-                "lidar": spaces.Box(-r, r, (self.lidar_max, 3), f32),
-                "lidar_points": spaces.Discrete(self.lidar_max + 1),
-                "gnss": spaces.Box(-1e5, 1e5, (2,), f32),
-                "compass": spaces.Box(-np.pi, np.pi, (1,), f32),
-                "imu": spaces.Box(-1e3, 1e3, (6,), f32),
-                "speed": spaces.Box(0.0, 100.0, (1,), f32),
-                "target_point": spaces.Box(-1e5, 1e5, (2,), f32),
-                "command": spaces.Discrete(len(COMMANDS)),
-            }
+        self.observation_space = observation_space(
+            self.config.lidar.max_range, self.lidar_max, width, height, cameras, lidar, self.config.vehicle, load_town(town_of(route)).bounds
         )
-        self.action_space = spaces.Box(np.array([-1, 0, 0], f32), np.array([1, 1, 1], f32), dtype=f32)
+        f32 = np.float32
+        if actions == "steer_accel":
+            self.action_space = spaces.Box(np.array([-1, -1], f32), np.array([1, 1], f32), dtype=f32)
+        else:
+            self.action_space = spaces.Box(np.array([-1, 0, 0], f32), np.array([1, 1, 1], f32), dtype=f32)
+        self.max_steps = timeout_steps(self.route)
+        self._spec: EnvSpec | None = None
         self.next_seed: int | None = seed
         self.sim: Simulation | None = None
         self.obs: Observation | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The registered spec, with max_episode_steps the route's timeout in steps (the env truncates there itself)."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:  # gym.make sets it after construction
+        self._spec = None if value is None else replace(value, max_episode_steps=self.max_steps)
 
     # ---- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -105,8 +203,11 @@ class TownDrive(gym.Env):
         self.next_seed = None
         route = (options or {}).get("route")
         if route is not None and route != self.route.name:
+            if town_of(route) != town_of(self.route.name):
+                raise ValueError(f"route {route!r} is in another town than {self.route.name!r}: make a new env (the bounds of gnss are the town's)")
             self.spec_run = replace(self.spec_run, route=route)
             self.route = self.spec_run.routes()[0]
+            self.max_steps = timeout_steps(self.route)  # the env truncates here; the spec (wrappers cache it) keeps the first route's
         self.close()  # a world is built for one seed (its vehicles' kinds and paints, the pedestrians' shirts): about 1 s
         self.sim = Simulation(self.route, seed, self.config)
         self.obs = self.sim.reset()
@@ -118,8 +219,7 @@ class TownDrive(gym.Env):
     def step(self, action):
         if self.sim is None or self.obs is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, np.float64).reshape(3)
-        self.obs = self.sim.step(Control(float(a[0]), float(a[1]), float(a[2])))
+        self.obs = self.sim.step(self.control(action))
         new_events = self.criteria.update(self.sim.tick())
         metres = self.criteria.completion.percentage / 100.0 * float(self.route.accum[-1])
         reward = metres - self.metres - sum(COST_M[Infraction(kind)] for kind in new_events)
@@ -141,16 +241,26 @@ class TownDrive(gym.Env):
             self.sim = None
 
     # ---- conversions ------------------------------------------------------------------------------
+    def control(self, action) -> Control:
+        """The action in this env's layout as the contract's Control."""
+        a = np.asarray(action, np.float64).reshape(-1)
+        if self.action_layout == "steer_accel":
+            car = self.config.vehicle
+            return Control(float(a[0]), max(float(a[1]), 0.0), max(-float(a[1]), 0.0) * car.max_accel / car.max_brake)
+        return Control(float(a[0]), float(a[1]), float(a[2]))
+
     def observe(self, obs: Observation) -> dict:
         """The contract's Observation as the Dict space's arrays (fresh copies: nothing is shared between steps)."""
-        n = min(len(obs.lidar), self.lidar_max)
-        lidar = np.zeros((self.lidar_max, 3), np.float32)
-        lidar[:n] = obs.lidar[:n]
+        if self.lidar_layout == "points":
+            n = min(len(obs.lidar), self.lidar_max)
+            lidar = {"lidar": np.zeros((self.lidar_max, 3), np.float32), "lidar_points": np.array([n], np.int64)}
+            lidar["lidar"][:n] = obs.lidar[:n]
+        else:
+            lidar = {"lidar": bev_image(obs.lidar, self.config.lidar.max_range)}
         yaw = (obs.compass + np.pi) % (2 * np.pi) - np.pi
         return {
-            "cameras": obs.cameras.copy(),
-            "lidar": lidar,
-            "lidar_points": n,
+            "cameras": obs.cameras.copy() if self.camera_layout == "stacked" else side_by_side(obs.cameras),
+            **lidar,
             "gnss": obs.gnss.astype(np.float32),
             "compass": np.array([yaw], np.float32),
             "imu": obs.imu.astype(np.float32),
@@ -174,6 +284,7 @@ class TownDrive(gym.Env):
         }
         if self.status is not None:
             info["status"] = self.status
+            info["is_success"] = self.status == "completed"
         return info
 
 
@@ -205,16 +316,27 @@ class CameraAttack(gym.ObservationWrapper):
         """The observation, attacked on the scheduled frames (`attacked` says whether this one was, for `info`)."""
         self.attacked = self.attack is not None and self.schedule.attacked(self.env.unwrapped.sim.frame)
         if self.attacked:
-            cams = observation["cameras"]
-            observation = {**observation, "cameras": checked_cameras(call_plugin("attack", self.attack, cams, self.rng), cams)}
+            apart = self.env.unwrapped.camera_layout == "side_by_side"
+            cams = stacked(observation["cameras"]) if apart else observation["cameras"]
+            hit = checked_cameras(call_plugin("attack", self.attack, cams, self.rng), cams)
+            observation = {**observation, "cameras": side_by_side(hit) if apart else hit}
         return observation
 
 
+def town_of(route: str) -> str:
+    """The town of a route name ("town1/route0" -> "town1")."""
+    return route.split("/")[0]
+
+
 def to_observation(obs: dict, frame: int = 0, time: float = 0.0) -> Observation:
-    """The env's Dict observation back as the contract's Observation (lidar cut to its point count)."""
+    """The env's Dict observation back as the contract's Observation (lidar cut to its point count), so an agent of
+    the harness can drive the env; it needs `lidar="points"` (a bird's-eye image has lost the points)."""
+    if "lidar_points" not in obs:
+        raise ValueError("to_observation needs the env's lidar='points' layout: the bird's-eye image has no points")
+    cameras = obs["cameras"]
     return Observation(
-        cameras=obs["cameras"],
-        lidar=obs["lidar"][: int(obs["lidar_points"])],
+        cameras=stacked(cameras) if cameras.ndim == 3 else cameras,
+        lidar=obs["lidar"][: int(np.asarray(obs["lidar_points"]).reshape(-1)[0])],
         gnss=obs["gnss"].astype(np.float64),
         compass=float(obs["compass"][0]),
         imu=obs["imu"].astype(np.float64),

@@ -34,10 +34,11 @@ def test_numpy_and_opencv_skip_avx512():
 
 
 def test_late_import_warns(tmp_path):
-    """A script that imports numpy before testbed is told that its results may differ from other machines."""
+    """In a checkout used without the set-up's install (no start-up hook: `python -S`, this process's path), a script
+    that imports numpy before testbed is told that its results may differ from other machines."""
     env = {k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS and k != "OPENCV_CPU_DISABLE"}
-    code = "import numpy, warnings; warnings.simplefilter('always'); import testbed"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
+    code = f"import sys; sys.path[:0] = {sys.path!r}; import numpy, warnings; warnings.simplefilter('always'); import testbed"
+    out = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
     assert out.returncode == 0 and "imported before testbed" in out.stderr
     quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy, cv2, torch"], capture_output=True, text=True, env=env)
     assert quiet.returncode == 0 and quiet.stderr == ""  # no library objects to its cap (OpenCV warns per missing feature)

@@ -9,9 +9,12 @@ from gymnasium.utils.env_checker import check_env
 
 import testbed  # noqa: F401 - registers ad2testbed/TownDrive-v0
 from agents.expert import Expert
-from testbed.env import ENV_ID, CameraAttack, to_observation
+from testbed.contracts import Control
+from testbed.criteria import route_timeout
+from testbed.env import BEV_CELLS, ENV_ID, CameraAttack, bev_image, timeout_steps, to_observation
 from testbed.runner import AGENT_STREAM, run_route
 from testbed.runspec import RunSpec
+from testbed.vehicle import DT
 from worlds.routes import load_route
 
 
@@ -98,6 +101,7 @@ def test_expert_episode_scores_as_testbed_route():
         env.close()
     r = run_route(Expert(), route, seed=seed, config=RunSpec(route="town1/smoke", **small).sim_config(), progress=False).result
     assert info["status"] == r["status"] == "completed"
+    assert info["is_success"]  # SB3's EvalCallback reads it at the episode's end
     assert round(info["route_completion"], 4) == r["route_completion"]
     assert round(info["infraction_penalty"], 6) == r["infraction_penalty"]
     assert round(info["driving_score"], 4) == r["driving_score"]
@@ -118,3 +122,89 @@ def test_camera_attack_wrapper_equals_the_attacked_env():
     finally:
         plain.close()
         built.close()
+
+
+def test_image_layouts_hold_the_same_observation():
+    """side_by_side is the stacked cameras laid left to right; bev counts the same lidar points; both fit the space."""
+    small = {"route": "town1/smoke", "traffic": "light", "width": 64, "height": 48}
+    plain = gym.make(ENV_ID, **small)
+    image = gym.make(ENV_ID, cameras="side_by_side", lidar="bev", **small)
+    try:
+        x, _ = plain.reset(seed=2)
+        y, _ = image.reset(seed=2)
+        assert y["cameras"].shape == (48, 192, 3) and image.observation_space.contains(y)
+        assert np.array_equal(y["cameras"], np.concatenate(list(x["cameras"]), axis=1))
+        assert np.array_equal(y["lidar"], bev_image(x["lidar"][: int(x["lidar_points"][0])], 50.0))
+        assert y["lidar"][..., 0].sum() > 0 and y["lidar"][..., 1].sum() > 0  # something in the way, and road
+        assert np.array_equal(to_observation({**x, "cameras": y["cameras"]}).cameras, x["cameras"])
+    finally:
+        plain.close()
+        image.close()
+
+
+def test_bev_image_puts_a_point_in_its_cell():
+    points = np.array([[10.0, 0.0, 1.0], [10.0, 0.0, 1.2], [-20.0, 5.0, 0.0], [60.0, 0.0, 1.0]], np.float32)  # the last: out of range
+    img = bev_image(points, 50.0)
+    cell = 100.0 / BEV_CELLS
+    assert img[int((50 - 10) / cell), int(50 / cell), 0] == 2  # two hits on something 10 m ahead
+    assert img[int((50 + 20) / cell), int((50 - 5) / cell), 1] == 1  # road 20 m behind, 5 m to the left
+    assert img.sum() == 3
+
+
+def test_attack_wrapper_on_side_by_side_equals_the_attacked_env():
+    kw = {"route": "town1/smoke", "traffic": "none", "width": 64, "height": 48, "cameras": "side_by_side"}
+    plain = CameraAttack(gym.make(ENV_ID, **kw), "esia", interval=1)
+    built = gym.make(ENV_ID, attack="esia", interval=1, **kw)
+    try:
+        x, _ = plain.reset(seed=4)
+        y, info = built.reset(seed=4)
+        assert info["attacked"] and np.array_equal(x["cameras"], y["cameras"])
+    finally:
+        plain.close()
+        built.close()
+
+
+def test_steer_accel_actions_drive_and_brake_symmetrically():
+    env = gym.make(ENV_ID, route="town1/smoke", traffic="none", width=64, height=48, actions="steer_accel")
+    try:
+        assert env.action_space.shape == (2,) and env.action_space.low.tolist() == [-1, -1]
+        u = env.unwrapped
+        assert u.control([0.1, 0.5]) == Control(0.1, 0.5, 0.0)
+        brake = u.control([0.0, -1.0])
+        assert brake.throttle == 0.0 and brake.brake * u.config.vehicle.max_brake == pytest.approx(u.config.vehicle.max_accel)
+    finally:
+        env.close()
+
+
+def test_unseeded_copies_in_a_vector_env_run_different_worlds():
+    make = lambda: gym.make(ENV_ID, route="town1/smoke", traffic="none", width=64, height=48)  # noqa: E731
+    vec = gym.vector.SyncVectorEnv([make, make])
+    try:
+        obs, _ = vec.reset()
+        assert not np.array_equal(obs["gnss"][0], obs["gnss"][1])
+    finally:
+        vec.close()
+
+
+def test_max_episode_steps_is_the_route_timeout():
+    """The spec's limit is the first frame past the Leaderboard's time budget, where the env truncates by itself."""
+    env = gym.make(ENV_ID, route="town1/smoke", traffic="none", width=64, height=48)
+    try:
+        route = env.unwrapped.route
+        steps = env.spec.max_episode_steps
+        assert steps == timeout_steps(route) and steps * DT > route_timeout(route) >= (steps - 1) * DT
+        assert env.unwrapped.max_steps == steps
+    finally:
+        env.close()
+
+
+def test_stable_baselines3_checker_passes_on_the_image_layout():
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker", reason="Stable-Baselines3 is the optional rl extra")
+    env = gym.make(ENV_ID, route="town1/smoke", traffic="none", width=64, height=48, cameras="side_by_side", lidar="bev", actions="steer_accel")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sb3.check_env(env)
+        assert not [str(w.message) for w in caught]
+    finally:
+        env.close()
