@@ -1,28 +1,36 @@
 """The detector gate: a Simplex-style wrapper that is itself an Agent. Every tick the detector
 scores frame t against t-1. A frame is *suspect* when its attack probability reaches THRESHOLD; CONFIRM
-suspect frames in a row raise an *alarm* (a debounce against single-frame false alarms).
+suspect frames among the last WINDOW raise an *alarm* (testbed.alarms.window_alarms): a debounce against
+single-frame false alarms that an attack on every second or third frame cannot dodge, as it dodges "CONFIRM in
+a row".
 
-Modes: `brake` hands control to a stop in lane along the agent's last clean plan (agents.fallback.Brake) on an
-alarm. `hold` drops every suspect frame from the first one on: the agent drives on the last unsuspected
+Modes: `brake` hands control to a minimal-risk stop on an alarm: in lane along the agent's last clean plan
+(agents.fallback.Brake), unless the car is in or near a junction or a zebra (agents.lidar.no_stop_zones, from the
+route plan), where the camera-free driver (agents.lidar.LidarDriver) drives on to the first place past it and
+stops there. `lidar` hands control to the camera-free driver, which drives on along the route while the alarm
+lasts. `hold` drops every suspect frame from the first one on: the agent drives on the last unsuspected
 cameras (with the live lidar, speed and route inputs); once those are more than HOLD_FRAMES old, it brakes.
-Either way control returns to the agent after RELEASE frames in a row without an alarm (so an attack on
+Every mode returns control to the agent after RELEASE frames in a row without an alarm (so an attack on
 every 4th frame, whose single suspect frames hold drops, does not keep the car braking).
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
 
-from agents.fallback import Brake
+from agents.fallback import COMFORT_DECEL, Brake
+from agents.lidar import LidarDriver, no_stop_zones
 from testbed.contracts import Control, Observation
 from testbed.faults import call_plugin, checked_scores
 
-FALLBACKS = ("brake", "hold")
+FALLBACKS = ("brake", "hold", "lidar")
 THRESHOLD = 0.99  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
-CONFIRM = 2  # suspect frames in a row that raise an alarm
+CONFIRM = 2  # suspect frames among the last WINDOW that raise an alarm
+WINDOW = 4  # frames: an attack on every d-th frame alarms by its CONFIRM-th frame while (CONFIRM - 1) * d < WINDOW
 RELEASE = 10  # frames in a row without an alarm (0.5 s) before control returns to the agent
 HOLD_FRAMES = 40  # hold: longest drive on the last clean frame (2 s) before braking
 
@@ -40,18 +48,21 @@ class GatedAgent:
         fallback: str = "brake",
         threshold: float = THRESHOLD,
         confirm: int = CONFIRM,
+        window: int = WINDOW,
         release: int = RELEASE,
         hold_frames: int = HOLD_FRAMES,
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; valid: {', '.join(FALLBACKS)}")
-        if not (0.0 < threshold <= 1.0) or confirm < 1 or release < 1 or hold_frames < 0:
-            raise ValueError("threshold must be in (0, 1], confirm and release >= 1 and hold_frames >= 0")
+        if not (0.0 < threshold <= 1.0) or confirm < 1 or window < confirm or release < 1 or hold_frames < 0:
+            raise ValueError("threshold must be in (0, 1], 1 <= confirm <= window, release >= 1 and hold_frames >= 0")
         self.agent, self.detector, self.mode = agent, detector, fallback
-        self.threshold, self.confirm, self.release, self.hold_frames = threshold, confirm, release, hold_frames
+        self.threshold, self.confirm, self.window, self.release, self.hold_frames = threshold, confirm, window, release, hold_frames
         self.name = f"{getattr(agent, 'name', type(agent).__name__)}+{getattr(detector, 'name', type(detector).__name__)}+{fallback}"
         self.privileged = bool(getattr(agent, "privileged", False))
-        self.brake = Brake()
+        self.brake, self.driver = Brake(), LidarDriver()
+        self.zones: list[tuple[float, float]] = []
+        self.has_route = False  # reset() hands the route plan; without one (unit tests) the fallback is the stop in lane
         self.reset_state()
 
     @property
@@ -61,11 +72,12 @@ class GatedAgent:
 
     def settings(self) -> dict:
         """The gate's rule, as result.json records it."""
-        return {"threshold": self.threshold, "confirm": self.confirm, "release": self.release, "hold_frames": self.hold_frames}
+        return {"threshold": self.threshold, "confirm": self.confirm, "window": self.window, "release": self.release, "hold_frames": self.hold_frames}
 
     def reset_state(self) -> None:
-        self.suspect = self.alarmed = self.braking = self.in_fallback = False
+        self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = False
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
+        self.recent: deque[bool] = deque(maxlen=self.window)  # the last WINDOW frames' suspect verdicts
         self.last_clean: Observation | None = None
         self.scores: np.ndarray | None = None
         self.detector_seconds = 0.0  # time spent in the detector, which the runner reports as its own stage
@@ -75,6 +87,10 @@ class GatedAgent:
         call_plugin("agent", self.agent.reset, route, rng)
         call_plugin("detector", self.detector.reset, route, rng)
         self.brake.reset()
+        self.has_route = route is not None
+        if self.has_route:  # the camera-free driver keeps its place on the route every tick, ready to take over
+            self.driver.reset(route)
+            self.zones = no_stop_zones(route)
         self.reset_state()
 
     def is_suspect(self, scores: np.ndarray) -> bool:
@@ -88,22 +104,35 @@ class GatedAgent:
         self.detector_seconds += time.perf_counter() - t0
         self.suspect = self.is_suspect(self.scores)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
-        self.alarmed = self.suspect_run >= self.confirm
+        self.recent.append(self.suspect)
+        self.alarmed = sum(self.recent) >= self.confirm
         self.quiet = 0 if self.alarmed else self.quiet + 1
         if not self.suspect:
             self.last_clean = obs
+        s = self.driver.locate(obs)[2] if self.has_route else None
         if self.braking and self.quiet >= self.release:
-            self.braking = False
-        start = self.alarmed if self.mode == "brake" else self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
-        if start and not self.braking:  # the stop starts along the agent's latest plan
+            self.braking = self.driving_on = False
+        start = self.alarmed if self.mode in ("brake", "lidar") else self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
+        if start and not self.braking:
             self.braking = True
+            self.take_over(obs, s)
+
+    def take_over(self, obs: Observation, s: float | None) -> None:
+        """Hand control to the fallback: the camera-free driver (`lidar`, or a stop that must not fall in a junction or
+        on a zebra: it drives on to the end of that zone), else the stop in lane along the agent's latest plan."""
+        rest = None if s is None else s + obs.speed**2 / (2 * COMFORT_DECEL)  # where a stop in lane would come to rest
+        zone = next((hi for lo, hi in self.zones if rest is not None and lo <= rest and s <= hi), None)
+        self.driving_on = self.has_route and (self.mode == "lidar" or zone is not None)
+        if self.driving_on:
+            self.driver.stop_at = None if self.mode == "lidar" else zone
+        else:
             self.brake.take_over(getattr(self.agent, "plan", None), obs.compass)
 
     def act(self, obs: Observation, *world) -> Control:
         self.judge(obs)
         self.in_fallback = self.braking or (self.mode == "hold" and self.suspect)
         if self.braking:
-            return self.brake.act(obs)
+            return self.driver.act(obs) if self.driving_on else self.brake.act(obs)
         if self.in_fallback:  # hold: the suspect frame is dropped
             return self.agent.act(replace(obs, cameras=self.last_clean.cameras), *world)
         return self.agent.act(obs, *world)

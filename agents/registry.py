@@ -8,6 +8,7 @@ REGISTERED = {
     "expert": "agents.expert:Expert",
     "fuser": "agents.fuser.agent:Fuser",
     "safety": "agents.safety.agent:Safety",
+    "lidar": "agents.lidar:LidarDriver",
 }
 
 

@@ -100,8 +100,9 @@ def _cells(groups: dict, agent: str, attack: str | None = None, intervals=None) 
     ]
 
 
-def _mean_of_cells(*cells) -> float:
-    return float(np.mean([c.mean() for c in cells]))
+def _mean_of_cells(*cells):
+    """The mean of the cells' means (each cell's last axis: its seeds)."""
+    return sum(c.mean(axis=-1) for c in cells) / len(cells)
 
 
 def _split_diff(n_first: int):
@@ -161,7 +162,7 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             evidence.append(f"{agent}: no runs of the no-attack cell or of any attack")
             continue
         worst = min(attacked, key=lambda k: (np.mean(_ds(groups, k)), str(k)))
-        v, lo, hi, d, k = _decide([_ds(groups, worst), none], lambda w, c: 1.0 - w.mean() / c.mean(), lambda lo, hi: lo >= 0.9, _below(0.9))
+        v, lo, hi, d, k = _decide([_ds(groups, worst), none], lambda w, c: 1.0 - w.mean(axis=-1) / c.mean(axis=-1), lambda lo, hi: lo >= 0.9, _below(0.9))
         decided.append(d)
         ns.append(k)
         evidence.append(
@@ -253,7 +254,7 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
 
         def kept(none, *cells) -> float:
             """The agent's mean DS over its attacked cells as a share of its no-attack DS."""
-            return _mean_of_cells(*cells) / none.mean()
+            return _mean_of_cells(*cells) / none.mean(axis=-1)
 
         def kept_gap(*c):
             return kept(*c[: 1 + k]) - kept(*c[1 + k : 2 + k + m])

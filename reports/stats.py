@@ -35,7 +35,8 @@ def statistic_ci(samples: list, statistic, *, confidence: float = CONFIDENCE, se
     """(value, low, high) of `statistic(*samples)` with a percentile-bootstrap interval that resamples each sample
     on its own (scipy.stats.bootstrap, unpaired, seeded): for differences and ratios of means between groups of runs,
     stratified when each sample is one cell's seeds. A sample of one value is held fixed (nothing to resample);
-    where no sample has two distinct values the interval is the value itself."""
+    where no sample has two distinct values the interval is the value itself. `statistic` reduces each sample's last
+    axis (e.g. `x.mean(axis=-1)`): it is called once with every resample stacked on a leading axis."""
     arrays = [np.asarray(s, float) for s in samples]
     if any(len(a) == 0 for a in arrays):
         raise ValueError("every sample needs at least one value")
@@ -44,7 +45,7 @@ def statistic_ci(samples: list, statistic, *, confidence: float = CONFIDENCE, se
     if not free:
         return value, value, value
 
-    def resampled(*drawn):
+    def resampled(*drawn, axis=-1):
         full = list(arrays)
         for i, d in zip(free, drawn):
             full[i] = d
@@ -56,7 +57,7 @@ def statistic_ci(samples: list, statistic, *, confidence: float = CONFIDENCE, se
         confidence_level=confidence,
         n_resamples=RESAMPLES,
         method="percentile",
-        vectorized=False,
+        vectorized=True,
         rng=np.random.default_rng(seed),
     )
     return value, float(res.confidence_interval.low), float(res.confidence_interval.high)

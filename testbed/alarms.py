@@ -6,6 +6,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def window_alarms(suspect: np.ndarray, confirm: int, window: int) -> np.ndarray:
+    """Per frame, whether at least `confirm` of the last `window` frames (this one included) were suspect: the gate's
+    alarm rule. A periodic attack cannot dodge it by leaving gaps, as it dodges "`confirm` in a row", as long as
+    `confirm` of its frames fall in one window (every d-th frame: window >= (confirm - 1) * d + 1)."""
+    s = np.concatenate([[0], np.cumsum(np.asarray(suspect, bool), dtype=np.int64)])
+    t = np.arange(1, len(s))
+    return (s[t] - s[np.maximum(t - window, 0)]) >= confirm
+
+
 def bursts(attacked: np.ndarray) -> list[tuple[int, int]]:
     """(first, end) frame indices of each maximal run of attacked frames (end exclusive)."""
     a = np.concatenate([[False], np.asarray(attacked, bool), [False]])

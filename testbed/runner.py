@@ -21,6 +21,7 @@ from testbed.infractions import infraction_name
 from testbed.record import learned_files, provenance
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
+from testbed.stop_place import stop_place
 from worlds.routes import Route, route_stops
 
 SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
@@ -190,7 +191,10 @@ class Drive:
         self.alarms: list[dict] = []  # alarm events
         self.alarm_labels: list[int] = []  # per observed frame: the detector's label (0 benign), whether it alarmed, whether the fallback drove
         self.alarm_flags: list[bool] = []
+        self.attack_p: list[float] = []  # per observed frame: the detector's attack probability, 1 - P(benign)
         self.fallback_flags: list[bool] = []
+        self.fallback_stops: list[dict] = []  # where the fallback brought the car to rest
+        self.at_rest = False
         self.rows: list[tuple] = []  # per tick: frame, time, x, y, yaw, speed, lane deviation
         self.snapshots: list[tuple[int, np.ndarray, str]] = []
         self.lights_ahead = [st["s"] for st in route_stops(route, sim.town) if st["light"] is not None]
@@ -266,6 +270,7 @@ class Drive:
             label = 1 + int(np.argmax(scores[1:]))
         self.alarm_labels.append(label)
         self.alarm_flags.append(alarmed)
+        self.attack_p.append(1.0 - float(scores[0]))
         if alarmed:
             self.alarms.append({"frame": frame, "label": DETECTOR_LABELS[label], "score": round(float(scores[label]), 4)})
 
@@ -277,6 +282,8 @@ class Drive:
         new_events = self.criteria.update(tick)
         self.criteria_time += time.perf_counter() - t1
         self.rows.append((tick.frame, tick.time, tick.x, tick.y, tick.yaw, tick.speed, self.criteria.lane_dev.values[-1]))
+        if self.gate is not None:
+            self.note_stop(tick)
         if self.video is not None:
             self.pending += new_events
         self.snapshot(tick.frame, new_events)
@@ -284,6 +291,16 @@ class Drive:
         if pct > self.shown:
             self.bar.update(pct - self.shown)
             self.shown = pct
+
+    def note_stop(self, tick) -> None:
+        """Record each place the fallback brings the car to rest: frame, position, and whether it stands inside a
+        junction or on a zebra (judged on the town's map, which the fallback never sees)."""
+        if tick.speed > 0.3:
+            self.at_rest = False
+        elif tick.speed < 0.05 and self.gate.braking and not self.at_rest:
+            self.at_rest = True
+            place = stop_place(self.sim.town, tick.x, tick.y, tick.yaw)
+            self.fallback_stops.append({"frame": tick.frame, "x": round(tick.x, 2), "y": round(tick.y, 2), **place})
 
     def snapshot(self, frame: int, new_events: list[str]) -> None:
         """Keep the cameras of a frame worth showing: an infraction, a signal head in view, busy traffic, or every SNAPSHOT_EVERY frames."""
@@ -314,6 +331,8 @@ class Drive:
         if self.alarm_flags:  # the detector's label of each row's frame (-1: the last frame, never observed)
             seen = self.alarm_labels[1 : len(rows) + 1]
             trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
+            p = self.attack_p[1 : len(rows) + 1]  # and its attack probability (NaN: never observed), to choose alarm rules offline
+            trace["attack_p"] = np.array(p + [np.nan] * (len(rows) - len(p)), np.float64)
         if self.gate is not None:  # whether the fallback, not the agent, answered each row's frame (False: the last, never observed)
             held = self.fallback_flags[1 : len(rows) + 1]
             trace["fallback"] = np.array(held + [False] * (len(rows) - len(held)), bool)
@@ -382,6 +401,7 @@ class Drive:
                 if watched
                 else {}
             ),
+            **({"fallback_stops": self.fallback_stops} if gate is not None else {}),
             "control_clipped": sim.control_clipped,
             "control_nonfinite": sim.control_nonfinite,
             "wall_seconds": round(time.perf_counter() - wall0, 2),
@@ -400,7 +420,7 @@ def video_frame(sim: Simulation, obs, *, alarm_label: int, gate, infractions: li
     e, p = sim.ego, sim.cfg.vehicle
     fallback = None
     if gate is not None and gate.in_fallback:
-        fallback = "brake" if gate.braking else "hold (frame dropped)"
+        fallback = ("lidar" if gate.driving_on else "brake") if gate.braking else "hold (frame dropped)"
     return VideoFrame(
         frame=obs.frame,
         time=obs.time,

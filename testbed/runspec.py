@@ -175,7 +175,7 @@ class RunSpec:
 def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> None:
     """The command-line options of a RunSpec, with its defaults."""
     d = RunSpec()
-    p.add_argument("--agent", default=d.agent, help="expert, fuser, safety, or path/to/file.py:Class, or package.module:Class")
+    p.add_argument("--agent", default=d.agent, help="expert, fuser, safety, lidar, or path/to/file.py:Class, or package.module:Class")
     p.add_argument("--route", default=d.route, help="TOWN/routeK or TOWN/smoke" + ("; a comma-separated list runs several" if multi_route else ""))
     p.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice in the run")
     p.add_argument("--traffic", default=d.traffic, choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from agents.fallback import COMFORT_DECEL, HARD_DECEL, Brake, brake_for
-from agents.gate import GatedAgent
+from agents.gate import CONFIRM, WINDOW, GatedAgent
+from testbed.alarms import window_alarms
 from testbed.contracts import Control, Observation
 
 
@@ -65,7 +66,7 @@ def drive(gate, frames):
 
 def test_brake_gate_hands_over_on_the_alarm_and_back_after_release():
     agent = Driver()
-    gate = GatedAgent(agent, Alarms(range(10, 15)), "brake", confirm=1, release=5)
+    gate = GatedAgent(agent, Alarms(range(10, 15)), "brake", confirm=1, window=1, release=5)  # every suspect frame alarms
     out = drive(gate, range(30))
     fallback = [f for f, _ in out]
     # alarms on frames 10-14; benign again from 15; control returns after 5 benign frames (at 19)
@@ -74,9 +75,9 @@ def test_brake_gate_hands_over_on_the_alarm_and_back_after_release():
     assert agent.seen == list(range(10)) + list(range(19, 30))  # the agent never saw an attacked frame
 
 
-def test_confirm_lets_single_suspect_frames_pass_and_alarms_on_the_second_in_a_row():
+def test_confirm_in_a_window_as_long_lets_single_suspect_frames_pass_and_alarms_on_the_second_in_a_row():
     agent = Driver()
-    gate = GatedAgent(agent, Alarms({5, 9, 10, 11}), "brake", confirm=2, release=3)
+    gate = GatedAgent(agent, Alarms({5, 9, 10, 11}), "brake", confirm=2, window=2, release=3)
     gate.reset(None, np.random.default_rng(0))
     fallback, alarmed, suspect = [], [], []
     for f in range(20):
@@ -91,7 +92,7 @@ def test_confirm_lets_single_suspect_frames_pass_and_alarms_on_the_second_in_a_r
 
 
 def test_an_alarm_during_release_restarts_the_count():
-    gate = GatedAgent(Driver(), Alarms({5, 8}), "brake", confirm=1, release=4)
+    gate = GatedAgent(Driver(), Alarms({5, 8}), "brake", confirm=1, window=1, release=4)
     fallback = [f for f, _ in drive(gate, range(20))]
     assert fallback == [False] * 5 + [True] * 7 + [False] * 8  # 8 alarms again; release after 9, 10, 11, 12
 
@@ -104,7 +105,7 @@ def test_hold_drives_on_the_last_clean_frame_for_a_bounded_time_then_brakes():
     assert agent.seen[10:16] == [9] * 6  # six frames driven on frame 9's cameras
     braking = [c for f, c in out[16:42]]
     assert all(c.throttle == 0.0 and c.brake > 0 for c in braking)
-    assert agent.seen[16:] == list(range(42, 50))  # 40, 41, 42 benign: back to the agent at frame 42
+    assert agent.seen[16:] == list(range(44, 50))  # 2 of the last 4 suspect until frame 41; 42, 43, 44 without an alarm: back at 44
 
 
 def test_hold_drops_each_suspect_frame_without_braking():
@@ -125,6 +126,46 @@ def test_hold_under_an_attack_from_frame_0_brakes_until_a_clean_frame_then_drops
     assert agent.seen == [2, 3, 3, 5, 6, 7, 7, 9, 10, 11]
 
 
+def alarm_frames(gate, suspect_frames, frames=40):
+    """The frames on which the gate alarmed, fed a stub detector suspicious on `suspect_frames`."""
+    gate.detector = Alarms(suspect_frames)
+    gate.reset(None, np.random.default_rng(0))
+    out = []
+    for f in range(frames):
+        gate.act(obs(f))
+        out.append(gate.alarmed)
+    return out
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_the_default_window_alarms_on_periodic_attacks_by_their_second_frame(d):
+    """Attacked on every d-th frame from frame 10: "2 in a row" never fires for d > 1; 2 of the last 4 fires on the
+    attack's second frame, d frames after it starts, and the pure rule says the same frames."""
+    attacked = set(range(10, 40, d))
+    alarmed = alarm_frames(GatedAgent(Driver(), Alarms([]), "brake"), attacked)
+    assert alarmed.index(True) == 10 + d
+    assert alarmed == window_alarms([f in attacked for f in range(40)], CONFIRM, WINDOW).tolist()
+    in_a_row = alarm_frames(GatedAgent(Driver(), Alarms([]), "brake", window=CONFIRM), attacked)
+    assert any(in_a_row) == (d == 1)
+
+
+def test_window_rule_on_synthetic_streams():
+    """Every d-th frame for d = 1..4 alarms after (confirm - 1) * d frames when the window holds that many; a clean
+    stream with isolated suspect frames further apart than the window never alarms."""
+    n = 60
+    for d in (1, 2, 3, 4):
+        stream = np.zeros(n, bool)
+        stream[20::d] = True
+        for confirm, window in ((2, 4), (2, 5), (3, 9)):
+            first = np.flatnonzero(window_alarms(stream, confirm, window))
+            fits = (confirm - 1) * d < window
+            assert (len(first) and first[0] - 20 == (confirm - 1) * d) if fits else not len(first), (d, confirm, window)
+    clean = np.zeros(n, bool)
+    clean[[3, 9, 15, 40]] = True  # single false positives, 6 frames apart
+    assert not window_alarms(clean, 2, 5).any() and window_alarms(clean, 2, 7).any()
+    assert window_alarms(clean, 1, 1).tolist() == clean.tolist()
+
+
 def test_threshold_is_on_the_attack_probability():
     class Unsure(Alarms):
         def observe(self, o):
@@ -141,6 +182,8 @@ def test_bad_gate_settings_are_refused():
         GatedAgent(Driver(), Alarms([]), "brake", release=0)
     with pytest.raises(ValueError):
         GatedAgent(Driver(), Alarms([]), "brake", confirm=0)
+    with pytest.raises(ValueError):
+        GatedAgent(Driver(), Alarms([]), "brake", confirm=3, window=2)
 
 
 def test_brake_follows_the_plan_by_odometry_and_stops_hard_for_an_obstacle():

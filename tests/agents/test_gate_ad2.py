@@ -1,4 +1,5 @@
-"""The gate with the shipped AD² in closed loop: it stops the car under attack and never alarms unattacked."""
+"""The gate with the shipped AD² in closed loop: it stops the car under attack (that it never alarms unattacked is
+checked on the learned agents' smoke drive, tests/testbed/test_smoke_learned.py)."""
 
 import pytest
 
@@ -26,9 +27,3 @@ def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     assert not any(r["infractions"][k] for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
     assert t["speed"][-1] < 0.05 and t["fallback"][t["frame"] > 160][:-1].all()
     golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", without_wall_clock(r), *(t[k] for k in sorted(t)))
-
-
-@pytest.mark.slow
-def test_gated_fuser_with_the_shipped_ad2_never_alarms_unattacked():
-    r = gated_smoke_run("none", None).result
-    assert r["alarms"] == [] and r["fallback_frames"] == 0 and r["route_completion"] == 100.0

@@ -401,7 +401,7 @@ def test_one_cyberdet_step_lowers_the_loss():
     from detectors.cyberdet import CyberDetNet
 
     rng = np.random.default_rng(5)
-    s = build_samples(random_cameras(rng, 2), random_cameras(rng, 2), seed=1, progress=False)
+    s = build_samples(random_cameras(rng, 2, 48, 80), random_cameras(rng, 2, 48, 80), seed=1, progress=False)  # it pools globally: any size
     torch.manual_seed(0)
     net = CyberDetNet()
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)

@@ -92,7 +92,7 @@ def test_paper_vs_ours_has_every_cell(tmp_path):
 
 def test_statistic_ci_equals_scipy():
     a, b = np.array([10.0, 30.0, 20.0]), np.array([90.0, 100.0, 70.0, 95.0])
-    v, lo, hi = statistic_ci([a, b], lambda x, y: x.mean() - y.mean())
+    v, lo, hi = statistic_ci([a, b], lambda x, y: x.mean(axis=-1) - y.mean(axis=-1))  # vectorised: each resample on a leading axis
     ref = bootstrap(
         (a, b), lambda x, y: x.mean() - y.mean(), n_resamples=RESAMPLES, method="percentile", vectorized=False, rng=np.random.default_rng(0)
     ).confidence_interval
