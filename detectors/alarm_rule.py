@@ -143,7 +143,7 @@ def plot(table: list[dict], chosen: dict, km: float, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(INTERVALS), figsize=(13, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, len(INTERVALS), figsize=(13, 4.2), sharey=True)
     colours = dict(zip(THRESHOLDS, plt.cm.viridis(np.linspace(0, 0.9, len(THRESHOLDS)))))
     for ax, d in zip(axes, INTERVALS):
         for r in table:
@@ -155,15 +155,20 @@ def plot(table: list[dict], chosen: dict, km: float, path: Path) -> None:
         ax.scatter(chosen["false_alarms_per_km"], max(delays), s=160, facecolors="none", edgecolors="red", linewidths=2)
         ax.axvline(FALSE_ALARM_BUDGET, color="grey", ls="--", lw=1)
         ax.set_title(f"attack on every {d}{'st' if d == 1 else 'nd' if d == 2 else 'rd' if d == 3 else 'th'} frame", fontsize=10)
-        ax.set_xlabel(f"false-alarm onsets per km ({km:.1f} km unattacked)")
+        ax.set_xlabel("false-alarm onsets per km")
         ax.set_xscale("symlog", linthresh=0.1)
+        ax.set_xlim(left=-0.03)
     axes[0].set_ylabel("worst detection delay (frames; x at 45: missed)")
-    for t, c in colours.items():
-        axes[-1].scatter([], [], color=c, s=18, label=f"threshold {t}")
-    axes[-1].scatter([], [], s=120, facecolors="none", edgecolors="red", label=f"chosen: {chosen['confirm']} of {chosen['window']} at {chosen['threshold']}")
-    axes[-1].legend(fontsize=7, loc="upper right")
-    fig.suptitle("The gate's alarm rule on training-town validation drives (fuser, AD², SNAL / ESIA / Poltergeist)", fontsize=11)
-    fig.tight_layout()
+    handles = [axes[0].scatter([], [], color=c, s=18, label=f"threshold {t}") for t, c in colours.items()]
+    label = f"chosen: {chosen['confirm']} of the last {chosen['window']} at {chosen['threshold']}"
+    handles.append(axes[0].scatter([], [], s=120, facecolors="none", edgecolors="red", label=label))
+    handles.append(axes[0].axvline(np.nan, color="grey", ls="--", lw=1, label=f"budget {FALSE_ALARM_BUDGET} per km"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.suptitle(
+        f"The gate's alarm rule on training-town validation drives: fuser, AD², {km:.1f} km unattacked, SNAL / ESIA / Poltergeist from frame {ATTACK_START}",
+        fontsize=10,
+    )
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)

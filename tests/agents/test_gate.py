@@ -25,7 +25,7 @@ def obs(frame, speed=8.0, compass=0.0, lidar=None, cameras=None):
 
 
 class Alarms:
-    """Stub detector: attacked (P(benign) = 0.005) on the frames in `attacked`."""
+    """Stub detector: attacked (P(benign) = 0.0005) on the frames in `attacked`."""
 
     name = "stub"
 
@@ -36,7 +36,7 @@ class Alarms:
         pass
 
     def observe(self, o):
-        return np.array([0.005, 0.0, 0.995, 0.0]) if o.frame in self.attacked else np.array([0.97, 0.01, 0.01, 0.01])
+        return np.array([0.0005, 0.0, 0.9995, 0.0]) if o.frame in self.attacked else np.array([0.97, 0.01, 0.01, 0.01])
 
 
 class Driver:
@@ -105,7 +105,7 @@ def test_hold_drives_on_the_last_clean_frame_for_a_bounded_time_then_brakes():
     assert agent.seen[10:16] == [9] * 6  # six frames driven on frame 9's cameras
     braking = [c for f, c in out[16:42]]
     assert all(c.throttle == 0.0 and c.brake > 0 for c in braking)
-    assert agent.seen[16:] == list(range(44, 50))  # 2 of the last 4 suspect until frame 41; 42, 43, 44 without an alarm: back at 44
+    assert agent.seen[16:] == list(range(45, 50))  # 2 of the last 5 suspect until frame 42; 43, 44, 45 without an alarm: back at 45
 
 
 def test_hold_drops_each_suspect_frame_without_braking():
@@ -137,9 +137,9 @@ def alarm_frames(gate, suspect_frames, frames=40):
     return out
 
 
-@pytest.mark.parametrize("d", [1, 2, 3])
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
 def test_the_default_window_alarms_on_periodic_attacks_by_their_second_frame(d):
-    """Attacked on every d-th frame from frame 10: "2 in a row" never fires for d > 1; 2 of the last 4 fires on the
+    """Attacked on every d-th frame from frame 10: "2 in a row" never fires for d > 1; 2 of the last 5 fires on the
     attack's second frame, d frames after it starts, and the pure rule says the same frames."""
     attacked = set(range(10, 40, d))
     alarmed = alarm_frames(GatedAgent(Driver(), Alarms([]), "brake"), attacked)

@@ -8,7 +8,22 @@ from testbed import sweep
 from testbed.runner import without_wall_clock
 
 ray = pytest.importorskip("ray", reason="the optional extra: pip install '.[ray]'")
-ARGS = ["--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "light", "--seeds", "1", "--width", "64", "--height", "48"]
+ARGS = [
+    "--preset",
+    "mini",
+    "--agents",
+    "expert",
+    "--route",
+    "town1/smoke",
+    "--traffic",
+    "none",
+    "--seeds",
+    "1",
+    "--width",
+    "64",
+    "--height",
+    "48",
+]  # cheap runs: the backends, not the traffic, are under test
 
 
 def results(folder) -> dict:
