@@ -64,7 +64,7 @@ class RunSpec:
     height: int = 96
     blank_cameras: bool = False
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
-    fallback: str = "none"  # none, brake or hold: the detector gates a fallback controller; needs a detector
+    fallback: str = "none"  # none, brake, hold or lidar: the detector gates a fallback controller; needs a detector
     agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
 
     def record(self, route: str) -> dict:
@@ -195,7 +195,8 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
         "--fallback",
         default=d.fallback,
         choices=FALLBACK_MODES,
-        help="with --detector: on an alarm hand control to a fallback (brake: stop in lane; hold: drive on the last clean frame, then brake)",
+        help="with --detector: on an alarm hand control to a fallback (brake: stop, past any junction or zebra; "
+        "hold: drive on the last clean frame, then brake; lidar: drive on without cameras)",
     )
 
 

@@ -9,7 +9,7 @@ paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus
 fuser and safety) paper_vs_ours.md / .csv, the paper's Tables 2-4 beside ours, and claims.md, its
 headline claims checked against our intervals (reports.paper).
 
-With `--detector ad2 --fallback brake|hold` every configuration is also run gated, and
+With `--detector ad2 --fallback brake|hold|lidar` every configuration is also run gated, and
 gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
 bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
 `--video` records run.mp4 in the folder of every run the sweep runs (finished runs are not redone for it).
