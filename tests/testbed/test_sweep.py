@@ -2,18 +2,38 @@
 
 import json
 import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+
+from testbed.runner import without_wall_clock
 
 SMALL = ("--width", "64", "--height", "48")  # the expert ignores its cameras: cheap frames (the size is in the run folders' names)
 
 
-@pytest.mark.slow
-def test_mini_sweep_tables_and_resume(cli, tmp_path):
-    def sweep(out):
-        return cli("testbed.sweep", "--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", *SMALL, "--out", str(out))
+MINI = ("--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", *SMALL)
+ROOT = Path(__file__).resolve().parents[2]
 
-    proc = sweep(tmp_path)
+
+@pytest.fixture(scope="module")
+def expert_mini(tmp_path_factory):
+    """The expert's mini sweep (no attack, and ESIA on every 4th frame), run once for the module: (its folder, the
+    finished process). Tests copy the folder and build on it, as a user resumes a sweep."""
+    out = tmp_path_factory.mktemp("mini")
+    proc = subprocess.run([sys.executable, "-m", "testbed.sweep", *MINI, "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    return out, proc
+
+
+@pytest.mark.slow
+def test_mini_sweep_tables_and_resume(cli, tmp_path, expert_mini):
+    def sweep(out):
+        return cli("testbed.sweep", *MINI, "--out", str(out))
+
+    first, proc = expert_mini
+    shutil.copytree(first, tmp_path, dirs_exist_ok=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "running 2" in proc.stdout
     table = (tmp_path / "table4_esia.md").read_text()
@@ -54,6 +74,77 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path):
     assert rows[0].startswith("Agent,Config,DS,DS gated,P,P gated,R,R gated,Collisions,Collisions gated") and len(rows) == 3
     assert "esia high d=4" in rows[2] and (tmp_path / "gate_brake_ds.png").stat().st_size > 10_000
     assert (tmp_path / "table4_esia.md").read_text().count("\n") == table.count("\n")  # the paper's tables keep the agent on its own
+
+
+@pytest.mark.slow
+def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(cli, tmp_path, expert_mini):
+    """An agent that raises at frame 50 fails its runs, the sweep goes on and writes every table (the cell
+    marked), lists the failed runs with their messages, and a rerun redoes those runs only. (The expert's two
+    runs come finished from the module's mini sweep.)"""
+    shutil.copytree(expert_mini[0], tmp_path, dirs_exist_ok=True)
+    args = (
+        "testbed.sweep",
+        "--preset",
+        "mini",
+        "--agents",
+        "expert,tests/agents/faulty.py:RaisesAtFrame50",
+        "--route",
+        "town1/smoke",
+        "--traffic",
+        "none",
+        *SMALL,
+        "--out",
+        str(tmp_path),
+    )
+    proc = cli(*args)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    failed = [tmp_path / "raises50_none_64x48_s0", tmp_path / "raises50_esia_high_d4_64x48_s0"]
+    for folder in failed:
+        r = json.loads((folder / "result.json").read_text())
+        assert r["status"] == "agent_error" and r["agent_error"]["frame"] == 50
+        assert "planner lost at frame 50" in (folder / "error.txt").read_text()
+        assert str(folder / "error.txt") in proc.stderr
+    assert "2 of 4 runs failed" in proc.stderr
+    for table in ("table2_poltergeist", "table3_snal", "table4_esia", "table8_esia_criteria"):
+        assert (tmp_path / f"{table}.md").exists()
+    table = (tmp_path / "table4_esia.md").read_text()
+    assert "(agent_error x1)" in table and "| expert |" in table
+    kept = {f: f.stat().st_mtime_ns for f in tmp_path.glob("expert_*/result.json")}
+    assert len(kept) == 2 and not list(tmp_path.glob("expert_*/error.txt"))
+    proc = cli(*args)
+    assert proc.returncode == 1 and "2 of 4 runs already finished" in proc.stdout and "running 2 (2 failed before)" in proc.stdout
+    assert {f: f.stat().st_mtime_ns for f in kept} == kept
+
+
+def results(folder) -> dict:
+    """Each run's result.json, minus the wall-clock keys, by run folder name."""
+    return {p.parent.name: without_wall_clock(json.loads(p.read_text())) for p in sorted(Path(folder).glob("*/result.json"))}
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_local_backends_results(tmp_path, monkeypatch, expert_mini):
+    """The same mini sweep on Ray (`--backend ray`): the same run folders, results and tables as the local backend's."""
+    ray = pytest.importorskip("ray", reason="the optional extra: pip install '.[ray]'")
+    from testbed import sweep
+
+    monkeypatch.setenv("RAY_worker_niceness", "0")  # Ray's default, 15, starves the runs beside any other work
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    try:
+        assert sweep.main([*MINI, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    finally:
+        ray.shutdown()
+    local = expert_mini[0]
+    a, b = results(tmp_path / "ray"), results(local)
+    assert len(a) == 2 and a == b
+    for name in ("table4_esia.md", "table8_esia_criteria.csv"):
+        assert (tmp_path / "ray" / name).read_text() == (local / name).read_text()
+
+
+def test_address_needs_the_ray_backend(capsys):
+    from testbed import sweep
+
+    assert sweep.main([*MINI, "--address", "127.0.0.1:6379"]) == 2
+    assert "--address is for --backend ray" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
