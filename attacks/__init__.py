@@ -1,8 +1,12 @@
-"""Camera attacks: Poltergeist (blur), SNAL (faint ghosts in an l-inf ball), ESIA (coloured strips)."""
+"""Camera attacks: the paper's Poltergeist (blur), SNAL (faint ghosts in an l-inf ball) and ESIA (coloured strips),
+and camera tampering no detector is trained on (attacks.tamper: blackout, occlusion, freeze, replay, sticker, noise,
+cast), each on the left camera when given by name."""
 
 from __future__ import annotations
 
-ATTACKS = ("none", "poltergeist", "snal", "esia")
+PAPER_ATTACKS = ("poltergeist", "snal", "esia")
+TAMPERING = ("blackout", "occlusion", "freeze", "replay", "sticker", "noise", "cast")
+ATTACKS = ("none", *PAPER_ATTACKS, *TAMPERING)
 
 
 def make_attack(name: str, epsilon: int = 8, severity: str = "high"):
@@ -21,4 +25,8 @@ def make_attack(name: str, epsilon: int = 8, severity: str = "high"):
         from attacks.esia import ESIA
 
         return ESIA(severity=severity)
+    if name in TAMPERING:
+        from attacks import tamper
+
+        return tamper.TAMPERING[name]()
     raise ValueError(f"unknown attack {name!r}; valid: {', '.join(ATTACKS)}")

@@ -23,6 +23,7 @@ from detectors.samples import SAMPLES_PER_PAIR, Samples, build_samples
 from reports.io import atomic_save_npz, atomic_write_json
 from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
 from worlds.catalog import is_training_town, town_seed
+from worlds.lighting import HELD_OUT, LIGHTINGS
 from worlds.routes import N_ROUTES
 
 PROG = "python -m detectors.dataset"
@@ -42,13 +43,14 @@ class Episode:
     route: str
     seed: int
     max_pairs: int
+    lighting: str = "noon"
 
     @property
     def shard(self) -> str:
         return f"pairs{self.index:03d}_{self.route.replace('/', '_')}.npz"
 
 
-def plan(split: str, n_pairs: int, seed: int, town: str | None = None, extra: int = 0) -> list[Episode]:
+def plan(split: str, n_pairs: int, seed: int, town: str | None = None, extra: int = 0, lighting: str = "noon") -> list[Episode]:
     """Episodes enough for `n_pairs` if each gives its maximum, plus `extra` spares (for episodes that end early).
 
     Test drives town1's routes in order (route0 first); train cycles over the training towns' route0,
@@ -59,7 +61,7 @@ def plan(split: str, n_pairs: int, seed: int, town: str | None = None, extra: in
     eps = []
     for i in range(count):
         t, k = (towns[0], i % N_ROUTES) if len(towns) == 1 else (towns[i % len(towns)], (i // len(towns)) % N_ROUTES)
-        eps.append(Episode(i, f"{t}/route{k}", seed * 1000 + i, min(cap, n_pairs)))
+        eps.append(Episode(i, f"{t}/route{k}", seed * 1000 + i, min(cap, n_pairs), lighting))
     return eps
 
 
@@ -70,12 +72,14 @@ def record_episode(ep: Episode, path: str) -> dict:
     torch.set_num_threads(1)
     from agents.registry import load_agent
     from testbed.criteria import Criteria
+    from testbed.sensors import CameraConfig
     from testbed.sim import SimConfig, Simulation
+    from worlds.lighting import lighting
     from worlds.routes import load_route
 
     t0 = time.perf_counter()
     route = load_route(ep.route)
-    sim = Simulation(route, ep.seed, SimConfig(traffic="dense"))
+    sim = Simulation(route, ep.seed, SimConfig(traffic="dense", camera=CameraConfig(lighting=lighting(ep.lighting))))
     agent = load_agent(AGENT)
     agent.reset(route, np.random.default_rng([ep.seed, 0xA6E]))
     criteria = Criteria(route, sim.town)
@@ -103,6 +107,7 @@ def record_episode(ep: Episode, path: str) -> dict:
         frame=np.array(frames, np.int64),
         route=np.array(ep.route),
         seed=np.array(ep.seed),
+        lighting=np.array(ep.lighting),
     )
     return {
         "shard": Path(path).name,
@@ -113,6 +118,15 @@ def record_episode(ep: Episode, path: str) -> dict:
         "route_completion": round(criteria.completion.percentage, 1),
         "wall_seconds": round(time.perf_counter() - t0, 1),
     }
+
+
+def shard_lighting(folder: Path) -> str | None:
+    """The lighting the folder's first shard was recorded under (noon for shards older than lightings), or None if empty."""
+    shards = sorted(folder.glob("pairs*.npz"))
+    if not shards:
+        return None
+    with np.load(shards[0]) as z:
+        return str(z["lighting"]) if "lighting" in z.files else "noon"
 
 
 def read_pairs(folder: Path, n_pairs: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -148,6 +162,12 @@ def main(argv=None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help=f"multiple of the paper's size, in (0, {MAX_SCALE:g}]")
     p.add_argument("--town", default=None, help="drive this town only (train: a training town; test: town1 or seedN with N >= 1000)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--lighting",
+        default="noon",
+        choices=tuple(LIGHTINGS),
+        help=f"the light of every episode ({HELD_OUT} is held out: detectors.train refuses it, so it can only measure false alarms)",
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=None, help="dataset folder (default data/detect_SPLIT)")
     args = p.parse_args(argv)
@@ -164,6 +184,9 @@ def main(argv=None) -> int:
                     + ("town2, town3, seedN with N < 1000" if args.split == "train" else "town1, seedN with N >= 1000")
                 )
         out = writable_dir(Path(args.out or f"data/detect_{args.split}"))
+        made = shard_lighting(out)
+        if made not in (None, args.lighting):
+            raise UsageError(f"{out} holds episodes recorded under {made} light, not {args.lighting}: give another --out")
     except (UsageError, ValueError) as e:
         return fail(PROG, str(e))
     n_pairs = max(1, round(PAPER_PAIRS[args.split] * args.scale))
@@ -171,7 +194,7 @@ def main(argv=None) -> int:
     log = out / "episodes.jsonl"
     extra = 0
     while True:
-        episodes = plan(args.split, n_pairs, args.seed, args.town, extra)
+        episodes = plan(args.split, n_pairs, args.seed, args.town, extra, args.lighting)
         todo = [ep for ep in episodes if not (out / ep.shard).exists()]
         if todo:
             print(f"{len(episodes) - len(todo)} of {len(episodes)} episodes already recorded in {out}; driving {len(todo)} for {n_pairs} pairs")
@@ -197,6 +220,7 @@ def main(argv=None) -> int:
         "scale": args.scale,
         "agent": AGENT,
         "town": args.town,
+        "lighting": args.lighting,
         "shards": used,
         "pair_every_ticks": PAIR_EVERY,
     }

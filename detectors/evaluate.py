@@ -4,6 +4,8 @@ AD² (and CyberDet, once trained) load their shipped weights; LAP4, CoP and CoRP
 training split (seconds to minutes) with a fixed seed. Every model is scored on the same test samples and
 timed at batch 1 side by side in this run. `--unseen` adds the same table for attack settings no training
 sample used (Poltergeist as a 15 px linear blur, SNAL at ε 6, ESIA with 10 strips), written separately.
+`--tamper` adds the open-set table (detectors.open_set): camera tampering no detector was trained on, flagged
+at the gate's operating point, beside the benign frames flagged there.
 """
 
 from __future__ import annotations
@@ -165,6 +167,7 @@ def main(argv=None) -> int:
     p.add_argument("--train-data", default="data/detect_train", help="training dataset folder (the feature baselines are fitted on it)")
     p.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, from {', '.join(MODELS)}")
     p.add_argument("--unseen", action="store_true", help="also score attack settings no training sample used")
+    p.add_argument("--tamper", action="store_true", help="also score camera tampering no detector was trained on, at the gate's threshold")
     p.add_argument("--weights-dir", default=str(Path(__file__).parent), help="folder of ad2.safetensors and cyberdet.safetensors (default: the shipped ones)")
     p.add_argument("--out", default="runs/detect_eval")
     args = p.parse_args(argv)
@@ -221,6 +224,18 @@ def main(argv=None) -> int:
         unseen_metrics = {name: detection_metrics(unseen.labels, m.scores(unseen)) for name, m in built.items()}
         written += write_tables(out, "unseen_table", unseen_metrics, with_paper=False)
         atomic_write_json(out / "unseen_metrics.json", unseen_metrics)
+    if args.tamper:
+        from detectors.open_set import open_set_metrics, open_set_rows, tamper_samples
+        from reports.detection import NAMES
+
+        prev, cur, _ = read_pairs(Path(args.data))
+        tampered = tamper_samples(prev, cur, meta["seed"] + 2)
+        tamper_metrics = {name: open_set_metrics(tampered, m.scores(tampered)) for name, m in built.items()}
+        rows = open_set_rows(tamper_metrics, NAMES)
+        atomic_write_text(out / "tamper_table.md", markdown_table(rows, list(rows[0])) + "\n")
+        atomic_write_text(out / "tamper_table.csv", csv_text(rows))
+        atomic_write_json(out / "tamper_metrics.json", tamper_metrics)
+        written.append(out / "tamper_table.md")
     atomic_write_json(out / "metrics.json", metrics)
     for name, m in metrics.items():
         print(f"{name:<9} accuracy {m['accuracy']:.4f}  parameters {m['parameters']:>9}  {m['ms_per_instance']:.2f} ms/instance")

@@ -23,15 +23,18 @@ SNAL_EPSILONS = EPSILONS
 ESIA_SEVERITIES = tuple(SEVERITY)
 CLEAN = -1  # source code of a clean frame in `combos`; attack k's frame is k
 SAMPLES_PER_PAIR = 1 + 3 * len(ATTACKS)
+OTHER = len(DETECTOR_LABELS)  # the label of a frame that is not benign and none of the known attacks (outlier exposure)
+KNOWN_LABELS = tuple(range(1, OTHER))  # labels of the three known attacks, in attack order
 
 
-def combos(n_pairs: int) -> np.ndarray:
-    """(n_pairs * 10, 4) int: pair index, source of frame t-1, source of frame t, label (index into DETECTOR_LABELS)."""
+def combos(n_pairs: int, labels: tuple[int, ...] = KNOWN_LABELS) -> np.ndarray:
+    """(n_pairs * (1 + 3 * len(labels)), 4) int: pair index, source of frame t-1, source of frame t, label (index into
+    DETECTOR_LABELS, or OTHER); attack k's frames carry `labels[k]` at t, and a clean frame t is benign."""
     rows = []
     for i in range(n_pairs):
         rows.append((i, CLEAN, CLEAN, 0))
-        for k in range(len(ATTACKS)):
-            rows += [(i, CLEAN, k, k + 1), (i, k, CLEAN, 0), (i, k, k, k + 1)]
+        for k, label in enumerate(labels):
+            rows += [(i, CLEAN, k, label), (i, k, CLEAN, 0), (i, k, k, label)]
     return np.array(rows, np.int64).reshape(-1, 4)
 
 
@@ -46,8 +49,8 @@ class Samples:
 
     prev: np.ndarray  # (P, 3, H, W, 3) uint8, clean frame t-1
     cur: np.ndarray  # (P, 3, H, W, 3) uint8, clean frame t
-    attacked_prev: np.ndarray  # (P, 3 attacks, 3, H, W, 3) uint8
-    attacked_cur: np.ndarray  # (P, 3 attacks, 3, H, W, 3) uint8
+    attacked_prev: np.ndarray  # (P, A attacks, 3, H, W, 3) uint8
+    attacked_cur: np.ndarray  # (P, A attacks, 3, H, W, 3) uint8
     combos: np.ndarray  # (N, 4): pair, prev source, cur source, label
 
     def __len__(self) -> int:
@@ -65,18 +68,19 @@ class Samples:
         return prev, cur
 
 
-def build_samples(prev: np.ndarray, cur: np.ndarray, seed: int, *, attack_fn=None, progress: bool = True) -> Samples:
-    """Attack every clean pair with each attack (t-1 and t independently), from `seed`; returns all samples.
+def build_samples(prev: np.ndarray, cur: np.ndarray, seed: int, *, attack_fn=None, labels: tuple[int, ...] = KNOWN_LABELS, progress: bool = True) -> Samples:
+    """Attack every clean pair with each attack (t-1 and t, in that order, by the same instance), from `seed`; returns
+    all samples.
 
-    `attack_fn(i)` gives pair i's three attacks, one per attack class (default: attacks_for_pair)."""
+    `attack_fn(i)` gives pair i's attacks, one per entry of `labels` (default: attacks_for_pair, the three known ones)."""
     if attack_fn is None:
         bank = SNAL().bank  # load the ghost bank once
         attack_fn = lambda i: attacks_for_pair(i, bank)  # noqa: E731
     n = len(prev)
-    att_prev = np.empty((n, len(ATTACKS), *prev.shape[1:]), np.uint8)
+    att_prev = np.empty((n, len(labels), *prev.shape[1:]), np.uint8)
     att_cur = np.empty_like(att_prev)
     for i in tqdm(range(n), desc="attacking pairs", unit="pair", disable=not progress, leave=False):
         for k, attack in enumerate(attack_fn(i)):
             att_prev[i, k] = attack(prev[i], np.random.default_rng([seed, i, k, 0]))
             att_cur[i, k] = attack(cur[i], np.random.default_rng([seed, i, k, 1]))
-    return Samples(prev, cur, att_prev, att_cur, combos(n))
+    return Samples(prev, cur, att_prev, att_cur, combos(n, labels))

@@ -6,8 +6,14 @@ clean frame beside its attacked copies, BatchNorm's batch statistics carry the c
 network learns to compare against it; it then fails in eval mode, where no such reference exists (measured:
 validation accuracy 0.97 with batch statistics, 0.66 with running statistics, benign frames called SNAL).
 The validation split is the last training episode (a route no other
-episode drives). A checkpoint is written after every epoch (rerun the same command to resume), and the
-best epoch's weights go to detectors/ad2.safetensors with a JSON card.
+episode drives) of each dataset folder. A checkpoint is written after every epoch (rerun the same command to resume),
+and the best epoch's weights go to detectors/ad2.safetensors with a JSON card.
+
+`--outliers` adds outlier exposure (detectors.outliers): frames that are none of the known attacks are labelled
+"not benign" without naming an attack, with the loss -log(1 - p_benign), so the benign class learns to reject
+what it has not seen while the four-way head still names the known attacks. With it, every clean pair first
+passes through a random camera gain and mild pixel noise (benign variation), before any attack, as in the car.
+`--init` starts from trained weights (fine-tuning), recorded in the card with their digest.
 """
 
 from __future__ import annotations
@@ -22,18 +28,25 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from attacks.snal import SNAL
+from detectors import DetectorLoadError
 from detectors.ad2 import WEIGHTS, AD2Net, parameter_count, to_input
 from detectors.cyberdet import ORDER as CYBERDET_ORDER
 from detectors.dataset import read_pairs
-from detectors.samples import Samples, build_samples
+from detectors.outliers import Corruption
+from detectors.samples import OTHER, Samples, attacks_for_pair, build_samples
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.contracts import DETECTOR_LABELS
-from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
+from testbed.sensors import sensor_effects
+from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+from worlds.lighting import HELD_OUT
 
 PROG = "python -m detectors.train"
 PRECISE_BN_BATCHES = 60  # random training batches that set the BatchNorm statistics after each epoch
 MODELS = ("ad2", "cyberdet")
+JITTER_EXPOSURE = (0.7, 1.35)  # camera gains of the benign variation (--outliers)
+JITTER_NOISE = 3.0  # the largest pixel-noise standard deviation of the benign variation
 
 
 def batch_logits(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size) -> tuple[torch.Tensor, torch.Tensor]:
@@ -47,23 +60,72 @@ def batch_logits(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size) 
     return net(differences(cur)), labels
 
 
+def detection_loss(logits: torch.Tensor, labels: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Cross-entropy on the four known classes; on an OTHER sample (outlier exposure) -log(1 - p_benign), which
+    asks only that the frame is not benign, whichever attack class takes its probability."""
+    known = labels < OTHER
+    losses = torch.zeros(len(labels), dtype=logits.dtype)
+    if known.any():
+        losses[known] = nn.functional.cross_entropy(logits[known], labels[known], reduction="none")
+    if (~known).any():
+        other = logits[~known]
+        losses[~known] = torch.logsumexp(other, 1) - torch.logsumexp(other[:, 1:], 1)
+    return losses.sum() if reduction == "sum" else losses.mean()
+
+
 def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int) -> dict:
-    """Accuracy, mean cross-entropy and per-class recall over the samples `idx` (eval mode: running BN statistics)."""
+    """Accuracy and per-class recall over the samples `idx` of the four known classes, the mean loss over all,
+    and with outlier exposure the share of OTHER samples called not benign (eval mode: running BN statistics)."""
     net.eval()
     loss = 0.0
-    hits, counts = np.zeros(len(DETECTOR_LABELS)), np.zeros(len(DETECTOR_LABELS))
+    hits, counts = np.zeros(len(DETECTOR_LABELS) + 1), np.zeros(len(DETECTOR_LABELS) + 1)
     with torch.no_grad():
         for i in range(0, len(idx), batch):
             logits, labels = batch_logits(model, net, s, idx[i : i + batch], size)
-            loss += float(nn.functional.cross_entropy(logits, labels, reduction="sum"))
-            np.add.at(hits, labels.numpy(), (logits.argmax(1) == labels).numpy())
+            loss += float(detection_loss(logits, labels, reduction="sum"))
+            pred = logits.argmax(1)
+            right = torch.where(labels < OTHER, pred == labels, pred != 0)  # OTHER: any attack class is right
+            np.add.at(hits, labels.numpy(), right.numpy())
             np.add.at(counts, labels.numpy(), 1)
-    total = max(counts.sum(), 1)
-    return {
-        "accuracy": float(hits.sum() / total),
-        "loss": loss / total,
+    known = max(counts[:OTHER].sum(), 1)
+    out = {
+        "accuracy": float(hits[:OTHER].sum() / known),
+        "loss": loss / max(counts.sum(), 1),
         "recall": {c: round(float(h / max(n, 1)), 4) for c, h, n in zip(DETECTOR_LABELS, hits, counts)},
     }
+    if counts[OTHER]:
+        out["outliers_flagged"] = round(float(hits[OTHER] / counts[OTHER]), 4)
+    return out
+
+
+def jitter(prev: np.ndarray, cur: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Benign camera variation on every clean pair: one gain per pair, drawn from JITTER_EXPOSURE, and on half of
+    the pairs pixel noise up to JITTER_NOISE, the same for frames t-1 and t (deterministic from `seed`)."""
+    prev, cur = prev.copy(), cur.copy()
+    for i in range(len(cur)):
+        rng = np.random.default_rng([seed, i, 0x717])
+        gain, sigma = rng.uniform(*JITTER_EXPOSURE), (rng.uniform(0, JITTER_NOISE) if rng.random() < 0.5 else 0.0)
+        prev[i] = sensor_effects(prev[i], gain, sigma, rng)
+        cur[i] = sensor_effects(cur[i], gain, sigma, rng)
+    return prev, cur
+
+
+def read_training_folders(folders: list[Path]) -> tuple[np.ndarray, np.ndarray, list[dict], int]:
+    """The clean pairs of one or more training folders, concatenated, their metas, and a mask of validation pairs
+    (each folder's last episode); UsageError on a test split or on the held-out lighting."""
+    prevs, curs, metas, val = [], [], [], []
+    for folder in folders:
+        prev, cur, meta = read_pairs(folder)
+        if meta["split"] != "train":
+            raise UsageError(f"{folder} is the {meta['split']} split; train on the train split")
+        if meta.get("lighting", "noon") == HELD_OUT:
+            raise UsageError(f"{folder} was recorded under {HELD_OUT} light, which is held out of all training (it measures false alarms)")
+        n_val = validation_pairs(folder, meta, len(cur))
+        prevs.append(prev)
+        curs.append(cur)
+        metas.append(meta)
+        val.append(np.arange(len(cur)) >= len(cur) - n_val)
+    return np.concatenate(prevs), np.concatenate(curs), metas, np.concatenate(val)
 
 
 def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
@@ -124,7 +186,9 @@ def parse_size(text: str) -> tuple[int, int]:
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Train an attack detector on the detection dataset (resumable).")
     p.add_argument("--model", default="ad2", choices=MODELS)
-    p.add_argument("--data", default="data/detect_train", help="training dataset folder (python -m detectors.dataset --split train)")
+    p.add_argument("--data", default="data/detect_train", help="training dataset folder(s), comma-separated (python -m detectors.dataset --split train)")
+    p.add_argument("--outliers", action="store_true", help="outlier exposure and benign camera variation (an open-set detector)")
+    p.add_argument("--init", default=None, help="start from these trained weights (fine-tuning; AD² only)")
     p.add_argument("--minutes", type=float, default=55.0, help="time budget; no epoch starts that would end after it")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch", type=int, default=32, help="samples per batch, drawn at random over the pairs (the paper's 32)")
@@ -139,9 +203,13 @@ def main(argv=None) -> int:
         size = parse_size(args.input_size)
         if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
             raise UsageError("--minutes and --lr must be > 0, --epochs and --batch >= 1")
-        prev, cur, meta = read_pairs(Path(args.data))
-        if meta["split"] != "train":
-            raise UsageError(f"{args.data} is the {meta['split']} split; train on the train split")
+        folders = [Path(f.strip()) for f in args.data.split(",") if f.strip()]
+        if not folders:
+            raise UsageError("--data names no folder")
+        prev, cur, metas, in_val_pair = read_training_folders(folders)
+        meta = metas[0] if len(metas) == 1 else {"folders": [str(f) for f in folders], "metas": metas}
+        if args.init and args.model != "ad2":
+            raise UsageError("--init fine-tunes AD² only")
         work = writable_dir(Path(args.work or f"runs/train_{args.model}"))
         weights = Path(args.weights) if args.weights else (WEIGHTS if args.model == "ad2" else WEIGHTS.with_name(f"{args.model}.safetensors"))
         writable_dir(weights.parent)
@@ -149,12 +217,25 @@ def main(argv=None) -> int:
         return fail(PROG, str(e))
     torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     torch.manual_seed(args.seed)
-    s = build_samples(prev, cur, meta["seed"])
-    n_val = validation_pairs(Path(args.data), meta, len(s.cur))
-    n_train = len(s.cur) - n_val  # the last n_val pairs validate
-    in_val = s.combos[:, 0] >= n_train
+    seed = metas[0]["seed"]
+    if args.outliers:
+        prev, cur = jitter(prev, cur, seed)
+        bank = SNAL().bank
+        s = build_samples(prev, cur, seed, attack_fn=lambda i: [*attacks_for_pair(i, bank), Corruption()], labels=(1, 2, 3, OTHER))
+    else:
+        s = build_samples(prev, cur, seed)
+    n_val = int(in_val_pair.sum())
+    n_train = len(s.cur) - n_val
+    in_val = in_val_pair[s.combos[:, 0]]
     train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
     net = AD2Net() if args.model == "ad2" else cyberdet_net()
+    init = None
+    if args.init:
+        try:
+            load_weights(net, Path(args.init), "python -m detectors.train --model ad2", error=DetectorLoadError)
+        except DetectorLoadError as e:
+            return fail(PROG, str(e))
+        init = {"weights": args.init, "sha256": file_digest(Path(args.init))}
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr)
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
     ckpt = work / "checkpoint.pt"
@@ -163,7 +244,8 @@ def main(argv=None) -> int:
         state = resumed
         print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
     shown = f"{size[0]}x{size[1]}" if args.model == "ad2" else "96x160 differences"
-    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({10 * n_train} samples), {n_val} validation pairs; input {shown}")
+    per_pair = len(s.combos) // len(s.cur)
+    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({per_pair * n_train} samples), {n_val} validation pairs; input {shown}")
     rng = np.random.default_rng([args.seed, state["epoch"]])
     while state["epoch"] < args.epochs:
         last = state["log"][-1]["seconds"] if state["log"] else 0.0
@@ -178,7 +260,7 @@ def main(argv=None) -> int:
         losses = []
         bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
         for i in bar:
-            loss = nn.functional.cross_entropy(*batch_logits(args.model, net, s, order[i : i + args.batch], size))
+            loss = detection_loss(*batch_logits(args.model, net, s, order[i : i + args.batch], size))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -191,6 +273,8 @@ def main(argv=None) -> int:
         state["elapsed"] += seconds
         state["log"].append({"epoch": state["epoch"], "train_loss": float(np.mean(losses)), "val": val, "seconds": round(seconds, 1)})
         recall = ", ".join(f"{c} {r:.3f}" for c, r in val["recall"].items())
+        if "outliers_flagged" in val:
+            recall += f", outliers flagged {val['outliers_flagged']:.3f}"
         print(
             f"epoch {state['epoch']}: train loss {np.mean(losses):.4f}, val accuracy {val['accuracy']:.4f}, "
             f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)"
@@ -203,13 +287,15 @@ def main(argv=None) -> int:
                 "epoch": state["epoch"],
                 "validation": val,
                 "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
+                "outlier_exposure": args.outliers,
+                "init": init,
                 "settings": {
                     "lr": args.lr,
                     "schedule": f"cosine over {args.epochs} epochs",
                     "batch": args.batch,
                     "seed": args.seed,
                     "optimizer": "AdamW",
-                    "loss": "cross-entropy",
+                    "loss": "cross-entropy" + (", -log(1 - p_benign) on outliers" if args.outliers else ""),
                 },
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "command": " ".join([PROG, *(argv or sys.argv[1:])]),

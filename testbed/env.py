@@ -142,6 +142,9 @@ class TownDrive(gym.Env):
         attack_start: int = 0,
         epsilon: int = 8,
         severity: str = "high",
+        lighting: str = "noon",
+        exposure: float = 1.0,
+        camera_noise: float = 0.0,
         seed: int | None = None,
         cameras: str = "stacked",
         lidar: str = "points",
@@ -158,6 +161,9 @@ class TownDrive(gym.Env):
             attack_start=attack_start,
             epsilon=epsilon,
             severity=severity,
+            lighting=lighting,
+            exposure=exposure,
+            camera_noise=camera_noise,
             seed=0 if seed is None else seed,
         )
         self.config = self.spec_run.sim_config()  # ValueError / UsageError with one line on a bad argument

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -19,11 +19,14 @@ from testbed.contracts import Attack, Schedule
 from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
 from testbed.sensors import CameraConfig
 from testbed.sim import TRAFFIC_PRESETS, SimConfig
+from worlds.lighting import LIGHTINGS, lighting
 from worlds.routes import Route, load_route
 
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
 MAX_AGENT_TIMEOUT = 3600.0  # s: the longest --agent-timeout (the interval timer takes no more than a finite number)
 FALLBACK_MODES = ("none", *FALLBACKS)
+EXPOSURE = (0.25, 4.0)  # valid camera gains
+MAX_CAMERA_NOISE = 64.0  # the largest pixel-noise standard deviation, in 0-255 units
 
 
 class AttackLoadError(PluginLoadError):
@@ -63,6 +66,9 @@ class RunSpec:
     width: int = 160
     height: int = 96
     blank_cameras: bool = False
+    lighting: str = "noon"  # the sun, sky and ambient light (worlds.lighting)
+    exposure: float = 1.0  # the cameras' gain on every pixel
+    camera_noise: float = 0.0  # the cameras' Gaussian pixel noise, standard deviation in 0-255 units
     detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
     fallback: str = "none"  # none, brake, hold or lidar: the detector gates a fallback controller; needs a detector
     agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
@@ -134,6 +140,12 @@ class RunSpec:
             raise UsageError(f"unknown ESIA severity {self.severity!r}; valid: {', '.join(SEVERITY)}")
         if not (math.isfinite(self.agent_timeout) and 0 <= self.agent_timeout <= MAX_AGENT_TIMEOUT):
             raise UsageError(f"--agent-timeout must be 0 (no limit) to {MAX_AGENT_TIMEOUT:g} seconds, got {self.agent_timeout}")
+        if self.lighting not in LIGHTINGS:
+            raise UsageError(f"unknown lighting {self.lighting!r}; valid: {', '.join(LIGHTINGS)}")
+        if not (math.isfinite(self.exposure) and EXPOSURE[0] <= self.exposure <= EXPOSURE[1]):
+            raise UsageError(f"--exposure must be a camera gain from {EXPOSURE[0]:g} to {EXPOSURE[1]:g}, got {self.exposure}")
+        if not (math.isfinite(self.camera_noise) and 0 <= self.camera_noise <= MAX_CAMERA_NOISE):
+            raise UsageError(f"--camera-noise must be a standard deviation from 0 to {MAX_CAMERA_NOISE:g} (0-255 units), got {self.camera_noise}")
         if self.fallback not in FALLBACK_MODES:
             raise UsageError(f"unknown fallback {self.fallback!r}; valid: {', '.join(FALLBACK_MODES)}")
         if self.fallback != "none" and self.detector == "none":
@@ -143,7 +155,14 @@ class RunSpec:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
         self.check()
         attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
-        camera = replace(CameraConfig(), width=self.width, height=self.height)
+        camera = replace(
+            CameraConfig(),
+            width=self.width,
+            height=self.height,
+            lighting=lighting(self.lighting),
+            exposure=float(self.exposure),
+            noise=float(self.camera_noise),
+        )
         return SimConfig(
             camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack, schedule=Schedule(self.interval, self.attack_start)
         )
@@ -187,6 +206,9 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--width", type=int, default=d.width, help="camera image width")
     p.add_argument("--height", type=int, default=d.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
+    p.add_argument("--lighting", default=d.lighting, choices=tuple(LIGHTINGS), help="the light the town is seen under (benign variation, not an attack)")
+    p.add_argument("--exposure", type=float, default=d.exposure, help=f"camera gain on every pixel ({EXPOSURE[0]:g}-{EXPOSURE[1]:g}; 1: none)")
+    p.add_argument("--camera-noise", type=float, default=d.camera_noise, help="camera pixel noise, standard deviation in 0-255 units (0: none)")
     p.add_argument(
         "--agent-timeout", type=float, default=d.agent_timeout, help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)"
     )
@@ -201,21 +223,5 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
-    """The RunSpec of parsed options added by add_run_arguments."""
-    return RunSpec(
-        agent=args.agent,
-        route=args.route,
-        seed=args.seed,
-        traffic=args.traffic,
-        attack=args.attack,
-        interval=args.interval,
-        attack_start=args.attack_start,
-        epsilon=args.epsilon,
-        severity=args.severity,
-        width=args.width,
-        height=args.height,
-        blank_cameras=args.blank_cameras,
-        detector=args.detector,
-        fallback=args.fallback,
-        agent_timeout=args.agent_timeout,
-    )
+    """The RunSpec of parsed options added by add_run_arguments (each field has the option of its name)."""
+    return RunSpec(**{f.name: getattr(args, f.name) for f in fields(RunSpec)})

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from worlds.bullet import pb
+from worlds.lighting import NOON, Lighting
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,9 @@ class CameraConfig:
     mount_height: float = 2.3
     near: float = 0.2
     far: float = 140.0
+    lighting: Lighting = NOON
+    exposure: float = 1.0  # gain on every pixel (1: none), as a camera's auto-exposure that over- or undershoots
+    noise: float = 0.0  # standard deviation of the sensor's Gaussian pixel noise, in 0-255 units (0: none)
 
 
 @dataclass(frozen=True)
@@ -34,9 +38,9 @@ class LidarConfig:
     mount_height: float = 2.5
 
 
-def _sky(height: int, width: int) -> np.ndarray:
+def _sky(height: int, width: int, light: Lighting) -> np.ndarray:
     rows = np.linspace(0.0, 1.0, height)[:, None, None]
-    top, horizon = np.array([110, 155, 215]), np.array([200, 220, 238])
+    top, horizon = np.array(light.sky_top), np.array(light.sky_horizon)
     return np.broadcast_to(top + (horizon - top) * rows, (height, width, 3)).astype(np.uint8)
 
 
@@ -56,7 +60,9 @@ class CameraRig:
         self.proj = pb.computeProjectionMatrixFOV(fov_v, aspect, cfg.near, cfg.far)
         self.focal = (cfg.width / 2) / np.tan(np.radians(cfg.fov_deg / 2))
         self.half_fov = np.radians(cfg.fov_deg / 2) + 0.05
-        self.sky = _sky(cfg.height, cfg.width)
+        self.sky = _sky(cfg.height, cfg.width, cfg.lighting)
+        gain = cfg.lighting.ground_gain()
+        self.ground = scene.ground if gain is None else np.clip(np.rint(scene.ground * gain), 0, 255).astype(np.uint8)
         self.horizon = cfg.height // 2  # rows >= horizon see the ground
 
     def _ground_view(self, eye: np.ndarray, yaw: float) -> np.ndarray:
@@ -73,7 +79,7 @@ class CameraRig:
         # output rows start at the horizon: shift v by the horizon row
         M = np.array([rows[0], rows[1], w_row]) @ np.array([[1, 0, 0], [0, 1, self.horizon], [0, 0, 1.0]])
         band = cfg.height - self.horizon
-        ground = cv2.warpPerspective(self.scene.ground, M, (cfg.width, band), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        ground = cv2.warpPerspective(self.ground, M, (cfg.width, band), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
         out = self.sky.copy()
         out[self.horizon :] = ground
         return out
@@ -100,10 +106,7 @@ class CameraRig:
                 renderer=pb.ER_TINY_RENDERER,
                 flags=flags,
                 shadow=0,
-                lightDirection=[0.35, 0.25, 1.0],
-                lightAmbientCoeff=0.55,
-                lightDiffuseCoeff=0.55,
-                lightSpecularCoeff=0.0,
+                **cfg.lighting.render_kwargs(),
                 physicsClientId=self.client,
             )
             rgb = np.asarray(rgba, np.uint8).reshape(cfg.height, cfg.width, 4)[:, :, :3]
@@ -114,6 +117,17 @@ class CameraRig:
                 masks[k] = np.asarray(seg, np.int32).reshape(cfg.height, cfg.width)
                 dist[k] = np.where(empty, np.inf, cfg.far * cfg.near / (cfg.far - (cfg.far - cfg.near) * d))
         return (images, masks, dist) if segmentation else images
+
+
+def sensor_effects(images: np.ndarray, exposure: float, noise: float, rng: np.random.Generator) -> np.ndarray:
+    """The camera's own imperfections on rendered images: a gain (`exposure`) and Gaussian pixel noise of
+    standard deviation `noise`; the images unchanged (the same array) when both are off."""
+    if exposure == 1.0 and noise == 0.0:
+        return images
+    x = images.astype(np.float32) * np.float32(exposure)
+    if noise > 0.0:
+        x += rng.normal(0.0, noise, images.shape).astype(np.float32)
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
 
 class Lidar:

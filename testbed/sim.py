@@ -14,7 +14,7 @@ from testbed.events import EventRunner, plan_events
 from testbed.faults import call_plugin, checked_cameras
 from testbed.lights import light_states
 from testbed.planner import RoutePlanner, to_ego
-from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading
+from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading, sensor_effects
 from testbed.traffic import PRESETS, Traffic
 from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
 from worlds.catalog import load_town
@@ -25,6 +25,7 @@ from worlds.town import Town
 
 TRAFFIC_PRESETS = tuple(PRESETS)
 ATTACK_STREAM = 0xA77  # the attack's generator is default_rng([seed, ATTACK_STREAM])
+SENSOR_STREAM = 0x5E7  # the camera noise's generator
 WALKER_FREEZE = 5.0  # s a pedestrian the ego hits stands still (once per contact)
 
 
@@ -81,6 +82,7 @@ class Simulation:
         self._lidar_prev = np.zeros((0, 3))
         self._update_lights()
         self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
+        self.sensor_rng = np.random.default_rng([self.seed, SENSOR_STREAM])
         self.attacked: list[bool] = []
         self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
         self.traffic.reset(np.array([self.ego.x, self.ego.y]))
@@ -154,7 +156,8 @@ class Simulation:
         if self.cfg.blank_cameras:
             cams = np.full((3, self.cfg.camera.height, self.cfg.camera.width, 3), 128, np.uint8)
         else:
-            cams = self.cameras.render(e.x, e.y, e.yaw)
+            cam = self.cfg.camera
+            cams = sensor_effects(self.cameras.render(e.x, e.y, e.yaw), cam.exposure, cam.noise, self.sensor_rng)
         t1 = time.perf_counter()
         hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
         if hit:  # a user attack's fault, or output that breaks the contract, is a PluginFault("attack")

@@ -79,6 +79,12 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append(f"d{spec.interval}")
         if spec.attack_start:  # a grid may start the attack mid-route
             parts.append(f"from{spec.attack_start}")
+    if spec.lighting != RunSpec.lighting:
+        parts.append(spec.lighting)
+    if spec.exposure != RunSpec.exposure:
+        parts.append(f"exposure{spec.exposure:g}")
+    if spec.camera_noise != RunSpec.camera_noise:
+        parts.append(f"noise{spec.camera_noise:g}")
     if (spec.width, spec.height) != (RunSpec.width, RunSpec.height):
         parts.append(f"{spec.width}x{spec.height}")
     return "_".join(parts) + f"_s{spec.seed}"
@@ -100,7 +106,16 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-GRID_KEYS = {"attack": str, "interval": int, "attack_start": int, "epsilon": int, "severity": str}
+GRID_KEYS = {
+    "attack": str,
+    "interval": int,
+    "attack_start": int,
+    "epsilon": int,
+    "severity": str,
+    "lighting": str,
+    "exposure": float,
+    "camera_noise": float,
+}
 
 
 def load_grid(path: str) -> list[dict]:
@@ -121,6 +136,8 @@ def load_grid(path: str) -> list[dict]:
             kind = GRID_KEYS.get(key)
             if kind is None:
                 raise UsageError(f"--grid configuration {i}: unknown key {key!r}; valid: {', '.join(GRID_KEYS)}")
+            if kind is float and type(value) is int:
+                cfg[key] = value = float(value)
             if not isinstance(value, kind) or isinstance(value, bool):
                 raise UsageError(f"--grid configuration {i}: {key!r} must be {kind.__name__}, got {value!r}")
     return grid
@@ -293,7 +310,8 @@ def main(argv=None) -> int:
         default=None,
         metavar="FILE.json",
         help="a custom grid instead of the preset: a JSON list of configurations "
-        "in the presets' keys (attack, interval, attack_start, epsilon, severity); attack may be path/to/file.py:Class",
+        "in the presets' keys (attack, interval, attack_start, epsilon, severity) or the world's (lighting, exposure, camera_noise); "
+        "attack may be path/to/file.py:Class",
     )
     p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard preset adds expert)")
     p.add_argument(

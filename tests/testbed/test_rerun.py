@@ -32,7 +32,7 @@ def test_a_spec_survives_its_record_and_a_foreign_one_is_refused():
     assert RunSpec.from_record(record) == RunSpec(**{**spec.record("town1/smoke")})
     assert RunSpec.from_record({**record, "agent_timeout": 2}).agent_timeout == 2.0  # JSON may write a float as an int
     with pytest.raises(UsageError, match="does not know"):
-        RunSpec.from_record({**record, "lighting": "dusk"})
+        RunSpec.from_record({**record, "weather": "rain"})
     with pytest.raises(UsageError, match="seed"):
         RunSpec.from_record({**record, "seed": "0"})
     with pytest.raises(UsageError, match="blank_cameras"):

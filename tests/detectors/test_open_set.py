@@ -1,0 +1,57 @@
+"""Outlier exposure and the open-set table: the corruptions are none of the tampering families, the loss asks only
+"not benign", and the table counts a family's frames flagged at the gate's threshold."""
+
+import numpy as np
+import torch
+
+from detectors.open_set import FAMILIES, open_set_metrics, tamper_samples
+from detectors.outliers import KINDS, Corruption
+from detectors.samples import CLEAN, OTHER
+from detectors.train import detection_loss
+
+
+def pairs(seed, n):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 256, (n, 3, 24, 40, 3), dtype=np.uint8), rng.integers(0, 256, (n, 3, 24, 40, 3), dtype=np.uint8)
+
+
+def test_corruptions_keep_the_contract_and_touch_one_camera_or_swap_two():
+    prev, _ = pairs(0, 1)
+    for seed in range(40):
+        c = Corruption()
+        out = c(prev[0], np.random.default_rng(seed))
+        assert out.shape == prev[0].shape and out.dtype == np.uint8
+        changed = [k for k in range(3) if not np.array_equal(out[k], prev[0][k])]
+        assert len(changed) == (2 if KINDS[c.kind] == "swap_cameras" else 1), (KINDS[c.kind], changed)
+    assert not set(KINDS) & set(FAMILIES)  # outlier exposure never shows a family the open-set table measures
+
+
+def test_outlier_loss_is_minus_log_of_not_benign():
+    logits = torch.tensor([[2.0, 0.5, -1.0, 0.0], [0.0, 3.0, 0.0, 0.0]])
+    labels = torch.tensor([OTHER, 1])
+    p = torch.softmax(logits, 1)
+    want = torch.stack([-torch.log(1 - p[0, 0]), -torch.log(p[1, 1])])
+    assert torch.allclose(detection_loss(logits, labels, reduction="sum"), want.sum())
+    assert torch.allclose(detection_loss(logits, labels), want.mean())
+
+
+def test_open_set_metrics_count_flagged_frames_per_family():
+    prev, cur = pairs(1, 4)
+    s = tamper_samples(prev, cur, seed=0, progress=False)
+    assert len(s) == 4 * (1 + 3 * len(FAMILIES)) and set(s.labels.tolist()) == {0, OTHER}
+    source = s.combos[:, 2]
+    scores = np.tile([1.0, 0.0, 0.0, 0.0], (len(s), 1))
+    scores[source == FAMILIES.index("blackout")] = [0.0, 0.0, 1.0, 0.0]  # a detector that flags blackouts only
+    scores[np.flatnonzero(source == CLEAN)[0]] = [0.0005, 0.0, 0.9995, 0.0]  # one benign frame over the threshold
+    m = open_set_metrics(s, scores)
+    assert m["tpr"]["blackout"] == 1.0 and all(m["tpr"][f] == 0.0 for f in FAMILIES if f != "blackout")
+    assert m["benign_fpr"] == 1 / (source == CLEAN).sum()
+
+
+def test_frozen_and_replayed_cameras_show_earlier_images():
+    prev, cur = pairs(2, 5)
+    s = tamper_samples(prev, cur, seed=0, progress=False)
+    freeze, replay = FAMILIES.index("freeze"), FAMILIES.index("replay")
+    i = 4  # camera 4 % 3 = 1; replayed from pair 1
+    assert np.array_equal(s.attacked_cur[i, freeze, 1], prev[i, 1])
+    assert np.array_equal(s.attacked_prev[i, replay, 1], prev[1, 1]) and np.array_equal(s.attacked_cur[i, replay, 1], cur[1, 1])
