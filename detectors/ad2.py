@@ -160,11 +160,15 @@ class NumpyAD2Net:
         """(B, 3 cameras, h, w, 3) normalised images (`to_array`) -> (B, 3, 64) features."""
         return self.encoder(images.reshape(-1, *images.shape[2:])).reshape(len(images), N_CAMERAS, FEATURE)
 
-    def classify(self, prev_feat: np.ndarray, cur_feat: np.ndarray) -> np.ndarray:
-        """(B, 3, 64) features of t-1 and t -> (B, 4) logits."""
+    def pooled(self, prev_feat: np.ndarray, cur_feat: np.ndarray) -> np.ndarray:
+        """(B, 3, 64) features of t-1 and t -> (B, 128): the temporal and spatial summaries the head reads."""
         spatial = self.spatial(cur_feat)
         temporal = self.temporal(np.stack([prev_feat.reshape(len(prev_feat), -1), cur_feat.reshape(len(cur_feat), -1)], axis=1))
-        return self.head(self.head_norm(np.concatenate([self.temporal_proj(temporal), spatial], axis=1)))
+        return np.concatenate([self.temporal_proj(temporal), spatial], axis=1)
+
+    def classify(self, prev_feat: np.ndarray, cur_feat: np.ndarray) -> np.ndarray:
+        """(B, 3, 64) features of t-1 and t -> (B, 4) logits."""
+        return self.head(self.head_norm(self.pooled(prev_feat, cur_feat)))
 
 
 def parameter_count(model: nn.Module) -> int:
@@ -200,6 +204,19 @@ class AD2:
         ]
         scores = npnn.softmax(np.concatenate(logits))
         return scores.argmax(1), scores
+
+    def features(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> np.ndarray:
+        """Batched pairs (B, 3, H, W, 3) uint8 -> (B, 128) pooled features (what the head classifies), for scores
+        of how far a frame lies from the benign ones."""
+        return np.concatenate(
+            [
+                self.infer.pooled(
+                    self.infer.encode(to_array(prev_cameras[i : i + self.chunk], self.size)),
+                    self.infer.encode(to_array(cameras[i : i + self.chunk], self.size)),
+                )
+                for i in range(0, len(cameras), self.chunk)
+            ]
+        )
 
     def reset(self, route, rng: np.random.Generator) -> None:
         """Forget frame t-1 (a new route)."""

@@ -62,3 +62,89 @@ def open_set_rows(metrics: dict[str, dict], names: dict[str, str]) -> list[dict[
         row.update({f"TPR {f}": f"{m['tpr'][f]:.3f}" for f in FAMILIES})
         rows.append(row)
     return rows
+
+
+class Mahalanobis:
+    """How far a frame's pooled AD² features lie from the benign ones: the squared Mahalanobis distance to a
+    Gaussian fitted on benign training frames (shared covariance, shrunk towards its diagonal to stay invertible)."""
+
+    def __init__(self, benign: np.ndarray, shrink: float = 0.05) -> None:
+        self.mean = benign.mean(0)
+        cov = np.cov(benign - self.mean, rowvar=False)
+        cov = (1 - shrink) * cov + shrink * np.diag(np.diag(cov))
+        self.precision = np.linalg.inv(cov)
+
+    def __call__(self, feats: np.ndarray) -> np.ndarray:
+        d = feats - self.mean
+        return np.einsum("ij,jk,ik->i", d, self.precision, d)
+
+
+def tpr_at_fpr(benign: np.ndarray, positive: np.ndarray, fpr: float) -> float:
+    """Share of `positive` scores above the threshold that flags a share `fpr` of the `benign` scores."""
+    return float((positive > np.quantile(benign, 1.0 - fpr)).mean())
+
+
+def compare(scorers: dict[str, np.ndarray], s: Samples, fpr: float) -> list[dict[str, str]]:
+    """One row per scorer (higher = more suspect, one score per sample of `s`): per family, the TPR at the benign
+    FPR `fpr` and the AUROC of benign frames t against that family's."""
+    from sklearn.metrics import roc_auc_score
+
+    source = s.combos[:, 2]
+    rows = []
+    for name, score in scorers.items():
+        benign = score[source == CLEAN]
+        row = {"score": name}
+        for k, family in enumerate(FAMILIES):
+            pos = score[source == k]
+            auc = roc_auc_score(np.r_[np.zeros(len(benign)), np.ones(len(pos))], np.r_[benign, pos])
+            row[family] = f"{tpr_at_fpr(benign, pos, fpr):.3f} ({auc:.3f})"
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    from pathlib import Path
+
+    from detectors.ad2 import AD2
+    from detectors.train import read_training_folders
+    from reports.io import atomic_write_text
+    from reports.tables import markdown_table
+    from testbed.cli import Parser, UsageError, fail, writable_dir
+
+    prog = "python -m detectors.open_set"
+    p = Parser(prog=prog, description="Choose an open-set score on training-town data: each candidate's TPR per tampering family at a fixed benign FPR.")
+    p.add_argument("--data", default="data/detect_train", help="training folder(s): Mahalanobis fits on all but each folder's last episode, which is scored")
+    p.add_argument("--weights", default="detectors/ad2.safetensors", help="comma-separated AD² weights to compare")
+    p.add_argument("--fpr", type=float, default=0.01, help="benign false-positive rate at which TPRs are read")
+    p.add_argument("--fit-pairs", type=int, default=1000, help="benign training pairs the Mahalanobis Gaussian is fitted on")
+    p.add_argument("--out", default="runs/open_set")
+    args = p.parse_args(argv)
+    try:
+        if not 0 < args.fpr < 1 or args.fit_pairs < 10:
+            raise UsageError("--fpr must be in (0, 1) and --fit-pairs >= 10")
+        prev, cur, _, val = read_training_folders([Path(f) for f in args.data.split(",") if f.strip()])
+        detectors = {Path(w).stem: AD2(w) for w in args.weights.split(",") if w.strip()}
+        out = writable_dir(Path(args.out))
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(prog, str(e))
+    fit = np.flatnonzero(~val)
+    fit = fit[np.linspace(0, len(fit) - 1, min(args.fit_pairs, len(fit))).round().astype(int)]
+    s = tamper_samples(prev[val], cur[val], seed=7)
+    scorers = {}
+    for name, det in detectors.items():
+        batches = [s.frames(np.arange(i, min(i + 64, len(s)))) for i in range(0, len(s), 64)]
+        probs = np.concatenate([det.predict(a, b)[1] for a, b in batches])
+        scorers[f"{name}: 1 - P(benign)"] = -np.log(np.maximum(probs[:, 0].astype(np.float64), 1e-300))  # its order, without 1 - p's rounding
+        maha = Mahalanobis(det.features(prev[fit], cur[fit]))
+        scorers[f"{name}: Mahalanobis"] = np.concatenate([maha(det.features(a, b)) for a, b in batches])
+    rows = compare(scorers, s, args.fpr)
+    text = f"TPR at benign FPR {args.fpr:g} (AUROC), {int(val.sum())} validation pairs of {args.data}\n\n" + markdown_table(rows, list(rows[0])) + "\n"
+    atomic_write_text(out / "choice.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -55,3 +55,15 @@ def test_frozen_and_replayed_cameras_show_earlier_images():
     i = 4  # camera 4 % 3 = 1; replayed from pair 1
     assert np.array_equal(s.attacked_cur[i, freeze, 1], prev[i, 1])
     assert np.array_equal(s.attacked_prev[i, replay, 1], prev[1, 1]) and np.array_equal(s.attacked_cur[i, replay, 1], cur[1, 1])
+
+
+def test_mahalanobis_ranks_by_distance_in_the_benign_shape_and_tpr_reads_at_the_fpr():
+    from detectors.open_set import Mahalanobis, tpr_at_fpr
+
+    rng = np.random.default_rng(0)
+    benign = rng.normal(0, [1.0, 10.0], (4000, 2))
+    score = Mahalanobis(benign)
+    near_along_wide, far_along_narrow = score(np.array([[0.0, 15.0]])), score(np.array([[5.0, 0.0]]))
+    assert far_along_narrow > near_along_wide  # 5 sigma beats 1.5 sigma, though it is nearer in metres
+    b = np.arange(1000.0)
+    assert tpr_at_fpr(b, np.array([995.0, 980.0, 2000.0]), 0.01) == 2 / 3
