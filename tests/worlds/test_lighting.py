@@ -23,17 +23,22 @@ def test_dusk_is_darker_and_warmer_than_noon_and_overcast_flatter():
 
 
 def test_each_lighting_renders_a_different_image():
-    from testbed.sim import Simulation
+    from testbed.sensors import CameraRig
+    from worlds.catalog import load_town
     from worlds.routes import load_route
+    from worlds.scene import Scene
 
+    route = load_route("town1/smoke")
+    scene = Scene(load_town("town1"))
+    x, y = route.waypoints[0]
+    yaw = float(np.arctan2(*route.forward[0][::-1]))
     means = {}
-    for name in LIGHTINGS:
-        spec = RunSpec(route="town1/smoke", traffic="none", width=64, height=48, lighting=name)
-        sim = Simulation(load_route("town1/smoke"), 0, spec.sim_config())
-        try:
-            means[name] = sim.reset().cameras.astype(float).mean()
-        finally:
-            sim.close()
+    try:
+        for name in LIGHTINGS:
+            camera = RunSpec(width=64, height=48, lighting=name).sim_config().camera
+            means[name] = CameraRig(scene, camera).render(float(x), float(y), yaw).astype(float).mean()
+    finally:
+        scene.close()
     assert len(set(means.values())) == len(LIGHTINGS)
     assert means["dusk"] < means["noon"] - 20
 
