@@ -70,21 +70,38 @@ PER_IMAGE = (pixelate, mirror, shift, posterize, jpeg, wave)
 KINDS = tuple(f.__name__ for f in PER_IMAGE) + ("swap_cameras",)
 
 
+def box(shape: tuple[int, int], rng: np.random.Generator) -> tuple[int, int, int, int]:
+    """A random box covering 15-50 % of an image of `shape` (rows, columns): first row, end row, first column, end column."""
+    h, w = shape
+    bh, bw = (max(8, int(round(side * np.sqrt(rng.uniform(0.15, 0.5))))) for side in (h, w))
+    y, x = int(rng.integers(0, h - bh + 1)), int(rng.integers(0, w - bw + 1))
+    return y, y + bh, x, x + bw
+
+
 class Corruption:
-    """One outlier-exposure "attack": its kind and camera are drawn on the first call and kept (a fault persists), its
-    settings (block size, shift, quality, ...) on every call; called as attacks are, `corruption(cameras, rng)`."""
+    """One outlier-exposure "attack": its kind, camera and, for half of them, a box it stays inside are drawn on the
+    first call and kept (a fault persists); its settings (block size, shift, quality, ...) on every call. Called as
+    attacks are, `corruption(cameras, rng)`."""
 
     name = "corruption"
 
     def __init__(self) -> None:
         self.kind: int | None = None
         self.camera = 0
+        self.local: tuple[int, int, int, int] | None = None
 
     def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.kind is None:
             self.kind, self.camera = int(rng.integers(len(KINDS))), int(rng.integers(3))
+            if rng.random() < 0.5:
+                self.local = box(cameras.shape[1:3], rng)
         if self.kind == len(PER_IMAGE):
             return swap_cameras(cameras, rng)
         out = cameras.copy()
-        out[self.camera] = PER_IMAGE[self.kind](np.ascontiguousarray(cameras[self.camera]), rng)
+        img = np.ascontiguousarray(cameras[self.camera])
+        if self.local:  # inside a box only: a faulty region of the sensor
+            y0, y1, x0, x1 = self.local
+            out[self.camera, y0:y1, x0:x1] = PER_IMAGE[self.kind](np.ascontiguousarray(img[y0:y1, x0:x1]), rng)
+        else:
+            out[self.camera] = PER_IMAGE[self.kind](img, rng)
         return out
