@@ -10,6 +10,7 @@ at the gate's operating point, beside the benign frames flagged there.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -186,6 +187,7 @@ def main(argv=None) -> int:
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them
+    t0 = time.perf_counter()
     test = load_samples(Path(args.data))
     train = load_samples(Path(args.train_data)) if needs_train else None
     try:
@@ -225,18 +227,35 @@ def main(argv=None) -> int:
         written += write_tables(out, "unseen_table", unseen_metrics, with_paper=False)
         atomic_write_json(out / "unseen_metrics.json", unseen_metrics)
     if args.tamper:
-        from detectors.open_set import open_set_metrics, open_set_rows, tamper_samples
-        from reports.detection import NAMES
+        from detectors.open_set import open_set_metrics, tamper_samples
+        from reports.detection import open_set_rows
 
         prev, cur, _ = read_pairs(Path(args.data))
         tampered = tamper_samples(prev, cur, meta["seed"] + 2)
         tamper_metrics = {name: open_set_metrics(tampered, m.scores(tampered)) for name, m in built.items()}
-        rows = open_set_rows(tamper_metrics, NAMES)
+        rows = open_set_rows(tamper_metrics)
         atomic_write_text(out / "tamper_table.md", markdown_table(rows, list(rows[0])) + "\n")
         atomic_write_text(out / "tamper_table.csv", csv_text(rows))
         atomic_write_json(out / "tamper_metrics.json", tamper_metrics)
         written.append(out / "tamper_table.md")
     atomic_write_json(out / "metrics.json", metrics)
+    from reports.publish import MANIFEST, evaluation_manifest
+    from testbed.record import learned_files
+
+    plugins = [m.detector for m in built.values() if isinstance(m, PairModel)] + [SNAL()]
+    if {"cop", "corp"} & set(built):
+        from agents.fuser.agent import WEIGHTS as FUSER_WEIGHTS
+        from testbed.weights import learned_file
+
+        plugins.append(type("Encoder", (), {"learned_files": learned_file(FUSER_WEIGHTS)}))  # CoP / CoRP's CNN
+    inputs = {"test": {k: meta.get(k) for k in ("split", "pairs", "samples", "seed", "scale", "town", "lighting", "shards")}}
+    if train is not None:
+        train_meta = json.loads((Path(args.train_data) / "meta.json").read_text())
+        inputs["train"] = {k: train_meta.get(k) for k in ("split", "pairs", "samples", "seed", "scale", "town", "lighting", "shards")}
+    command = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
+    wall = time.perf_counter() - t0
+    manifest = evaluation_manifest(study="detection", command=command, learned_files=learned_files(*plugins), wall_seconds=wall, inputs=inputs)
+    atomic_write_json(out / MANIFEST, manifest)
     for name, m in metrics.items():
         print(f"{name:<9} accuracy {m['accuracy']:.4f}  parameters {m['parameters']:>9}  {m['ms_per_instance']:.2f} ms/instance")
     for path in [*written, out / "roc.png", out / "confusion.png", out / "samples.png", out / "metrics.json"]:

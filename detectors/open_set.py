@@ -54,16 +54,6 @@ def open_set_metrics(s: Samples, scores: np.ndarray, threshold: float = THRESHOL
     return out
 
 
-def open_set_rows(metrics: dict[str, dict], names: dict[str, str]) -> list[dict[str, str]]:
-    """One table row per model: the benign FPR at the gate's threshold, then the TPR per family."""
-    rows = []
-    for model, m in metrics.items():
-        row = {"Method": names.get(model, model), "benign FPR": f"{m['benign_fpr']:.3f}"}
-        row.update({f"TPR {f}": f"{m['tpr'][f]:.3f}" for f in FAMILIES})
-        rows.append(row)
-    return rows
-
-
 class Mahalanobis:
     """How far a frame's pooled AD² features lie from the benign ones: the squared Mahalanobis distance to a
     Gaussian fitted on benign training frames (shared covariance, shrunk towards its diagonal to stay invertible)."""

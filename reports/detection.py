@@ -78,6 +78,16 @@ def table6_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
     return rows
 
 
+def open_set_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
+    """The open-set table: per model the benign FPR at the gate's threshold, then the TPR of each tampering family."""
+    rows = []
+    for model, m in metrics.items():
+        row = {"Method": NAMES.get(model, model), "benign FPR": f"{m['benign_fpr']:.3f}"}
+        row.update({f"TPR {family}": f"{tpr:.3f}" for family, tpr in m["tpr"].items()})
+        rows.append(row)
+    return rows
+
+
 def roc_png(path, labels: np.ndarray, scores: dict[str, np.ndarray], title: str) -> None:
     """One panel per class: the one-vs-rest ROC curve of every model."""
     fig, axes = plt.subplots(1, len(DETECTOR_LABELS), figsize=(4 * len(DETECTOR_LABELS), 3.8), squeeze=False)

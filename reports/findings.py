@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reports.detection import open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
@@ -27,6 +28,7 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
     "paper": ("The paper's attack grid (Tables 2-4 and claims a-d)", "python -m testbed.sweep --preset paper --seeds 0,1,2"),
     "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --grid GRID.json --detector ad2 --fallback FALLBACK --seeds 0,1,2"),
     "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
+    "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
 }
 FIGURES = "figures"
 
@@ -38,13 +40,15 @@ class Study:
     name: str
     manifest: dict
     results: list[dict]
+    metrics: dict[str, dict]  # an offline evaluation's metrics files by stem (e.g. "metrics"), empty for a sweep
 
 
 def load_study(folder: Path) -> Study | None:
     """The study in `folder` (None if it has no manifest)."""
     if not (folder / MANIFEST).is_file():
         return None
-    return Study(folder.name, json.loads((folder / MANIFEST).read_text()), [r for _, r in read_runs(folder)])
+    metrics = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*metrics.json"))}
+    return Study(folder.name, json.loads((folder / MANIFEST).read_text()), [r for _, r in read_runs(folder)], metrics)
 
 
 def stale_files(manifest: dict) -> list[str]:
@@ -164,7 +168,34 @@ def leaderboard_section(study: Study) -> tuple[list[str], dict]:
     ], {}
 
 
-SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section}
+def detection_section(study: Study) -> tuple[list[str], dict]:
+    m = study.metrics
+    lines = [
+        "### Table 5: accuracy, and AUC, TPR and FPR per class (ours / the paper's)",
+        "",
+        markdown_table(rows := table5_rows(m["metrics"]), list(rows[0])),
+        "",
+        "### Table 6: size and time per instance (ours at batch 1 on one CPU core / the paper's on a GPU)",
+        "",
+        markdown_table(rows := table6_rows(m["metrics"]), list(rows[0])),
+        "",
+    ]
+    if "unseen_metrics" in m:
+        lines += ["### Attack settings no training sample used", "", markdown_table(rows := table5_rows(m["unseen_metrics"], False), list(rows[0])), ""]
+    if "tamper_metrics" in m:
+        threshold = next(iter(m["tamper_metrics"].values()))["threshold"]
+        lines += [
+            "### Camera tampering no detector was trained on",
+            "",
+            f"Share of tampered frames flagged at the gate's threshold (attack probability >= {threshold}), beside the benign frames flagged there.",
+            "",
+            markdown_table(rows := open_set_rows(m["tamper_metrics"]), list(rows[0])),
+            "",
+        ]
+    return lines, {}
+
+
+SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section, "detection": detection_section}
 
 
 def render(results_dir: Path) -> tuple[str, dict]:
@@ -181,7 +212,7 @@ def render(results_dir: Path) -> tuple[str, dict]:
     figures: dict = {}
     for name, (title, command) in STUDIES.items():
         study = load_study(results_dir / name)
-        if study is None or not study.results:
+        if study is None or not (study.results or study.metrics):
             lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish`.", ""]
             continue
         body, figs = SECTIONS[name](study)

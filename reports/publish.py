@@ -68,13 +68,49 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
     }
 
 
+def evaluation_manifest(*, study: str, command: str, learned_files: dict[str, str], wall_seconds: float, inputs: dict) -> dict:
+    """The manifest of a study made by one offline command (e.g. the detection evaluation), in the keys of a sweep's,
+    with `inputs` saying what it read (e.g. the datasets' meta)."""
+    from testbed.record import provenance
+
+    prov = provenance()
+    return {
+        "study": study,
+        "runs": 1,
+        "planned_runs": 1,
+        "commands": [command],
+        "commits": [prov.get("commit") or "none"],
+        "dirty": bool(prov.get("dirty")),
+        "learned_files": dict(sorted(learned_files.items())),
+        "first_run": prov["date"],
+        "last_run": prov["date"],
+        "wall_seconds": round(wall_seconds, 1),
+        "machines": [{k: prov.get(k) for k in ("cpu", "python", "platform", "requirements_sha256", "packages")}],
+        "inputs": inputs,
+    }
+
+
+def publish_evaluation(source: Path, dest: Path) -> dict:
+    """Copy an offline evaluation's manifest, metrics and tables (its *.json, *.md and *.csv, no figures) into `dest`."""
+    info = json.loads((source / MANIFEST).read_text())
+    for old in dest.glob("*"):
+        if old.is_file() and old.suffix in (".md", ".csv", ".json"):
+            old.unlink()
+    for f in sorted([*source.glob("*.json"), *source.glob("*.md"), *source.glob("*.csv")]):
+        atomic_write_text(dest / f.name, f.read_text())
+    return info
+
+
 def publish(source: Path, dest: Path, planned: int, command: str | None = None) -> dict:
-    """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest."""
+    """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest.
+    An offline evaluation's folder (a manifest.json and no result.json) is copied as it is."""
     if source.resolve() == dest.resolve():
         raise PublishError(f"{source} is the study folder itself: publish a sweep folder into it")
     runs = read_runs(source)
+    if not runs and (source / MANIFEST).is_file():
+        return publish_evaluation(source, dest)
     if not runs:
-        raise PublishError(f"{source} holds no finished run (result.json)")
+        raise PublishError(f"{source} holds no finished run (result.json) and no evaluation's manifest.json")
     results = [r for _, r in runs]
     log = source / SWEEP_LOG
     invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []

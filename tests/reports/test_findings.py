@@ -94,3 +94,27 @@ def test_the_committed_results_page_is_the_render_of_results():
     """docs/results.md cannot drift from results/: refresh it with `python -m reports.findings`."""
     text, _ = render(REPO / "results")
     assert (REPO / "docs" / "results.md").read_text() == text, "docs/results.md is not the render of results/: run python -m reports.findings"
+
+
+def test_a_detection_evaluation_is_published_as_is_and_rendered_with_its_tables(tmp_path):
+    from reports.publish import evaluation_manifest
+
+    per_class = {c: {"auc": 0.99, "tpr": 0.98, "fpr": 0.01} for c in ("benign", "poltergeist", "snal", "esia")}
+    metrics = {"ad2": {"accuracy": 0.987, "per_class": per_class, "parameters": 1102532, "ms_per_instance": 4.2, "input": "48x80"}}
+    tamper = {"ad2": {"threshold": 0.999, "benign_fpr": 0.004, "tpr": {"blackout": 0.93, "freeze": 0.41}}}
+    src = tmp_path / "eval"
+    src.mkdir()
+    (src / "metrics.json").write_text(json.dumps(metrics))
+    (src / "tamper_metrics.json").write_text(json.dumps(tamper))
+    (src / "table5.md").write_text("| table |\n")
+    (src / "roc.png").write_bytes(b"png")
+    shipped = {"detectors/ad2.safetensors": file_digest(REPO / "detectors/ad2.safetensors")}
+    manifest = evaluation_manifest(study="detection", command="python -m detectors.evaluate --tamper", learned_files=shipped, wall_seconds=90.0, inputs={})
+    (src / "manifest.json").write_text(json.dumps(manifest))
+    results = tmp_path / "results"
+    publish(src, results / "detection", planned=1)
+    assert sorted(p.name for p in (results / "detection").iterdir()) == ["manifest.json", "metrics.json", "table5.md", "tamper_metrics.json"]  # no figures
+    text, _ = render(results)
+    section = text[text.index("## Detection offline") :]
+    assert "stale" not in section.splitlines()[0] and "python -m detectors.evaluate --tamper" in section
+    assert "| AD² | 0.987 / " in section and "| AD² | 0.004 | 0.930 | 0.410 |" in section and "TPR blackout" in section
