@@ -1,5 +1,5 @@
 """`python -m reports.publish SOURCE results/STUDY --planned N`: a sweep folder (or a detection evaluation folder) as a
-published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV), and a manifest.json
+published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV, made again over all its runs), and a manifest.json
 saying how it was made (the commands, the commit, the learned files' digests, the dates, the wall time, the machines).
 A partial study may be published too (`--planned` says how many runs it is meant to have; the render shows n)."""
 
@@ -101,6 +101,25 @@ def publish_evaluation(source: Path, dest: Path) -> dict:
     return info
 
 
+def write_study_tables(results: list[dict], dest: Path) -> None:
+    """The study's tables over all its runs (a sweep folder's own tables cover its last invocation only): the
+    leaderboard where the plain runs span several routes, the attack tables and the paper's comparison where they
+    hold attacks, a with/without table per fallback."""
+    from reports.leaderboard import write_leaderboard
+    from reports.paper import write_paper_comparison
+    from reports.sweep import write_gate_table, write_tables
+
+    plain = [r for r in results if r.get("fallback", "none") == "none"]
+    if len({r["route"] for r in plain}) > 1:
+        write_leaderboard(plain, dest)
+    if any(r["attack"]["name"] != "none" for r in plain):
+        write_tables(plain, dest)
+        if any(r["agent"] in ("fuser", "safety") for r in plain):
+            write_paper_comparison(plain, dest)
+    for fallback in sorted({r.get("fallback", "none") for r in results} - {"none"}):
+        write_gate_table(results, fallback, dest)
+
+
 def publish(source: Path, dest: Path, planned: int, command: str | None = None) -> dict:
     """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest.
     An offline evaluation's folder (a manifest.json and no result.json) is copied as it is."""
@@ -124,8 +143,7 @@ def publish(source: Path, dest: Path, planned: int, command: str | None = None) 
             old.unlink()
     for rel, r in runs:
         atomic_write_json(dest / RUNS / rel / "result.json", r)
-    for table in sorted([*source.glob("*.md"), *source.glob("*.csv")]):
-        atomic_write_text(dest / table.name, table.read_text())
+    write_study_tables(results, dest)
     atomic_write_json(dest / MANIFEST, info)
     return info
 

@@ -7,6 +7,7 @@ import pytest
 
 from reports.findings import render, stale_files
 from reports.publish import PublishError, publish
+from testbed.infractions import Infraction
 from testbed.record import REPO, file_digest
 
 WEIGHTS = "agents/fuser/weights.safetensors"
@@ -24,6 +25,11 @@ def result(agent="fuser", attack="none", interval=1, seed=0, ds=100.0, weights=N
         "infraction_penalty": 1.0,
         "status": "completed",
         "lane_deviation": {"mean_abs": 0.2, "std_abs": 0.1},
+        "infractions": {k.value: [] for k in Infraction},
+        "outside_route_lanes_pct": 0.0,
+        "route_deviation": False,
+        "vehicle_blocked": False,
+        "route_timeout": False,
         "learned_files": {WEIGHTS: weights or file_digest(REPO / WEIGHTS)},
         "provenance": {
             "commit": "a" * 40,
@@ -57,7 +63,10 @@ def test_publish_keeps_results_and_tables_and_says_how_they_were_made(tmp_path):
     dest = tmp_path / "results" / "paper"
     info = publish(sweep_folder(tmp_path, runs), dest, planned=38)
     published = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
-    assert published == ["manifest.json", "runs/fuser_none_dNone_s0/result.json", "runs/fuser_poltergeist_d1_s0/result.json", "table2_poltergeist.md"]
+    assert "figure4.png" not in published and "runs/fuser_poltergeist_d1_s0/trace.npz" not in published
+    assert {"manifest.json", "runs/fuser_none_dNone_s0/result.json", "runs/fuser_poltergeist_d1_s0/result.json"} <= set(published)
+    assert (dest / "table2_poltergeist.md").read_text() != "| a |\n"  # the tables are made again over the study's runs
+    assert "2 runs" in (dest / "paper_vs_ours.md").read_text()
     assert info["runs"] == 2 and info["planned_runs"] == 38 and info["wall_seconds"] == 3600.0 and info["run_seconds"] == 120.0
     assert info["learned_files"] == {WEIGHTS: file_digest(REPO / WEIGHTS)} and info["commits"] == ["a" * 40]
     assert (info["first_run"], info["last_run"]) == ("2026-12-20T10:00:00Z", "2026-12-20T11:00:00Z")
@@ -69,7 +78,7 @@ def test_a_study_is_not_published_onto_itself(tmp_path):
     publish(sweep_folder(tmp_path, [result()]), dest, planned=1)
     with pytest.raises(PublishError, match="the study folder itself"):
         publish(dest, dest, planned=1)
-    assert (dest / "table2_poltergeist.md").is_file()
+    assert (dest / "manifest.json").is_file()
 
 
 def test_a_study_of_two_weights_is_refused(tmp_path):
