@@ -1,7 +1,8 @@
 """`python -m detectors.dataset --split train|test`: record the clean camera pairs of the detection dataset.
 
 The `fuser` agent drives dense-traffic routes (as the paper's TransFuser did); once per simulated second
-the clean three-camera frames t-1 and t are kept. Train comes from the training towns only, test from
+the clean three-camera frames t-1 and t are kept, with the agent's other inputs at t (the lidar's bird's-eye counts
+and its measurements), so that an attack's harm to the agent can be measured on them. Train comes from the training towns only, test from
 `town1` (route0 first, as the paper's RouteScenario0), so no town is shared. The paper's sizes are the
 default (train 11 210 samples = 1 121 pairs, test 4 450 = 445 pairs; `--scale` multiplies them); the 10
 samples per pair are made from the pairs at load time (detectors.samples). Each episode writes one shard
@@ -70,6 +71,7 @@ def record_episode(ep: Episode, path: str) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    from agents.inputs import StillClock, lidar_bev, measurements
     from agents.registry import load_agent
     from testbed.criteria import Criteria
     from testbed.sensors import CameraConfig
@@ -83,17 +85,22 @@ def record_episode(ep: Episode, path: str) -> dict:
     agent = load_agent(AGENT)
     agent.reset(route, np.random.default_rng([ep.seed, 0xA6E]))
     criteria = Criteria(route, sim.town)
-    prev, cur, frames = [], [], []
+    prev, cur, frames, bev, meas = [], [], [], [], []
+    clock = StillClock()  # the agent's own memory of its stops, kept beside it: its inputs at frame t are stored too
     try:
         obs = sim.reset()
+        clock(obs.speed, obs.time)
         last = obs.cameras
         while len(cur) < ep.max_pairs:
             obs = sim.step(agent.act(obs))
+            still = clock(obs.speed, obs.time)
             criteria.update(sim.tick())
             if obs.frame % PAIR_EVERY == 0:
                 prev.append(last)
                 cur.append(obs.cameras)
                 frames.append(obs.frame)
+                bev.append(lidar_bev(obs.lidar))
+                meas.append(measurements(obs, still))
             last = obs.cameras
             if criteria.done:
                 break
@@ -105,6 +112,8 @@ def record_episode(ep: Episode, path: str) -> dict:
         prev=np.stack(prev) if prev else np.zeros(shape, np.uint8),
         cur=np.stack(cur) if cur else np.zeros(shape, np.uint8),
         frame=np.array(frames, np.int64),
+        bev=np.stack(bev) if bev else np.zeros((0, 2, 64, 64), np.uint8),
+        meas=np.stack(meas) if meas else np.zeros((0, 8), np.float32),
         route=np.array(ep.route),
         seed=np.array(ep.seed),
         lighting=np.array(ep.lighting),
