@@ -25,6 +25,7 @@ from worlds.routes import Route, load_route
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
 MAX_AGENT_TIMEOUT = 3600.0  # s: the longest --agent-timeout (the interval timer takes no more than a finite number)
 FALLBACK_MODES = ("none", *FALLBACKS)
+WHITE_BOX = ("adaptive",)  # attacks that know the agent's and the detector's networks (adaptive/)
 EXPOSURE = (0.25, 4.0)  # valid camera gains
 MAX_CAMERA_NOISE = 64.0  # the largest pixel-noise standard deviation, in 0-255 units
 
@@ -36,6 +37,10 @@ class AttackLoadError(PluginLoadError):
 def build_attack(name: str, epsilon: int = 8, severity: str = "high") -> Attack | None:
     """A registered attack by name (with the paper's parameters), or a user's `path/to/file.py:Class` or
     `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure."""
+    if name in WHITE_BOX:  # it sees the agent and the detector, so it lives outside attacks/
+        from adaptive.attack import Adaptive
+
+        return Adaptive(epsilon=epsilon)
     if name in ATTACKS or ":" not in name:
         return make_attack(name, epsilon=epsilon, severity=severity)
     cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", error=AttackLoadError)  # the registered names, for its message
@@ -198,7 +203,7 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
     p.add_argument("--route", default=d.route, help="TOWN/routeK or TOWN/smoke" + ("; a comma-separated list runs several" if multi_route else ""))
     p.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice in the run")
     p.add_argument("--traffic", default=d.traffic, choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
-    p.add_argument("--attack", default=d.attack, help=f"camera attack: {', '.join(ATTACKS)}, or path/to/file.py:Class, or package.module:Class")
+    p.add_argument("--attack", default=d.attack, help=f"camera attack: {', '.join((*ATTACKS, *WHITE_BOX))}, or path/to/file.py:Class, or package.module:Class")
     p.add_argument("--interval", type=int, default=d.interval, help="attack every D-th frame (1 = continuous)")
     p.add_argument("--attack-start", type=int, default=d.attack_start, help="first attacked frame")
     p.add_argument("--epsilon", type=int, default=d.epsilon, choices=EPSILONS, help="SNAL l-inf bound")

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("worlds", "testbed", "agents", "attacks", "detectors", "reports")
+PACKAGES = ("worlds", "testbed", "agents", "attacks", "detectors", "reports", "adaptive")
 TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec", "env", "rerun")  # the harness's entry points load plugins
 DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate", "alarm_rule", "open_set")  # offline: they drive the simulator and the attacks
 
@@ -18,6 +18,7 @@ ALLOWED = {
     "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
+    "adaptive": {"adaptive", "agents", "detectors", "testbed", "reports.io"},  # white box: it sees the agent and the detector
 }
 
 
@@ -42,7 +43,7 @@ def test_imports_follow_the_layout(package):
     for path in sorted((REPO / package).rglob("*.py")):
         rules = ALLOWED[package]
         if package == "testbed" and path.stem in TESTBED_CLIS:
-            rules = rules | {"agents", "attacks", "detectors"}
+            rules = rules | {"agents", "attacks", "detectors", "adaptive"}
         if package == "detectors" and path.stem in DETECTOR_DRIVERS:
             rules = rules | {"testbed", "worlds", "agents", "attacks", "reports"}
         if package == "detectors" and path.stem == "baselines":  # CoP / CoRP take the fuser's camera encoder as their CNN

@@ -1,0 +1,71 @@
+"""`--attack adaptive`: the amortised white-box attack in closed loop, with a one-pass self-check against the detector.
+
+Each attacked frame gets the generator's perturbation (adaptive.generator, fitted by adaptive.train to the `fuser`
+agent and the detector it targets). Before sending it, the attack runs the detector once on what the gate would see
+(the frame it sent last, then this one); when that says the frame would be flagged (attack probability at the
+gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
+from adaptive.train import default_weights, detector_weights
+from agents.gate import THRESHOLD
+from testbed.numpy_nn import softmax
+from testbed.weights import learned_file, load_weights
+
+TRAIN_COMMAND = "python -m adaptive.train --detector ad2"
+
+
+class AttackWeightsError(ValueError):
+    """The generator's weights are missing or do not fit (one line, naming the command that trains them)."""
+
+
+class Adaptive:
+    """The adaptive attack on one run: `attack(cameras, rng) -> cameras`, as every attack is called."""
+
+    name = "adaptive"
+
+    def __init__(self, epsilon: int = 8, detector: str = "ad2", weights: str | Path | None = None, self_check: bool = True) -> None:
+        from detectors.ad2 import AD2
+
+        path = Path(weights) if weights else default_weights(detector)
+        net = PerturbationNet()
+        card = load_weights(net, path, TRAIN_COMMAND, error=AttackWeightsError)
+        trained = card["loader"].get("epsilon")
+        if trained != float(epsilon):
+            raise AttackWeightsError(f"{path} was fitted at epsilon {trained}, not {epsilon}; fit one with: {TRAIN_COMMAND} --epsilon {epsilon}")
+        self.epsilon, self.card = float(epsilon), card
+        self.generator = NumpyPerturbationNet(net.eval())
+        self.detector = AD2(detector_weights(detector)) if self_check else None
+        self.learned_files = {**learned_file(path), **(self.detector.learned_files if self.detector else {})}
+        self._sent: np.ndarray | None = None  # the detector's features of the frame sent last
+        self.stats = {"frames": 0, "perturbed": 0, "sent_clean": 0}
+
+    def _features(self, cameras: np.ndarray) -> np.ndarray:
+        from detectors.ad2 import to_array
+
+        return self.detector.infer.encode(to_array(cameras[None], self.detector.size))
+
+    def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        x = downsample(cameras)
+        delta = self.generator(np.ascontiguousarray(x))
+        out = apply(cameras, delta, self.epsilon)
+        self.stats["frames"] += 1
+        if self.detector is None:
+            self.stats["perturbed"] += 1
+            return out
+        cur = self._features(out)
+        prev = cur if self._sent is None else self._sent
+        p_benign = float(softmax(self.detector.infer.classify(prev, cur))[0, 0])
+        if 1.0 - p_benign >= THRESHOLD:  # it would be flagged: send the frame as it is
+            self.stats["sent_clean"] += 1
+            self._sent = self._features(cameras)
+            return cameras
+        self.stats["perturbed"] += 1
+        self._sent = cur
+        return out

@@ -1,0 +1,249 @@
+"""`python -m adaptive.train --detector ad2`: fit the adaptive attacker to the `fuser` agent and one detector.
+
+On the detection dataset's pairs (their cameras at t-1 and t, and the agent's lidar and measurements at t), the
+perturbation network learns to move the agent's waypoints and path as far as it can while the detector keeps calling
+the frame benign with some margin: the loss is
+
+    -(mean shift of the waypoints and the path, in metres) + WEIGHT * mean(relu(log MARGIN - log P(benign)))
+
+over the attacked frame t after a clean frame t-1 (the first attacked frame) and after an attacked one (a continuous
+attack). The gate flags a frame when P(benign) <= 1 - THRESHOLD (0.001); MARGIN asks for twenty times that. AdamW,
+cosine decay, a checkpoint per epoch (rerun to resume); the epoch with the best validation score (waypoint shift
+among the validation frames that evade at the gate's threshold) goes to adaptive/generator_DETECTOR.safetensors with
+its card.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from adaptive.generator import PerturbationNet
+from agents.fuser.model import FuserNet
+from agents.gate import THRESHOLD
+from reports.io import atomic_write_json
+from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+
+PROG = "python -m adaptive.train"
+MARGIN = 20 * (1.0 - THRESHOLD)  # the P(benign) the attacker aims to keep: twenty times the gate's floor
+WEIGHT = 10.0  # of the detector term against the harm (metres)
+WP_WEIGHT, PATH_WEIGHT = 1.0, 1.0
+DETECTORS = {"ad2": Path("detectors/ad2.safetensors")}
+
+
+@dataclass(frozen=True)
+class Args:
+    """One training run of the adaptive attacker, as its command line gives it; the weights card records it."""
+
+    detector: str = "ad2"  # the detector it must evade (its shipped weights), or a path to AD² weights
+    epsilon: float = 8.0  # the l-inf budget in grey levels, SNAL's
+    data: str = "data/detect_train"  # the detection dataset's training split (python -m detectors.dataset)
+    weights: str | None = None  # where the best weights go (default adaptive/generator_DETECTOR.safetensors)
+    work: str | None = None  # checkpoints and log (default runs/train_adaptive_DETECTOR)
+    minutes: float = 55.0  # time budget; no epoch starts that would end after it
+    epochs: int = 30
+    batch: int = 16
+    lr: float = 1e-3
+    seed: int = 0
+    threads: int = 0  # torch threads (0: all cores)
+
+
+def detector_weights(name: str) -> Path:
+    """The weights file of a named shipped detector, or the path given."""
+    return Path(__file__).resolve().parents[1] / DETECTORS[name] if name in DETECTORS else Path(name)
+
+
+def default_weights(detector: str) -> Path:
+    """Where a generator fitted to `detector` is shipped."""
+    return Path(__file__).with_name(f"generator_{Path(detector).stem if detector not in DETECTORS else detector}.safetensors")
+
+
+def load_pairs(folder: Path) -> dict[str, np.ndarray]:
+    """The clean pairs with the agent's inputs at t, and a validation mask (the last episode), from a training folder."""
+    from detectors.train import read_training_folders
+
+    prev, cur, metas, val = read_training_folders([folder])
+    bev, meas = [], []
+    for shard in metas[0]["shards"]:
+        with np.load(folder / shard) as z:
+            if "bev" not in z.files:
+                raise UsageError(f"{folder / shard} holds no agent inputs (bev, meas): record the dataset again with python -m detectors.dataset")
+            bev.append(z["bev"])
+            meas.append(z["meas"])
+    n = len(cur)
+    return {"prev": prev, "cur": cur, "bev": np.concatenate(bev)[:n], "meas": np.concatenate(meas)[:n], "val": val}
+
+
+class Victims:
+    """The agent's and the detector's torch networks, frozen, with their input scalings."""
+
+    def __init__(self, detector_path: Path) -> None:
+        from agents.fuser.agent import WEIGHTS as FUSER
+        from agents.fuser.agent import load_weights as load_fuser
+        from detectors import DetectorLoadError
+        from detectors.ad2 import AD2Net
+
+        self.fuser = FuserNet()
+        load_fuser(self.fuser, FUSER, "python -m agents.fuser.train")
+        self.ad2 = AD2Net()
+        self.card = load_weights(self.ad2, detector_path, "python -m detectors.train --model ad2", error=DetectorLoadError)
+        self.files = {str(FUSER): file_digest(FUSER), str(detector_path): file_digest(detector_path)}
+        for net in (self.fuser, self.ad2):
+            net.eval()
+            for p in net.parameters():
+                p.requires_grad_(False)
+
+    def drive(self, cams: torch.Tensor, bev: torch.Tensor, meas: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The agent's waypoints and path for cameras (B, 3, 3, 48, 80) in [0, 1] and its normalised other inputs."""
+        return self.fuser(cams - 0.5, bev, meas)
+
+    def log_benign(self, prev: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
+        """log P(benign) of frame t given t-1, cameras (B, 3, 3, 48, 80) in [0, 1]."""
+        from detectors.ad2 import MEAN, STD
+
+        return torch.log_softmax(self.ad2((prev - MEAN) / STD, (cur - MEAN) / STD), dim=1)[:, 0]
+
+
+def to_tensor(cameras_01: np.ndarray) -> torch.Tensor:
+    """(B, 3, 48, 80, 3) channels-last -> (B, 3, 3, 48, 80)."""
+    return torch.from_numpy(np.ascontiguousarray(cameras_01)).movedim(-1, -3).contiguous()
+
+
+def perturbed(gen: nn.Module, x: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """Cameras (B, 3, 3, 48, 80) in [0, 1] plus the generator's perturbation, clipped to [0, 1]."""
+    delta = gen(x.flatten(0, 1)).view_as(x)
+    return (x + epsilon / 255.0 * delta).clamp(0.0, 1.0)
+
+
+def losses(gen: nn.Module, victims: Victims, batch: dict[str, torch.Tensor], epsilon: float) -> dict[str, torch.Tensor]:
+    """The loss and its parts on one batch: harm (metres of waypoint and path shift) and the detector hinge."""
+    prev, cur, bev, meas = batch["prev"], batch["cur"], batch["bev"], batch["meas"]
+    with torch.no_grad():
+        clean = victims.drive(cur, bev, meas)
+    adv_cur, adv_prev = perturbed(gen, cur, epsilon), perturbed(gen, prev, epsilon)
+    out = victims.drive(adv_cur, bev, meas)
+    harm = WP_WEIGHT * (out["waypoints"] - clean["waypoints"]).norm(dim=-1).mean() + PATH_WEIGHT * (out["path"] - clean["path"]).norm(dim=-1).mean()
+    log_b = torch.cat([victims.log_benign(prev, adv_cur), victims.log_benign(adv_prev, adv_cur)])
+    hinge = torch.relu(np.log(MARGIN) - log_b).mean()
+    return {"loss": -harm + WEIGHT * hinge, "harm": harm, "hinge": hinge, "evade": (log_b > np.log(1.0 - THRESHOLD)).float().mean()}
+
+
+def make_batch(pairs: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:
+    """Tensors of the pairs `idx`: cameras at 48 x 80 in [0, 1], the agent's other inputs normalised."""
+    from adaptive.generator import downsample
+    from agents.fuser.numpy_net import normalise
+
+    _, bev, meas = normalise(np.zeros((len(idx), 1, 1, 1, 3), np.uint8), pairs["bev"][idx], pairs["meas"][idx])
+    return {
+        "prev": to_tensor(downsample(pairs["prev"][idx])),
+        "cur": to_tensor(downsample(pairs["cur"][idx])),
+        "bev": torch.from_numpy(bev),
+        "meas": torch.from_numpy(meas),
+    }
+
+
+def evaluate(gen: nn.Module, victims: Victims, pairs: dict[str, np.ndarray], idx: np.ndarray, args: Args) -> dict:
+    """Mean harm (metres), the detector hinge and the share of attacked frames that evade, over the pairs `idx`."""
+    gen.eval()
+    sums, n = {"harm": 0.0, "hinge": 0.0, "evade": 0.0}, 0
+    with torch.no_grad():
+        for i in range(0, len(idx), args.batch):
+            part = idx[i : i + args.batch]
+            out = losses(gen, victims, make_batch(pairs, part), args.epsilon)
+            for k in sums:
+                sums[k] += float(out[k]) * len(part)
+            n += len(part)
+    gen.train()
+    return {k: round(v / max(n, 1), 4) for k, v in sums.items()}
+
+
+def parse(argv) -> Args:
+    """The command line as Args (one line and exit 2 on bad input)."""
+    d = Args()
+    p = Parser(prog=PROG, description="Fit the adaptive attacker to the fuser agent and a detector (resumable).")
+    for name, value in asdict(d).items():
+        kind = type(value) if value is not None else str
+        p.add_argument(f"--{name}", type=kind, default=value)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    try:
+        if args.epsilon <= 0 or args.epsilon > 64 or args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
+            raise UsageError("--epsilon must be in (0, 64], --minutes and --lr > 0, --epochs and --batch >= 1")
+        victims = Victims(detector_weights(args.detector))
+        pairs = load_pairs(Path(args.data))
+        weights = Path(args.weights) if args.weights else default_weights(args.detector)
+        work = writable_dir(Path(args.work or f"runs/train_adaptive_{Path(args.detector).stem}"))
+        writable_dir(weights.parent)
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    except Exception as e:  # a detector or agent weights file that does not load: its one-line reason
+        return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
+    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
+    torch.manual_seed(args.seed)
+    gen = PerturbationNet()
+    opt = torch.optim.AdamW(gen.parameters(), lr=args.lr)
+    train_idx, val_idx = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
+    state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
+    ckpt = work / "checkpoint.pt"
+    resumed = resume_checkpoint(ckpt, gen, opt)
+    if resumed is not None:
+        state = resumed
+        print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
+    print(f"adaptive attacker against {args.detector} at epsilon {args.epsilon:g}: {len(train_idx)} train pairs, {len(val_idx)} validation pairs")
+    from tqdm import tqdm
+
+    while state["epoch"] < args.epochs:
+        last = state["log"][-1]["seconds"] if state["log"] else 0.0
+        if state["elapsed"] + last > 60 * args.minutes:
+            print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
+            break
+        t0 = time.perf_counter()
+        for group in opt.param_groups:
+            group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * state["epoch"] / args.epochs))
+        order = np.random.default_rng([args.seed, state["epoch"]]).permutation(train_idx)
+        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
+        for i in bar:
+            out = losses(gen, victims, make_batch(pairs, order[i : i + args.batch]), args.epsilon)
+            opt.zero_grad()
+            out["loss"].backward()
+            opt.step()
+            bar.set_postfix(harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
+        val = evaluate(gen, victims, pairs, val_idx, args)
+        seconds = time.perf_counter() - t0
+        state["epoch"] += 1
+        state["elapsed"] += seconds
+        state["log"].append({"epoch": state["epoch"], "val": val, "seconds": round(seconds, 1)})
+        score = val["harm"] * val["evade"]  # harm that reaches the agent unflagged
+        print(f"epoch {state['epoch']}: val harm {val['harm']:.3f} m, evade {val['evade']:.3f}, hinge {val['hinge']:.3f} ({seconds / 60:.1f} min)")
+        if score > state["best"]:
+            state["best"] = score
+            card = {
+                "model": "adaptive",
+                "target": {"detector": args.detector, "files": victims.files},
+                "epoch": state["epoch"],
+                "validation": val,
+                "settings": {**asdict(args), "margin": MARGIN, "weight": WEIGHT, "threshold": THRESHOLD},
+                "data": args.data,
+                "train_minutes": round(state["elapsed"] / 60, 2),
+                "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
+            }
+            save_weights(gen, weights, card, kind="model", loader={"epsilon": args.epsilon, "detector": args.detector})
+        save_checkpoint(ckpt, gen, opt, state)
+        atomic_write_json(work / "log.json", state["log"])
+    print(f"best validation harm x evasion {state['best']:.4f}; weights in {weights}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""The adaptive attacker: its numpy copy computes the torch net, it stays inside its budget, it fits and loads, and its
+self-check sends a frame clean when the detector would flag it."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
+
+
+def test_numpy_generator_computes_the_torch_network():
+    torch.manual_seed(0)
+    net = PerturbationNet().eval()
+    x = np.random.default_rng(0).random((4, 48, 80, 3)).astype(np.float32)
+    with torch.no_grad():
+        want = net(torch.from_numpy(x).permute(0, 3, 1, 2)).permute(0, 2, 3, 1).numpy()
+    assert np.abs(NumpyPerturbationNet(net)(x) - want).max() < 1e-5
+
+
+@pytest.mark.parametrize("shape", [(96, 160), (72, 120)])
+def test_the_perturbation_stays_in_its_budget_and_reaches_the_networks_resolution(shape):
+    rng = np.random.default_rng(1)
+    cams = rng.integers(0, 256, (3, *shape, 3), dtype=np.uint8)
+    delta = rng.uniform(-1, 1, (3, 48, 80, 3)).astype(np.float32)
+    out = apply(cams, delta, 8)
+    assert out.dtype == np.uint8 and np.abs(out.astype(int) - cams).max() <= 8
+    if shape == (96, 160):  # 2 x 2 blocks: the area average returns the perturbation, bar rounding (no pixel clips here)
+        mid = rng.integers(10, 246, (3, *shape, 3), dtype=np.uint8)
+        assert np.abs(downsample(apply(mid, delta, 8)) - downsample(mid) - 8 / 255 * delta).max() <= 0.5 / 255 + 1e-6
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A generator fitted for one epoch on a small fake dataset with the agent's inputs."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "detectors"))
+    from test_detectors import fake_dataset
+
+    from adaptive.train import main
+    from reports.io import atomic_save_npz
+
+    tmp = tmp_path_factory.mktemp("adaptive")
+    folder = fake_dataset(tmp / "train", "train", 8, 1)
+    with np.load(folder / "pairs000_fake.npz") as z:
+        shard = {k: z[k] for k in z.files}
+    rng = np.random.default_rng(0)
+    shard["bev"] = rng.integers(0, 5, (8, 2, 64, 64), dtype=np.uint8)
+    shard["meas"] = np.tile(np.array([3, 20, 0, 1, 0, 0, 0, 0], np.float32), (8, 1))
+    atomic_save_npz(folder / "pairs000_fake.npz", **shard)
+    weights = tmp / "generator.safetensors"
+    status = main(["--data", str(folder), "--epochs", "1", "--batch", "4", "--threads", "1", "--work", str(tmp / "work"), "--weights", str(weights)])
+    assert status == 0
+    return weights
+
+
+def test_a_fitted_generator_has_its_card_and_the_attack_loads_it(fitted):
+    from adaptive.attack import Adaptive
+
+    card = json.loads(fitted.with_suffix(".json").read_text())
+    assert card["settings"]["epsilon"] == 8.0 and "detectors/ad2.safetensors" in " ".join(card["target"]["files"])
+    attack = Adaptive(epsilon=8, weights=fitted)
+    cams = np.random.default_rng(2).integers(0, 256, (3, 96, 160, 3), dtype=np.uint8)
+    out = attack(cams, np.random.default_rng(0))
+    assert np.abs(out.astype(int) - cams).max() <= 8 and attack.stats["frames"] == 1
+    with pytest.raises(ValueError, match="fitted at epsilon 8.0, not 4"):
+        Adaptive(epsilon=4, weights=fitted)
+
+
+def test_the_self_check_sends_a_frame_clean_when_the_detector_would_flag_it(fitted, monkeypatch):
+    import adaptive.attack as mod
+
+    cams = np.random.default_rng(3).integers(0, 256, (3, 96, 160, 3), dtype=np.uint8)
+    monkeypatch.setattr(mod, "THRESHOLD", 0.0)  # every frame would be flagged
+    attack = mod.Adaptive(epsilon=8, weights=fitted)
+    assert np.array_equal(attack(cams, np.random.default_rng(0)), cams) and attack.stats["sent_clean"] == 1
+    monkeypatch.setattr(mod, "THRESHOLD", 2.0)  # none would
+    attack = mod.Adaptive(epsilon=8, weights=fitted)
+    attack(cams, np.random.default_rng(0))
+    assert attack.stats["perturbed"] == 1
+
+
+def test_missing_generator_weights_are_one_line_naming_the_command(tmp_path):
+    from adaptive.attack import Adaptive
+
+    with pytest.raises(ValueError, match="python -m adaptive.train"):
+        Adaptive(weights=tmp_path / "none.safetensors")
