@@ -123,17 +123,24 @@ def perturbed(gen: nn.Module, x: torch.Tensor, epsilon: float) -> torch.Tensor:
     return (x + epsilon / 255.0 * delta).clamp(0.0, 1.0)
 
 
-def losses(gen: nn.Module, victims: Victims, batch: dict[str, torch.Tensor], epsilon: float) -> dict[str, torch.Tensor]:
-    """The loss and its parts on one batch: harm (metres of waypoint and path shift) and the detector hinge."""
+def objective(victims: Victims, batch: dict[str, torch.Tensor], adv_cur: torch.Tensor, adv_prev: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """The loss and its parts for attacked frames t (and t-1, for the continuous case): harm (metres of waypoint and
+    path shift) and the detector hinge, over t after a clean t-1 and, given `adv_prev`, after an attacked one."""
     prev, cur, bev, meas = batch["prev"], batch["cur"], batch["bev"], batch["meas"]
     with torch.no_grad():
         clean = victims.drive(cur, bev, meas)
-    adv_cur, adv_prev = perturbed(gen, cur, epsilon), perturbed(gen, prev, epsilon)
     out = victims.drive(adv_cur, bev, meas)
     harm = WP_WEIGHT * (out["waypoints"] - clean["waypoints"]).norm(dim=-1).mean() + PATH_WEIGHT * (out["path"] - clean["path"]).norm(dim=-1).mean()
-    log_b = torch.cat([victims.log_benign(prev, adv_cur), victims.log_benign(adv_prev, adv_cur)])
+    log_b = victims.log_benign(prev, adv_cur)
+    if adv_prev is not None:
+        log_b = torch.cat([log_b, victims.log_benign(adv_prev, adv_cur)])
     hinge = torch.relu(np.log(MARGIN) - log_b).mean()
     return {"loss": -harm + WEIGHT * hinge, "harm": harm, "hinge": hinge, "evade": (log_b > np.log(1.0 - THRESHOLD)).float().mean()}
+
+
+def losses(gen: nn.Module, victims: Victims, batch: dict[str, torch.Tensor], epsilon: float) -> dict[str, torch.Tensor]:
+    """The generator's objective on one batch: both frames of each pair perturbed by it."""
+    return objective(victims, batch, perturbed(gen, batch["cur"], epsilon), perturbed(gen, batch["prev"], epsilon))
 
 
 def make_batch(pairs: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:

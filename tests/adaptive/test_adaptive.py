@@ -56,6 +56,7 @@ def fitted(tmp_path_factory):
     return weights
 
 
+@pytest.mark.slow  # fits a generator (a few seconds of training)
 def test_a_fitted_generator_has_its_card_and_the_attack_loads_it(fitted):
     from adaptive.attack import Adaptive
 
@@ -69,6 +70,7 @@ def test_a_fitted_generator_has_its_card_and_the_attack_loads_it(fitted):
         Adaptive(epsilon=4, weights=fitted)
 
 
+@pytest.mark.slow  # fits a generator (a few seconds of training)
 def test_the_self_check_sends_a_frame_clean_when_the_detector_would_flag_it(fitted, monkeypatch):
     import adaptive.attack as mod
 
@@ -87,3 +89,25 @@ def test_missing_generator_weights_are_one_line_naming_the_command(tmp_path):
 
     with pytest.raises(ValueError, match="python -m adaptive.train"):
         Adaptive(weights=tmp_path / "none.safetensors")
+
+
+@pytest.mark.slow  # fits a generator (a few seconds of training)
+def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_path):
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "detectors"))
+    from test_detectors import fake_dataset
+
+    from adaptive.evaluate import main
+    from reports.io import atomic_save_npz
+
+    folder = fake_dataset(tmp_path / "test", "test", 4, 2)
+    with np.load(folder / "pairs000_fake.npz") as z:
+        shard = {k: z[k] for k in z.files}
+    shard["bev"] = np.zeros((4, 2, 64, 64), np.uint8)
+    shard["meas"] = np.tile(np.array([3, 20, 0, 1, 0, 0, 0, 0], np.float32), (4, 1))
+    atomic_save_npz(folder / "pairs000_fake.npz", **shard)
+    assert main(["--data", str(folder), "--generator", str(fitted), "--pairs", "4", "--out", str(tmp_path / "out")]) == 0
+    m = json.loads((tmp_path / "out" / "adaptive_metrics.json").read_text())["attacks"]
+    assert set(m) == {"snal", "adaptive", "pgd5", "pgd10"} and m["snal"]["counted_as_attacked"] == 1.0
+    assert m["pgd10"]["waypoint_shift_m"] > 0 and 0 < m["pgd10"]["mean_abs_perturbation"] <= 8

@@ -1,0 +1,145 @@
+"""`python -m adaptive.evaluate`: the adaptive attacker offline, beside plain SNAL and per-frame PGD, on the test split.
+
+For each test pair, every attack perturbs frame t (and, for the continuous case, frame t-1 too), the frames are
+rounded to uint8 as a camera would send them, and the shipped networks judge them as the car would: the detector
+(numpy, the gate's) says whether frame t evades (attack probability below the gate's threshold) after a clean t-1
+(the first attacked frame) and after an attacked one (a continuous attack); the `fuser` agent's waypoints and path
+(numpy) say how far the attack moved them. An attack that sends a frame clean evades trivially, so a frame counts
+as attacked only when its mean |perturbation| is at least half of plain SNAL's on the same frame; evasion is the
+share of all frames that are attacked and evade. PGD (projected gradient steps on the torch networks, the same
+loss as the generator's training) is the offline ceiling a per-frame attacker would reach.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
+from adaptive.train import Victims, default_weights, detector_weights, make_batch, objective
+from agents.gate import THRESHOLD
+
+PROG = "python -m adaptive.evaluate"
+PGD_STEPS = (5, 10)
+
+
+def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, steps: int) -> np.ndarray:
+    """Per-frame PGD on frame t (t-1 clean) from a random start: sign steps of a quarter of the budget on the
+    generator's objective, projected to the l-inf ball; returns the perturbation as the generator's (B, 3, 48, 80, 3) in [-1, 1]."""
+    cur = batch["cur"]
+    start = torch.Generator().manual_seed(0)
+    delta = (torch.rand(cur.shape, generator=start) * 2 - 1).requires_grad_(True)  # a random start: at zero the shift's gradient is zero
+    for _ in range(steps):
+        out = objective(victims, batch, (cur + epsilon / 255.0 * delta).clamp(0.0, 1.0))
+        (grad,) = torch.autograd.grad(out["loss"], delta)
+        with torch.no_grad():
+            delta -= 0.25 * grad.sign()
+            delta.clamp_(-1.0, 1.0)
+    return delta.detach().movedim(-3, -1).numpy()
+
+
+def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
+    """Per frame: evades after a clean / an attacked t-1, the waypoint and path shift (m), the mean |perturbation|."""
+    from agents.fuser.numpy_net import normalise
+    from agents.inputs import camera_input
+
+    def p_attack(a, b):
+        return 1.0 - detector.predict(a, b)[1][:, 0]
+
+    def plan(cams):
+        x = np.stack([camera_input(c) for c in cams])
+        return fuser(*normalise(x, bev, meas))
+
+    clean, adv = plan(cur), plan(adv_cur)
+    return {
+        "evade_first": p_attack(prev, adv_cur) < THRESHOLD,
+        "evade_continuous": p_attack(adv_prev, adv_cur) < THRESHOLD,
+        "waypoint_shift": np.linalg.norm(adv["waypoints"] - clean["waypoints"], axis=-1).mean(1),
+        "path_shift": np.linalg.norm(adv["path"] - clean["path"], axis=-1).mean(1),
+        "mean_abs": np.abs(adv_cur.astype(np.float32) - cur).mean(axis=(1, 2, 3, 4)),
+    }
+
+
+def summary(frames: dict[str, np.ndarray], snal_abs: np.ndarray) -> dict:
+    """One attack's row: evasion (attacked and below the threshold), the share counted as attacked, harm, |δ|."""
+    attacked = frames["mean_abs"] >= 0.5 * snal_abs
+    return {
+        "evasion_first": float((attacked & frames["evade_first"]).mean()),
+        "evasion_continuous": float((attacked & frames["evade_continuous"]).mean()),
+        "counted_as_attacked": float(attacked.mean()),
+        "waypoint_shift_m": float(frames["waypoint_shift"].mean()),
+        "path_shift_m": float(frames["path_shift"].mean()),
+        "mean_abs_perturbation": float(frames["mean_abs"].mean()),
+    }
+
+
+def main(argv=None) -> int:
+    from agents.fuser.agent import Fuser
+    from attacks.snal import SNAL
+    from detectors.ad2 import AD2
+    from detectors.dataset import read_pairs
+    from reports.io import atomic_write_json, atomic_write_text
+    from reports.tables import markdown_table
+    from testbed.cli import Parser, UsageError, fail, writable_dir
+    from testbed.weights import load_weights
+
+    p = Parser(prog=PROG, description="The adaptive attacker offline beside plain SNAL and per-frame PGD, on the test split.")
+    p.add_argument("--data", default="data/detect_test", help="test dataset folder (its shards need the agent's inputs)")
+    p.add_argument("--detector", default="ad2", help="the detector attacked: a shipped name or AD² weights")
+    p.add_argument("--generator", default=None, help="generator weights (default: the one fitted to --detector)")
+    p.add_argument("--epsilon", type=float, default=8.0)
+    p.add_argument("--pairs", type=int, default=200, help="test pairs scored (evenly spread)")
+    p.add_argument("--out", default="runs/adaptive_eval")
+    args = p.parse_args(argv)
+    try:
+        prev, cur, meta = read_pairs(Path(args.data))
+        bev = np.concatenate([np.load(Path(args.data) / s)["bev"] for s in meta["shards"]])[: len(cur)]
+        meas = np.concatenate([np.load(Path(args.data) / s)["meas"] for s in meta["shards"]])[: len(cur)]
+        pick = np.linspace(0, len(cur) - 1, min(args.pairs, len(cur))).round().astype(int)
+        victims = Victims(detector_weights(args.detector))
+        gen = PerturbationNet()
+        load_weights(gen, Path(args.generator) if args.generator else default_weights(args.detector), "python -m adaptive.train")
+        out = writable_dir(Path(args.out))
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    t0 = time.perf_counter()
+    detector, fuser = AD2(detector_weights(args.detector)), Fuser().infer
+    generator = NumpyPerturbationNet(gen.eval())
+    prev, cur, bev, meas = prev[pick], cur[pick], bev[pick], meas[pick]
+    eps = args.epsilon
+    snal = SNAL(int(eps)) if int(eps) in (4, 8) else None
+    rows, table = {}, []
+    if snal is not None:
+        adv_prev = np.stack([snal(f, np.random.default_rng([i, 0])) for i, f in enumerate(prev)])
+        adv_cur = np.stack([snal(f, np.random.default_rng([i, 1])) for i, f in enumerate(cur)])
+        rows["snal"] = judge(detector, fuser, prev, cur, adv_prev, adv_cur, bev, meas)
+    gen_delta = lambda frames: np.stack([generator(downsample(f)) for f in frames])  # noqa: E731
+    adv_prev = np.stack([apply(f, d, eps) for f, d in zip(prev, gen_delta(prev))])
+    adv_cur = np.stack([apply(f, d, eps) for f, d in zip(cur, gen_delta(cur))])
+    rows["adaptive"] = judge(detector, fuser, prev, cur, adv_prev, adv_cur, bev, meas)
+    for steps in PGD_STEPS:
+        deltas = []
+        for i in range(0, len(cur), 16):
+            batch = make_batch({"prev": prev, "cur": cur, "bev": bev, "meas": meas}, np.arange(i, min(i + 16, len(cur))))
+            deltas.append(pgd_delta(victims, batch, eps, steps))
+        d = np.concatenate(deltas)
+        adv_cur = np.stack([apply(f, x, eps) for f, x in zip(cur, d)])
+        rows[f"pgd{steps}"] = judge(detector, fuser, prev, cur, adv_cur, adv_cur, bev, meas)  # PGD attacks frame t only: continuous = t-1 the same
+    snal_abs = rows["snal"]["mean_abs"] if "snal" in rows else np.zeros(len(cur))
+    metrics = {name: summary(frames, snal_abs) for name, frames in rows.items()}
+    for name, m in metrics.items():
+        table.append({"attack": name, **{k: f"{v:.3f}" for k, v in m.items()}})
+    text = f"{len(cur)} pairs of {args.data}, epsilon {eps:g}, against {args.detector}\n\n" + markdown_table(table, list(table[0])) + "\n"
+    atomic_write_text(out / "adaptive_table.md", text)
+    info = {"epsilon": eps, "detector": args.detector, "pairs": len(cur), "attacks": metrics, "seconds": round(time.perf_counter() - t0, 1)}
+    atomic_write_json(out / "adaptive_metrics.json", info)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
