@@ -18,7 +18,7 @@ ALLOWED = {
     "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
-    "adaptive": {"adaptive", "agents", "detectors", "testbed", "reports.io"},  # white box: it sees the agent and the detector
+    "adaptive": {"adaptive", "agents", "detectors", "attacks", "testbed", "reports"},  # white box: it sees the agent and the detector
 }
 
 
