@@ -1,6 +1,8 @@
 """Outlier exposure and the open-set table: the corruptions are none of the tampering families, the loss asks only
 "not benign", and the table counts a family's frames flagged at the gate's threshold."""
 
+import json
+
 import numpy as np
 import torch
 
@@ -67,3 +69,21 @@ def test_mahalanobis_ranks_by_distance_in_the_benign_shape_and_tpr_reads_at_the_
     assert far_along_narrow > near_along_wide  # 5 sigma beats 1.5 sigma, though it is nearer in metres
     b = np.arange(1000.0)
     assert tpr_at_fpr(b, np.array([995.0, 980.0, 2000.0]), 0.01) == 2 / 3
+
+
+def test_false_alarms_count_the_gates_onsets_per_km(tmp_path, capsys):
+    from detectors.false_alarms import main, run_false_alarms
+
+    p = np.zeros(200)
+    p[[10, 12]] = 0.9995  # two suspect frames in a window of five: one alarm
+    p[[50, 90]] = 0.9995  # two lone suspects far apart: none
+    p[120:130] = 0.9999  # one long burst: one onset
+    result = {"route": "town2/route3", "seed": 0, "route_completion": 50.0, "route_length_m": 2000.0, "attack": {"name": "none"}}
+    assert run_false_alarms(result, p)["onsets"] == 2 and run_false_alarms(result, p)["km"] == 1.0
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "result.json").write_text(json.dumps(result))
+    np.savez(folder / "trace.npz", attack_p=p)
+    assert main([str(folder)]) == 0 and "2.000 per km" in capsys.readouterr().out
+    (folder / "result.json").write_text(json.dumps({**result, "attack": {"name": "snal"}}))
+    assert main([str(folder)]) == 2
