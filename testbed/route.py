@@ -122,6 +122,11 @@ def summary_lines(r: dict) -> list[str]:
         gated = f"; fallback {r['fallback']} drove {r['fallback_frames']} frames ({r['fallback_frames'] * 0.05:.1f} s)" if r["fallback"] != "none" else ""
         if "attacked_frames_withheld" in r:
             gated += f", {100 * r['attacked_frames_withheld']:.1f} % of the attacked frames kept from the agent"
+        if "attacked_frames_unflagged" in r:
+            gated += (
+                f"; {100 * r['attacked_frames_unflagged']:.1f} % of the attacked frames evaded the detector carrying a perturbation "
+                f"(mean |perturbation| {r['attack']['mean_abs_perturbation']:.2f} grey levels, {r['attack']['sent_unchanged']} sent unchanged)"
+            )
         lines.append(f"  alarms: {delay}, {r['false_alarms_per_km']} false alarms per km{gated}")
     events = r.get("scripted_events", [])
     fired = sum(e["frame"] is not None for e in events)

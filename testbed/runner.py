@@ -96,6 +96,25 @@ def alarm_summary(attacked: list[bool], alarmed: list[bool], *, fallback: list[b
     return out
 
 
+def perturbation_summary(attacked: list[bool], perturbation: list[float]) -> dict:
+    """The attack's perturbation as sent: its mean |attacked - clean| (grey levels) over the attacked frames, and how
+    many of them it sent unchanged (an adaptive attack may send a frame clean where the detector would flag it)."""
+    hit = np.asarray(attacked, bool)
+    p = np.asarray(perturbation, float)[hit]
+    return {"mean_abs_perturbation": round(float(p.mean()), 4) if len(p) else 0.0, "sent_unchanged": int((p == 0).sum())}
+
+
+def unflagged_summary(sim: Simulation, attack_p: list[float], threshold: float) -> dict:
+    """The share of attacked frames that carried a perturbation and that the gate's detector did not find suspect."""
+    n = min(len(attack_p), len(sim.attacked))
+    hit = np.asarray(sim.attacked[:n], bool)
+    if not hit.any():
+        return {}
+    perturbed = np.asarray(sim.perturbation[:n], float) > 0
+    unflagged = np.asarray(attack_p[:n], float) < threshold
+    return {"attacked_frames_unflagged": round(float((hit & perturbed & unflagged).sum() / hit.sum()), 4)}
+
+
 def busy_view(sim: Simulation, reach: float = 30.0, cone: float = np.radians(45)) -> bool:
     """Whether a vehicle and a pedestrian are both in front of the ego, within reach."""
     e = sim.ego
@@ -328,6 +347,8 @@ class Drive:
         columns = ("frame", "time", "x", "y", "yaw", "speed", "lane_deviation")
         trace = {k: np.array([r[i] for r in rows], int if k == "frame" else float) for i, k in enumerate(columns)}
         trace["attacked"] = np.array(sim.attacked[1 : len(rows) + 1], bool)  # whether the observation of each row's frame was attacked
+        if sim.cfg.attack is not None:  # and by how much: mean |attacked - clean| in grey levels (0: sent clean)
+            trace["perturbation"] = np.array(sim.perturbation[1 : len(rows) + 1], np.float64)
         if self.alarm_flags:  # the detector's label of each row's frame (-1: the last frame, never observed)
             seen = self.alarm_labels[1 : len(rows) + 1]
             trace["detector_label"] = np.array(seen + [-1] * (len(rows) - len(seen)), np.int8)
@@ -369,6 +390,7 @@ class Drive:
                 "interval": sim.cfg.schedule.interval if attack else None,
                 "start": sim.cfg.schedule.start if attack else None,
                 "params": attack_params(attack),
+                **(perturbation_summary(sim.attacked[: len(self.rows)], sim.perturbation[: len(self.rows)]) if attack else {}),
             },
             "detector": detector_name(self.detector if gate is None else gate.detector),
             "fallback": gate.mode if gate is not None else "none",
@@ -402,6 +424,7 @@ class Drive:
                 else {}
             ),
             **({"fallback_stops": self.fallback_stops} if gate is not None else {}),
+            **(unflagged_summary(sim, self.attack_p, gate.threshold) if gate is not None and attack is not None and hasattr(gate, "threshold") else {}),
             "control_clipped": sim.control_clipped,
             "control_nonfinite": sim.control_nonfinite,
             "wall_seconds": round(time.perf_counter() - wall0, 2),

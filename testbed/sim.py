@@ -84,6 +84,7 @@ class Simulation:
         self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
         self.sensor_rng = np.random.default_rng([self.seed, SENSOR_STREAM])
         self.attacked: list[bool] = []
+        self.perturbation: list[float] = []  # with an attack: each frame's mean |attacked - clean| in grey levels
         self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
         self.traffic.reset(np.array([self.ego.x, self.ego.y]))
         events = plan_events(self.route, self.town, np.random.default_rng([self.seed, 0xE7E]), self.traffic.conflicts) if self.cfg.traffic != "none" else []
@@ -161,7 +162,11 @@ class Simulation:
         t1 = time.perf_counter()
         hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
         if hit:  # a user attack's fault, or output that breaks the contract, is a PluginFault("attack")
+            clean = cams
             cams = checked_cameras(call_plugin("attack", self.cfg.attack, cams, self.attack_rng), cams)
+            self.perturbation.append(float(np.abs(cams.astype(np.int16) - clean).mean()))
+        elif self.cfg.attack is not None:
+            self.perturbation.append(0.0)
         self.attacked.append(hit)
         t1b = time.perf_counter()
         lidar = self._scan()

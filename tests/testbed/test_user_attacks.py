@@ -33,6 +33,9 @@ def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path):
     assert r["attacked_frames"] == (r["frames"] - 1) // 3 + 1  # observations 0, 3, 6, ... of frames 0 .. frames-1
     with np.load(out / "trace.npz") as t:
         assert np.array_equal(np.flatnonzero(t["attacked"]) % 3, np.full(int(t["attacked"].sum()), 2))  # rows hold frames 1, 2, ...
+        sent = t["perturbation"]
+        assert (sent[t["attacked"]] > 20).all() and (sent[~t["attacked"]] == 0).all()  # a black left camera: a third of its mean grey
+    assert r["attack"]["mean_abs_perturbation"] > 20 and r["attack"]["sent_unchanged"] == 0
 
 
 @pytest.mark.slow
