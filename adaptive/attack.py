@@ -3,7 +3,9 @@
 Each attacked frame gets the generator's perturbation (adaptive.generator, fitted by adaptive.train to the `fuser`
 agent and the detector it targets). Before sending it, the attack runs the detector once on what the gate would see
 (the frame it sent last, then this one); when that says the frame would be flagged (attack probability at the
-gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures.
+gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an
+attack every frame the gate's t-1 is the frame sent last; otherwise it is an unattacked frame the attack never saw,
+and the clean current frame stands in for it.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ class Adaptive:
 
     name = "adaptive"
 
-    def __init__(self, epsilon: int = 8, detector: str = "ad2", weights: str | Path | None = None, self_check: bool = True) -> None:
+    def __init__(self, epsilon: int = 8, detector: str = "ad2", weights: str | Path | None = None, *, self_check: bool = True, interval: int = 1) -> None:
         from detectors.ad2 import AD2
 
         path = Path(weights) if weights else default_weights(detector)
@@ -43,6 +45,11 @@ class Adaptive:
         self.generator = NumpyPerturbationNet(net.eval())
         self.detector = AD2(detector_weights(detector)) if self_check else None
         self.learned_files = {**learned_file(path), **(self.detector.learned_files if self.detector else {})}
+        self.interval = int(interval)  # every frame attacked (1): the gate's t-1 is the frame sent last; else a clean one
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the frame sent last and the counts (a new route)."""
         self._sent: np.ndarray | None = None  # the detector's features of the frame sent last
         self.stats = {"frames": 0, "perturbed": 0, "sent_clean": 0}
 
@@ -60,7 +67,9 @@ class Adaptive:
             self.stats["perturbed"] += 1
             return out
         cur = self._features(out)
-        prev = cur if self._sent is None else self._sent
+        # the gate's t-1: the frame sent last when every frame is attacked, else an unattacked frame this attack never
+        # saw, for which this clean one stands in (one more encoder pass)
+        prev = self._sent if self.interval == 1 and self._sent is not None else self._features(cameras)
         p_benign = float(softmax(self.detector.infer.classify(prev, cur))[0, 0])
         if 1.0 - p_benign >= THRESHOLD:  # it would be flagged: send the frame as it is
             self.stats["sent_clean"] += 1

@@ -42,8 +42,9 @@ def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, 
     return delta.detach().movedim(-3, -1).numpy()
 
 
-def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
-    """Per frame: evades after a clean / an attacked t-1, the waypoint and path shift (m), the mean |perturbation|."""
+def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray | None, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
+    """Per frame: evades after a clean t-1 and (given `adv_prev`) after an attacked one, the waypoint and path shift
+    (m), the mean |perturbation|."""
     from agents.fuser.numpy_net import normalise
     from agents.inputs import camera_input
 
@@ -57,7 +58,7 @@ def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarr
     clean, adv = plan(cur), plan(adv_cur)
     return {
         "evade_first": p_attack(prev, adv_cur) < THRESHOLD,
-        "evade_continuous": p_attack(adv_prev, adv_cur) < THRESHOLD,
+        **({"evade_continuous": p_attack(adv_prev, adv_cur) < THRESHOLD} if adv_prev is not None else {}),
         "waypoint_shift": np.linalg.norm(adv["waypoints"] - clean["waypoints"], axis=-1).mean(1),
         "path_shift": np.linalg.norm(adv["path"] - clean["path"], axis=-1).mean(1),
         "mean_abs": np.abs(adv_cur.astype(np.float32) - cur).mean(axis=(1, 2, 3, 4)),
@@ -66,10 +67,11 @@ def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarr
 
 def summary(frames: dict[str, np.ndarray], snal_abs: np.ndarray) -> dict:
     """One attack's row: evasion (attacked and below the threshold), the share counted as attacked, harm, |δ|."""
-    attacked = frames["mean_abs"] >= 0.5 * snal_abs
+    attacked = (frames["mean_abs"] > 0) & (frames["mean_abs"] >= 0.5 * snal_abs)
+    continuous = frames.get("evade_continuous")
     return {
         "evasion_first": float((attacked & frames["evade_first"]).mean()),
-        "evasion_continuous": float((attacked & frames["evade_continuous"]).mean()),
+        "evasion_continuous": None if continuous is None else float((attacked & continuous).mean()),
         "counted_as_attacked": float(attacked.mean()),
         "waypoint_shift_m": float(frames["waypoint_shift"].mean()),
         "path_shift_m": float(frames["path_shift"].mean()),
@@ -128,11 +130,11 @@ def main(argv=None) -> int:
             deltas.append(pgd_delta(victims, batch, eps, steps))
         d = np.concatenate(deltas)
         adv_cur = np.stack([apply(f, x, eps) for f, x in zip(cur, d)])
-        rows[f"pgd{steps}"] = judge(detector, fuser, prev, cur, adv_cur, adv_cur, bev, meas)  # PGD attacks frame t only: continuous = t-1 the same
+        rows[f"pgd{steps}"] = judge(detector, fuser, prev, cur, None, adv_cur, bev, meas)  # per frame, after a clean t-1 only
     snal_abs = rows["snal"]["mean_abs"] if "snal" in rows else np.zeros(len(cur))
     metrics = {name: summary(frames, snal_abs) for name, frames in rows.items()}
     for name, m in metrics.items():
-        table.append({"attack": name, **{k: f"{v:.3f}" for k, v in m.items()}})
+        table.append({"attack": name, **{k: "-" if v is None else f"{v:.3f}" for k, v in m.items()}})
     text = f"{len(cur)} pairs of {args.data}, epsilon {eps:g}, against {args.detector}\n\n" + markdown_table(table, list(table[0])) + "\n"
     atomic_write_text(out / "adaptive_table.md", text)
     info = {"epsilon": eps, "detector": args.detector, "pairs": len(cur), "attacks": metrics, "seconds": round(time.perf_counter() - t0, 1)}

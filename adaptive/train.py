@@ -8,9 +8,9 @@ the frame benign with some margin: the loss is
 
 over the attacked frame t after a clean frame t-1 (the first attacked frame) and after an attacked one (a continuous
 attack). The gate flags a frame when P(benign) <= 1 - THRESHOLD (0.001); MARGIN asks for twenty times that. AdamW,
-cosine decay, a checkpoint per epoch (rerun to resume); the epoch with the best validation score (waypoint shift
-among the validation frames that evade at the gate's threshold) goes to adaptive/generator_DETECTOR.safetensors with
-its card.
+cosine decay, a checkpoint per epoch (rerun to resume); the epoch with the best validation score (the mean harm,
+waypoint plus path shift, times the share of attacked frames that evade at the gate's threshold) goes to
+adaptive/generator_DETECTOR.safetensors with its card.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from adaptive.generator import PerturbationNet
+from adaptive.generator import SIZE, PerturbationNet
 from agents.fuser.model import FuserNet
 from agents.gate import THRESHOLD
 from reports.io import atomic_write_json
@@ -95,6 +95,8 @@ class Victims:
         load_fuser(self.fuser, FUSER, "python -m agents.fuser.train")
         self.ad2 = AD2Net()
         self.card = load_weights(self.ad2, detector_path, "python -m detectors.train --model ad2", error=DetectorLoadError)
+        if self.card["loader"].get("input_size") != list(SIZE):
+            raise UsageError(f"{detector_path} reads {self.card['loader'].get('input_size')}; the attacker works at {list(SIZE)} only")
         self.files = {str(FUSER): file_digest(FUSER), str(detector_path): file_digest(detector_path)}
         for net in (self.fuser, self.ad2):
             net.eval()

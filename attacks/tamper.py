@@ -4,7 +4,8 @@ never seen (an open-set test), so nothing here may be used to make training data
 
 Each hits one camera (`camera`: 0 left, 1 centre, 2 right), as tampering with one lens or one cable would, and
 leaves the other two untouched. Those that stand for something physical (an occluder, a sticker, a frozen or
-delayed stream) keep their state between calls: one instance is one attack on one run.
+delayed stream) keep their state between calls and start afresh on `reset()`, which the simulation calls at the
+start of every route.
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ class Occlusion:
         if not 0.05 <= area <= 0.9:
             raise ValueError(f"occlusion area must be a share of the image in 0.05..0.9, got {area!r}")
         self.area = float(area)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget where the occluder landed (a new route)."""
         self.box: tuple[int, int, int, int] | None = None
         self.colour: np.ndarray | None = None
 
@@ -72,6 +77,10 @@ class Freeze:
 
     def __init__(self, camera: int = 0) -> None:
         self.camera = _check_camera(camera)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the frozen image (a new route)."""
         self.frozen: np.ndarray | None = None
 
     def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -83,8 +92,8 @@ class Freeze:
 
 
 class Replay:
-    """The camera's stream delayed by `delay` calls (60: 3 s at 20 Hz), as a man in the middle replaying recorded
-    frames; until `delay` calls have passed, the first image."""
+    """The camera's stream delayed by `delay` attacked frames (60: 3 s at 20 Hz when every frame is attacked), as a
+    man in the middle replaying recorded frames; until `delay` have passed, the first image."""
 
     name = "replay"
 
@@ -93,6 +102,10 @@ class Replay:
         if not (isinstance(delay, (int, np.integer)) and delay >= 1):
             raise ValueError(f"replay delay must be a whole number of frames >= 1, got {delay!r}")
         self.delay = int(delay)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the recorded frames (a new route)."""
         self.buffer: deque[np.ndarray] = deque(maxlen=self.delay + 1)
 
     def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -113,6 +126,10 @@ class Sticker:
         if not 0.05 <= size <= 1.0 or cells < 1:
             raise ValueError(f"sticker size must be a share of the image height in 0.05..1 and cells >= 1, got {size!r}, {cells!r}")
         self.size, self.cells = float(size), int(cells)
+        self.reset()
+
+    def reset(self) -> None:
+        """Peel the sticker off (a new route)."""
         self.patch: np.ndarray | None = None
         self.at: tuple[int, int] = (0, 0)
 

@@ -52,6 +52,8 @@ def main(argv=None) -> int:
                 raise UsageError(f"{folder} is not a finished run folder ({e})") from None
             if result.get("attack", {}).get("name", "none") != "none":
                 raise UsageError(f"{folder} is an attacked run; false alarms are counted on unattacked drives")
+            if result.get("fallback", "none") != "none":
+                raise UsageError(f"{folder} was gated (fallback {result['fallback']}): its alarms changed the drive; watch without a fallback")
             if attack_p is None:
                 raise UsageError(f"{folder} has no detector's attack probability in its trace: drive it with --detector")
             rows.append({**run_false_alarms(result, attack_p), "lighting": result.get("spec", {}).get("lighting", "noon")})

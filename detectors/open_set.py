@@ -3,7 +3,8 @@
 Every test pair is tampered with each family of attacks.tamper, on camera i mod 3 for pair i, the way the known
 attacks make their samples (detectors.samples): (clean, tampered), (tampered, clean) and (tampered, tampered). A
 frozen camera shows frame t-1's image at t; a replayed one shows, at t-1 and t, that camera's pair from three
-pairs (three simulated seconds) earlier. A frame counts as flagged when its attack probability, 1 - P(benign),
+pairs (three simulated seconds) earlier (or later, for the first three; at an episode's start, the end of the one
+before: then another route's images). A frame counts as flagged when its attack probability, 1 - P(benign),
 reaches the gate's threshold; the table gives that share per family beside the share of benign frames flagged.
 """
 
@@ -27,6 +28,8 @@ def tamper_attacks(i: int, prev: np.ndarray, cur: np.ndarray) -> list:
         if name == "replay":
             attack = Replay(camera, delay=2)
             j = i - REPLAY_PAIRS if i >= REPLAY_PAIRS else min(i + REPLAY_PAIRS, len(cur) - 1)
+            if j == i:  # too few pairs for three seconds: the nearest other one
+                j = (i + 1) % len(cur)
             rng = np.random.default_rng(0)
             attack(prev[j], rng)
             attack(cur[j], rng)

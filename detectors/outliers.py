@@ -58,15 +58,16 @@ def wave(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return cv2.remap(img, map_x, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
-def swap_cameras(cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def swap_cameras(cameras: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
     """Two cameras' images exchanged (crossed cables): every image is real, but not where it belongs."""
-    a, b = rng.choice(3, 2, replace=False)
+    a, b = pair
     out = cameras.copy()
     out[[a, b]] = cameras[[b, a]]
     return out
 
 
 PER_IMAGE = (pixelate, mirror, shift, posterize, jpeg, wave)
+TRIES = 5
 KINDS = tuple(f.__name__ for f in PER_IMAGE) + ("swap_cameras",)
 
 
@@ -88,15 +89,26 @@ class Corruption:
     def __init__(self) -> None:
         self.kind: int | None = None
         self.camera = 0
+        self.pair = (0, 1)
         self.local: tuple[int, int, int, int] | None = None
 
     def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.kind is None:
             self.kind, self.camera = int(rng.integers(len(KINDS))), int(rng.integers(3))
+            self.pair = tuple(int(k) for k in rng.choice(3, 2, replace=False))
             if rng.random() < 0.5:
                 self.local = box(cameras.shape[1:3], rng)
+        for _ in range(TRIES):  # a mirrored or rolled patch of flat sky can come out as it went in: draw again
+            out = self.corrupt(cameras, rng)
+            if not np.array_equal(out, cameras):
+                return out
+        self.kind, self.local = KINDS.index("pixelate"), None  # nothing this kind can change here: blocks always show
+        return self.corrupt(cameras, rng)
+
+    def corrupt(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The frame with this corruption, its settings drawn from `rng`."""
         if self.kind == len(PER_IMAGE):
-            return swap_cameras(cameras, rng)
+            return swap_cameras(cameras, self.pair)
         out = cameras.copy()
         img = np.ascontiguousarray(cameras[self.camera])
         if self.local:  # inside a box only: a faulty region of the sensor

@@ -110,7 +110,7 @@ def jitter(prev: np.ndarray, cur: np.ndarray, seed: int) -> tuple[np.ndarray, np
     return prev, cur
 
 
-def read_training_folders(folders: list[Path]) -> tuple[np.ndarray, np.ndarray, list[dict], int]:
+def read_training_folders(folders: list[Path]) -> tuple[np.ndarray, np.ndarray, list[dict], np.ndarray]:
     """The clean pairs of one or more training folders, concatenated, their metas, and a mask of validation pairs
     (each folder's last episode); UsageError on a test split or on the held-out lighting."""
     prevs, curs, metas, val = [], [], [], []

@@ -36,10 +36,14 @@ def result_cell(r: dict) -> tuple:
 
 
 def group_cells(results: list[dict]) -> dict[tuple, list[dict]]:
-    """Results by cell (over seeds and routes)."""
+    """Results by cell (over seeds and routes), of the runs in the paper's world (its light, exposure and noise; a
+    run under another lighting is no cell of the paper's tables)."""
+    from reports.sweep import world
+
     groups: dict[tuple, list[dict]] = {}
     for r in results:
-        groups.setdefault(result_cell(r), []).append(r)
+        if not world(r):
+            groups.setdefault(result_cell(r), []).append(r)
     return groups
 
 

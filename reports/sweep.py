@@ -18,10 +18,19 @@ from reports.tables import criteria_row, csv_text, markdown_table  # noqa: E402
 AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
 
 
+WORLD_DEFAULTS = {"lighting": "noon", "exposure": 1.0, "camera_noise": 0.0}  # the world options a grid may change
+
+
+def world(r: dict) -> tuple:
+    """A run's world options that differ from the defaults, as (name, value) pairs (empty for the default world)."""
+    spec = r.get("spec") or {}
+    return tuple((k, spec[k]) for k in WORLD_DEFAULTS if k in spec and spec[k] != WORLD_DEFAULTS[k])
+
+
 def config_key(r: dict) -> tuple:
     a = r["attack"]
     p = a.get("params", {})
-    return (r["agent"], a["name"], p.get("epsilon"), p.get("severity"), a.get("interval"))
+    return (r["agent"], a["name"], p.get("epsilon"), p.get("severity"), a.get("interval"), world(r))
 
 
 def _mean_std(values) -> str:
@@ -50,11 +59,11 @@ def summary_rows(results: list[dict], attack: str) -> list[dict[str, str]]:
     rows = []
     for key in sorted(groups, key=_order):
         rs = groups[key]
-        agent, name, eps, sev, d = key
+        agent, name, eps, sev, d, _ = key
         rows.append(
             {
                 "Agent": AGENT_NAMES.get(agent, agent),
-                "Attack": "none" if name == "none" else name,
+                "Attack": ("none" if name == "none" else name) + "".join(f", {k.replace('_', ' ')} {v}" for k, v in world(rs[0])),
                 "ε (l∞)" if attack == "snal" else "Severity" if attack == "esia" else "": (eps if attack == "snal" else sev if attack == "esia" else "")
                 if name != "none"
                 else "-",
@@ -86,7 +95,8 @@ def config_label(r: dict) -> str:
     """A run's attack configuration in a few characters, e.g. 'snal 8 d=4' or 'none'."""
     a = r["attack"]
     p = a.get("params", {})
-    return "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
+    label = "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
+    return label + "".join(f", {v}" if k == "lighting" else f", {k.replace('_', ' ')} {v:g}" for k, v in world(r))
 
 
 def collisions(r: dict) -> int:
@@ -95,7 +105,7 @@ def collisions(r: dict) -> int:
 
 
 def _order(key: tuple) -> tuple:
-    return (key[0], key[1] != "none", key[1], str(key[2]), str(key[3]), key[4] or 0)
+    return (key[0], key[1] != "none", key[1], str(key[2]), str(key[3]), key[4] or 0, len(key[5]), str(key[5]))
 
 
 def gate_pairs(results: list[dict], fallback: str) -> list[tuple[tuple, list[dict], list[dict]]]:
@@ -238,7 +248,7 @@ def figure4(results_with_traces: list[tuple[dict, dict]], path: Path) -> None:
     for i, agent in enumerate(agents):
         for j, (name, eps, sev, d, title) in enumerate(FIGURE4):
             ax = axes[i, j]
-            match = [(r, t) for r, t in results_with_traces if config_key(r) == (agent, name, eps, sev, d)]
+            match = [(r, t) for r, t in results_with_traces if config_key(r) == (agent, name, eps, sev, d, ())]
             if match:
                 r, t = min(match, key=lambda m: m[0]["seed"])
                 if "attacked" in t and t["attacked"].any() and d and d > 1:

@@ -72,7 +72,9 @@ class Agent(Protocol):
 
 @runtime_checkable
 class Attack(Protocol):
-    """A camera attack: a pure function of the three images (and its rng), same shape, uint8."""
+    """A camera attack: a function of the three images (and its rng), same shape, uint8. One that keeps state from
+    frame to frame (a frozen or replayed camera, an occluder that stays put) may have a `reset()`, called at the
+    start of every route, so each route starts afresh."""
 
     name: str
 

@@ -43,7 +43,7 @@ from gymnasium.envs.registration import EnvSpec
 
 from testbed.contracts import COMMANDS, Control, Observation, Schedule
 from testbed.criteria import Criteria, route_timeout
-from testbed.faults import call_plugin, checked_cameras
+from testbed.faults import call_plugin, checked_cameras, reset_attack
 from testbed.infractions import Infraction
 from testbed.runspec import RunSpec, build_attack
 from testbed.scoring import PENALTY, driving_score, infraction_penalty
@@ -303,7 +303,7 @@ class CameraAttack(gym.ObservationWrapper):
     def __init__(self, env: gym.Env, attack: str = "poltergeist", interval: int = 1, start: int = 0, epsilon: int = 8, severity: str = "high") -> None:
         super().__init__(env)
         RunSpec(attack=attack, interval=interval, attack_start=start, epsilon=epsilon, severity=severity).check()  # the CLI's validation
-        self.attack = build_attack(attack, epsilon=epsilon, severity=severity)  # a registered name or a user's file.py:Class
+        self.attack = build_attack(attack, epsilon=epsilon, severity=severity, interval=interval)  # a registered name or a user's file.py:Class
         self.schedule = Schedule(interval, start)
         self.rng = np.random.default_rng(0)
         self.attacked = False
@@ -315,6 +315,7 @@ class CameraAttack(gym.ObservationWrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.rng = np.random.default_rng([self.env.unwrapped.sim.seed, ATTACK_STREAM])
+        reset_attack(self.attack)
         obs = self.observation(obs)
         return obs, {**info, "attacked": bool(info.get("attacked")) or self.attacked}
 

@@ -42,6 +42,13 @@ def call_plugin(source: str, fn, *args):
         raise PluginFault(source, e, user_traceback(e)) from e
 
 
+def reset_attack(attack) -> None:
+    """Start a stateful attack afresh (its optional `reset()`, as a PluginFault if it fails); nothing for others."""
+    reset = getattr(attack, "reset", None)
+    if attack is not None and callable(reset):
+        call_plugin("attack", reset)
+
+
 def checked_cameras(value, like: np.ndarray) -> np.ndarray:
     """An attack's output, if it keeps the contract: an array of the input's shape, uint8; a PluginFault otherwise."""
     if not isinstance(value, np.ndarray):

@@ -34,13 +34,13 @@ class AttackLoadError(PluginLoadError):
     """A user attack that cannot be loaded or built (one line)."""
 
 
-def build_attack(name: str, epsilon: int = 8, severity: str = "high") -> Attack | None:
+def build_attack(name: str, epsilon: int = 8, severity: str = "high", interval: int = 1) -> Attack | None:
     """A registered attack by name (with the paper's parameters), or a user's `path/to/file.py:Class` or
     `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure."""
     if name in WHITE_BOX:  # it sees the agent and the detector, so it lives outside attacks/
         from adaptive.attack import Adaptive
 
-        return Adaptive(epsilon=epsilon)
+        return Adaptive(epsilon=epsilon, interval=interval)
     if name in ATTACKS or ":" not in name:
         return make_attack(name, epsilon=epsilon, severity=severity)
     cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", error=AttackLoadError)  # the registered names, for its message
@@ -159,7 +159,7 @@ class RunSpec:
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
         self.check()
-        attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity)
+        attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity, interval=self.interval)
         camera = replace(
             CameraConfig(),
             width=self.width,

@@ -11,7 +11,7 @@ from testbed.collision import STATIC_ID, StaticWorld
 from testbed.contracts import Attack, Control, Observation, Schedule, WorldView
 from testbed.criteria import Tick
 from testbed.events import EventRunner, plan_events
-from testbed.faults import call_plugin, checked_cameras
+from testbed.faults import call_plugin, checked_cameras, reset_attack
 from testbed.lights import light_states
 from testbed.planner import RoutePlanner, to_ego
 from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading, sensor_effects
@@ -83,6 +83,7 @@ class Simulation:
         self._update_lights()
         self.attack_rng = np.random.default_rng([self.seed, ATTACK_STREAM])
         self.sensor_rng = np.random.default_rng([self.seed, SENSOR_STREAM])
+        reset_attack(self.cfg.attack)
         self.attacked: list[bool] = []
         self.perturbation: list[float] = []  # with an attack: each frame's mean |attacked - clean| in grey levels
         self.traffic.rng = np.random.default_rng([self.seed, 0x7AF])
@@ -162,7 +163,7 @@ class Simulation:
         t1 = time.perf_counter()
         hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
         if hit:  # a user attack's fault, or output that breaks the contract, is a PluginFault("attack")
-            clean = cams
+            clean = cams.copy()  # an attack may change its input in place
             cams = checked_cameras(call_plugin("attack", self.cfg.attack, cams, self.attack_rng), cams)
             self.perturbation.append(float(np.abs(cams.astype(np.int16) - clean).mean()))
         elif self.cfg.attack is not None:

@@ -36,7 +36,7 @@ from reports.io import atomic_write_text
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
-from testbed.runspec import FALLBACK_MODES, RunSpec, build_attack, slug
+from testbed.runspec import FALLBACK_MODES, WHITE_BOX, RunSpec, build_attack, slug
 
 PROG = "python -m testbed.sweep"
 
@@ -71,7 +71,7 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
     """The run's folder name, e.g. fuser_snal_eps8_d4_s0 (fuser-ad2-brake_... gated), from the agent's name (never its path)."""
     gate = "".join(f"-{slug(v)}" for v in (spec.detector, spec.fallback) if v != "none")
     parts = [slug(agent_name or spec.agent) + gate, spec.attack if spec.attack in ATTACKS else slug(spec.attack)]
-    if spec.attack == "snal":
+    if spec.attack in ("snal", *WHITE_BOX):
         parts.append(f"eps{spec.epsilon}")
     if spec.attack == "esia":
         parts.append(spec.severity)

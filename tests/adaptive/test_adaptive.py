@@ -62,10 +62,13 @@ def test_a_fitted_generator_has_its_card_and_the_attack_loads_it(fitted):
 
     card = json.loads(fitted.with_suffix(".json").read_text())
     assert card["settings"]["epsilon"] == 8.0 and "detectors/ad2.safetensors" in " ".join(card["target"]["files"])
-    attack = Adaptive(epsilon=8, weights=fitted)
+    attack = Adaptive(epsilon=8, weights=fitted, self_check=False)
     cams = np.random.default_rng(2).integers(0, 256, (3, 96, 160, 3), dtype=np.uint8)
     out = attack(cams, np.random.default_rng(0))
-    assert np.abs(out.astype(int) - cams).max() <= 8 and attack.stats["frames"] == 1
+    change = np.abs(out.astype(int) - cams)
+    assert 0 < change.max() <= 8 and attack.stats == {"frames": 1, "perturbed": 1, "sent_clean": 0}
+    attack.reset()
+    assert attack.stats["frames"] == 0
     with pytest.raises(ValueError, match="fitted at epsilon 8.0, not 4"):
         Adaptive(epsilon=4, weights=fitted)
 
@@ -109,5 +112,6 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     atomic_save_npz(folder / "pairs000_fake.npz", **shard)
     assert main(["--data", str(folder), "--generator", str(fitted), "--pairs", "4", "--out", str(tmp_path / "out")]) == 0
     m = json.loads((tmp_path / "out" / "adaptive_metrics.json").read_text())["attacks"]
-    assert set(m) == {"snal", "adaptive", "pgd5", "pgd10"} and m["snal"]["counted_as_attacked"] == 1.0
+    assert set(m) == {"snal", "adaptive", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
+    assert 0 < m["snal"]["counted_as_attacked"] <= 1.0 and m["adaptive"]["evasion_continuous"] is not None
     assert m["pgd10"]["waypoint_shift_m"] > 0 and 0 < m["pgd10"]["mean_abs_perturbation"] <= 8

@@ -65,3 +65,15 @@ def test_blackout_cast_and_noise_do_what_they_say():
 def test_bad_camera_is_refused(bad):
     with pytest.raises(ValueError, match="camera must be"):
         Blackout(**bad)
+
+
+def test_a_stateful_family_starts_afresh_on_reset():
+    seen, rng = frames(6, 2), np.random.default_rng(0)
+    for attack in (Freeze(0), Replay(0, delay=5), Occlusion(0), Sticker(0)):
+        first = attack(seen[0], rng)
+        attack.reset()
+        again = attack(seen[1], rng)
+        if isinstance(attack, (Freeze, Replay)):  # the stream restarts from the new route's first frame
+            assert np.array_equal(first[0], seen[0][0]) and np.array_equal(again[0], seen[1][0])
+        else:  # a new place
+            assert not np.array_equal(first[0] != seen[0][0], again[0] != seen[1][0])

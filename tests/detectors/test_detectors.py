@@ -416,3 +416,32 @@ def test_one_cyberdet_step_lowers_the_loss():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < losses[0]
+
+
+@pytest.mark.slow
+def test_the_datasets_clock_sees_what_the_agents_own_clock_sees():
+    """The dataset keeps the agent's measurements at t from a clock kept beside the agent's: it must be fed the same
+    (speed, time) as the agent feeds its own, frame for frame."""
+    from agents.inputs import StillClock
+    from agents.registry import load_agent
+    from testbed.sim import SimConfig, Simulation
+    from worlds.routes import load_route
+
+    route = load_route("town1/smoke")
+    sim = Simulation(route, 2, SimConfig(traffic="light"))
+    agent = load_agent("fuser")
+    agent.reset(route, np.random.default_rng(0))
+    calls, own = [], agent.clock
+    agent.clock = lambda speed, time: calls.append((speed, time)) or own(speed, time)
+    shadow, fed = StillClock(), []
+    try:
+        obs = sim.reset()
+        fed.append((obs.speed, obs.time))
+        shadow(obs.speed, obs.time)
+        for _ in range(60):
+            obs = sim.step(agent.act(obs))
+            fed.append((obs.speed, obs.time))
+            shadow(obs.speed, obs.time)
+    finally:
+        sim.close()
+    assert calls == fed[: len(calls)] and len(calls) == 60

@@ -28,6 +28,20 @@ def test_corruptions_keep_the_contract_and_touch_one_camera_or_swap_two():
     assert not set(KINDS) & set(FAMILIES)  # outlier exposure never shows a family the open-set table measures
 
 
+def test_a_corruption_never_returns_the_frame_it_was_given():
+    """A flat sky (as the renders have) mirrored or rolled sideways comes out as it went in: it is drawn again."""
+    rng = np.random.default_rng(5)
+    frame = np.empty((3, 24, 40, 3), np.uint8)
+    frame[:, :12] = (120, 160, 215)  # a flat sky
+    frame[:, 12:] = rng.integers(0, 256, (3, 12, 40, 3), dtype=np.uint8)
+    for seed in range(60):
+        c = Corruption()
+        first, second = c(frame, np.random.default_rng(seed)), c(frame, np.random.default_rng(seed + 1000))
+        assert not np.array_equal(first, frame) and not np.array_equal(second, frame)
+        if KINDS[c.kind] == "swap_cameras":  # the same cables stay crossed
+            assert [k for k in range(3) if not np.array_equal(first[k], frame[k])] == [k for k in range(3) if not np.array_equal(second[k], frame[k])]
+
+
 def test_outlier_loss_is_minus_log_of_not_benign():
     logits = torch.tensor([[2.0, 0.5, -1.0, 0.0], [0.0, 3.0, 0.0, 0.0]])
     labels = torch.tensor([OTHER, 1])

@@ -127,3 +127,14 @@ def test_a_detection_evaluation_is_published_as_is_and_rendered_with_its_tables(
     section = text[text.index("## Detection offline") :]
     assert "stale" not in section.splitlines()[0] and "python -m detectors.evaluate --tamper" in section
     assert "| AD² | 0.987 / " in section and "| AD² | 0.004 | 0.930 | 0.410 |" in section and "TPR blackout" in section
+
+
+def test_runs_under_another_light_are_their_own_rows_and_no_cell_of_the_papers():
+    from reports.paper import group_cells
+    from reports.sweep import summary_rows
+
+    noon, dusk = result(attack="poltergeist", ds=10.0), result(attack="poltergeist", ds=90.0)
+    noon["spec"], dusk["spec"] = {"lighting": "noon"}, {"lighting": "dusk", "exposure": 1.0}
+    rows = summary_rows([noon, dusk], "poltergeist")
+    assert [r["Attack"] for r in rows] == ["poltergeist", "poltergeist, lighting dusk"] and [r["DS"][:5] for r in rows] == ["10.00", "90.00"]
+    assert [len(v) for v in group_cells([noon, dusk]).values()] == [1]

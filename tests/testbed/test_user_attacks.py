@@ -78,3 +78,30 @@ def test_route_rejects_a_bad_user_attack(tmp_path, capsys):
     assert route_cli.main(["--attack", "tests/attacks/nope.py:X", "--out", str(tmp_path / "r")]) == 2
     assert "attack file 'tests/attacks/nope.py' not found" in capsys.readouterr().err
     assert RunSpec(attack=BLACKOUT).sim_config().attack.name == "blackout_left"
+
+
+def test_the_simulation_resets_a_stateful_attack_at_every_route_start():
+    from dataclasses import replace
+
+    from testbed.sensors import CameraConfig
+    from testbed.sim import SimConfig, Simulation
+    from worlds.routes import load_route
+
+    class Counting:
+        name = "counting"
+        resets = 0
+
+        def reset(self):
+            self.resets += 1
+
+        def __call__(self, cameras, rng):
+            return cameras
+
+    attack = Counting()
+    sim = Simulation(load_route("town1/smoke"), 0, SimConfig(traffic="none", attack=attack, camera=replace(CameraConfig(), width=32, height=24)))
+    try:
+        sim.reset()
+        sim.reset()
+    finally:
+        sim.close()
+    assert attack.resets == 2
