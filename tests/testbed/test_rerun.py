@@ -96,7 +96,7 @@ def test_rerun_names_the_first_difference(recorded, tmp_path, monkeypatch, capsy
 
     monkeypatch.setattr(testbed.rerun, "run_route", lambda *a, **k: run_route(*a, **k, max_frames=5))
     assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--out", str(tmp_path / "cut")]) == 1
-    assert "first at route_completion (recorded 100.0" in capsys.readouterr().out
+    assert "first at attack.mean_abs_perturbation (recorded 14.8" in capsys.readouterr().out  # no frame of the cut run was attacked
 
 
 @pytest.mark.slow
