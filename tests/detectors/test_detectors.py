@@ -206,6 +206,7 @@ def test_batches_carry_their_labels_and_score_in_eval_mode_alone():
     assert torch.allclose(logits, alone, atol=1e-4)
 
 
+@pytest.mark.slow  # a training run, if a short one
 def test_one_training_step_lowers_the_loss():
     rng = np.random.default_rng(4)
     s = build_samples(random_cameras(rng, 2, 48, 80), random_cameras(rng, 2, 48, 80), seed=1, progress=False)
@@ -397,6 +398,7 @@ def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
         assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
 
 
+@pytest.mark.slow  # a training run, if a short one
 def test_one_cyberdet_step_lowers_the_loss():
     from detectors.cyberdet import CyberDetNet
 
