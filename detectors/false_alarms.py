@@ -16,15 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.gate import CONFIRM, THRESHOLD, WINDOW
+from detectors.alarm_rule import onsets
 from testbed.alarms import window_alarms
 
 PROG = "python -m detectors.false_alarms"
-
-
-def onsets(alarmed: np.ndarray) -> int:
-    """Alarm onsets: alarmed frames after a frame without one."""
-    alarmed = np.asarray(alarmed, bool)
-    return int((alarmed & ~np.concatenate([[False], alarmed[:-1]])).sum())
 
 
 def run_false_alarms(result: dict, attack_p: np.ndarray) -> dict:
