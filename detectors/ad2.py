@@ -19,6 +19,8 @@ from torch import nn
 
 import testbed.numpy_nn as npnn
 from detectors import DetectorLoadError
+from detectors.rig import CHECK_FILE, RigCheck
+from detectors.rig import features as rig_features
 from testbed.contracts import DETECTOR_LABELS, Observation
 from testbed.weights import learned_file, load_weights
 
@@ -177,15 +179,25 @@ def parameter_count(model: nn.Module) -> int:
 
 
 class AD2:
-    """The AD² detector plugin (the `Detector` contract): loads the shipped weights and their input size; infers in numpy."""
+    """The AD² detector plugin (the `Detector` contract): loads the shipped weights and their input size; infers in
+    numpy. Its four-way head names the three attacks it was trained on; the rig consistency check (detectors.rig)
+    flags what breaks the cameras' agreement, known or not, by cutting P(benign) of the frame. `rig=None` leaves
+    the four-way head alone (the paper's AD²)."""
 
     name = "ad2"
     chunk = 4  # pairs per numpy pass in `predict`: small batches keep im2col's columns in cache
 
-    def __init__(self, weights: Path | str = WEIGHTS) -> None:
+    def __init__(self, weights: Path | str = WEIGHTS, rig: Path | str | None = CHECK_FILE) -> None:
         self.net = AD2Net()
         self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, error=DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
+        self.rig: RigCheck | None = None
+        if rig is not None:
+            try:
+                self.rig = RigCheck.load(Path(rig))
+            except ValueError as e:
+                raise DetectorLoadError(str(e)) from None
+            self.learned_files = {**self.learned_files, **learned_file(Path(rig))}
         size = self.card["loader"].get("input_size")
         if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and 8 <= v <= 1024 for v in size)):
             raise DetectorLoadError(f"weights file {weights} gives input_size {size!r}, not [height, width] in pixels; retrain with: {TRAIN_COMMAND}")
@@ -193,6 +205,7 @@ class AD2:
         self.net.eval()
         self.infer = NumpyAD2Net(self.net)
         self._prev: np.ndarray | None = None
+        self._prev_cameras: np.ndarray | None = None
 
     def predict(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Batched pairs (B, 3, H, W, 3) uint8 -> (labels (B,) int, scores (B, 4) probabilities)."""
@@ -202,8 +215,12 @@ class AD2:
             )
             for i in range(0, len(cameras), self.chunk)
         ]
-        scores = npnn.softmax(np.concatenate(logits))
+        scores = self.with_rig(prev_cameras, cameras, npnn.softmax(np.concatenate(logits)))
         return scores.argmax(1), scores
+
+    def with_rig(self, prev_cameras: np.ndarray, cameras: np.ndarray, scores: np.ndarray) -> np.ndarray:
+        """The four-way head's probabilities (B, 4), with P(benign) cut where the rig check flags the pair."""
+        return scores if self.rig is None else self.rig.apply(scores, self.rig.margin(rig_features(prev_cameras, cameras)))
 
     def features(self, prev_cameras: np.ndarray, cameras: np.ndarray) -> np.ndarray:
         """Batched pairs (B, 3, H, W, 3) uint8 -> (B, 128) pooled features (what the head classifies), for scores
@@ -221,10 +238,12 @@ class AD2:
     def reset(self, route, rng: np.random.Generator) -> None:
         """Forget frame t-1 (a new route)."""
         self._prev = None
+        self._prev_cameras: np.ndarray | None = None
 
     def observe(self, obs: Observation) -> np.ndarray:
         """Scores (4,) for the current frame; encodes only its three images (t-1's features are cached)."""
         cur = self.infer.encode(to_array(obs.cameras[None], self.size))
         prev = cur if self._prev is None else self._prev
-        self._prev = cur
-        return npnn.softmax(self.infer.classify(prev, cur))[0]
+        prev_cameras = obs.cameras if self._prev_cameras is None else self._prev_cameras
+        self._prev, self._prev_cameras = cur, obs.cameras.copy()
+        return self.with_rig(prev_cameras[None], obs.cameras[None], npnn.softmax(self.infer.classify(prev, cur)))[0]

@@ -44,16 +44,30 @@ def tamper_samples(prev: np.ndarray, cur: np.ndarray, seed: int, progress: bool 
     return build_samples(prev, cur, seed, attack_fn=lambda i: tamper_attacks(i, prev, cur), labels=tuple(OTHER for _ in FAMILIES), progress=progress)
 
 
+MOVED = 0.05  # the car moved between t-1 and t where every camera changed in at least this share of its pixels
+
+
+def moving_pairs(s: Samples) -> np.ndarray:
+    """Per sample, whether the car moved between its clean frames t-1 and t (every camera changed in a share MOVED
+    of its pixels; a car or a walker passing a standing car changes a few): a frozen or replayed camera of a
+    standing car shows what the live one would."""
+    changed = np.array([min((s.cur[i, k] != s.prev[i, k]).any(-1).mean() for k in range(3)) for i in range(len(s.cur))])
+    return (changed >= MOVED)[s.combos[:, 0]]
+
+
 def open_set_metrics(s: Samples, scores: np.ndarray, threshold: float = THRESHOLD) -> dict:
-    """Per family the share of tampered frames t flagged (attack probability >= threshold), and the share of benign
-    frames t flagged, over the same samples."""
+    """Per family the share of tampered frames t flagged (attack probability >= threshold), over all pairs and over
+    those where the car moved; the share of benign frames flagged (clean t-1 and t: a false alarm); and of clean
+    frames t right after a tampered t-1 (the frame is clean, the change from t-1 is not)."""
     flagged = 1.0 - scores[:, 0] >= threshold
-    source = s.combos[:, 2]
-    out = {"threshold": threshold, "benign_fpr": float(flagged[source == CLEAN].mean()), "tpr": {}}
-    for k, name in enumerate(FAMILIES):
-        out["tpr"][name] = float(flagged[source == k].mean())
-    benign_at_t = s.combos[:, 3] == 0
-    out["benign_samples"], out["tampered_samples"] = int(benign_at_t.sum()), int((~benign_at_t).sum())
+    before, source = s.combos[:, 1], s.combos[:, 2]
+    moving = moving_pairs(s)
+    benign = (before == CLEAN) & (source == CLEAN)
+    out = {"threshold": threshold, "benign_fpr": float(flagged[benign].mean()), "after_tampering": float(flagged[(before != CLEAN) & (source == CLEAN)].mean())}
+    out["tpr"] = {name: float(flagged[source == k].mean()) for k, name in enumerate(FAMILIES)}
+    out["tpr_moving"] = {name: float(flagged[(source == k) & moving].mean()) for k, name in enumerate(FAMILIES)}
+    out["benign_samples"], out["tampered_samples"] = int(benign.sum()), int((source != CLEAN).sum())
+    out["moving_pairs"] = float(moving[benign].mean())
     return out
 
 

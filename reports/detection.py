@@ -79,11 +79,13 @@ def table6_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
 
 
 def open_set_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
-    """The open-set table: per model the benign FPR at the gate's threshold, then the TPR of each tampering family."""
+    """The open-set table: per model the benign FPR at the gate's threshold, then the TPR of each tampering family
+    (and, where measured, over the pairs where the car moved, in brackets)."""
     rows = []
     for model, m in metrics.items():
         row = {"Method": NAMES.get(model, model), "benign FPR": f"{m['benign_fpr']:.3f}"}
-        row.update({f"TPR {family}": f"{tpr:.3f}" for family, tpr in m["tpr"].items()})
+        moving = m.get("tpr_moving", {})
+        row.update({f"TPR {family}": f"{tpr:.3f}" + (f" ({moving[family]:.3f})" if family in moving else "") for family, tpr in m["tpr"].items()})
         rows.append(row)
     return rows
 

@@ -8,7 +8,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("worlds", "testbed", "agents", "attacks", "detectors", "reports", "adaptive")
 TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec", "env", "rerun")  # the harness's entry points load plugins
-DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate", "alarm_rule", "open_set", "false_alarms")  # offline: they drive the simulator and the attacks
+# offline: they drive the simulator and the attacks
+DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate", "alarm_rule", "open_set", "false_alarms", "rig_fit")
 
 # package -> the project modules it may import (a package name allows all of it, a dotted name that module only)
 ALLOWED = {

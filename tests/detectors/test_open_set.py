@@ -61,7 +61,8 @@ def test_open_set_metrics_count_flagged_frames_per_family():
     scores[np.flatnonzero(source == CLEAN)[0]] = [0.0005, 0.0, 0.9995, 0.0]  # one benign frame over the threshold
     m = open_set_metrics(s, scores)
     assert m["tpr"]["blackout"] == 1.0 and all(m["tpr"][f] == 0.0 for f in FAMILIES if f != "blackout")
-    assert m["benign_fpr"] == 1 / (source == CLEAN).sum()
+    benign = (s.combos[:, 1] == CLEAN) & (source == CLEAN)  # clean t-1 and t; a clean t after a tampered t-1 is counted apart
+    assert m["benign_fpr"] == 1 / benign.sum() and m["after_tampering"] == 0.0
 
 
 def test_frozen_and_replayed_cameras_show_earlier_images():

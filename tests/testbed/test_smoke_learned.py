@@ -1,6 +1,6 @@
-"""The learned agents on town1/smoke in dense traffic: they finish it, and their results are the committed bits.
-`fuser` drives gated by the shipped AD² with the brake fallback: the gate must never alarm on this unattacked drive,
-so the drive is fuser's own (the gate hands the agent every live frame), and one drive checks both."""
+"""`fuser` on town1/smoke in dense traffic, gated by the shipped AD² with the brake fallback: it finishes, the gate
+never alarms on this unattacked drive (so the drive is fuser's own: the gate hands the agent every live frame), and
+its result is the committed bits. (`safety`'s drive has its own file, so the two drives can run side by side.)"""
 
 import pytest
 
@@ -9,34 +9,31 @@ from worlds.routes import load_route
 
 
 @pytest.fixture(scope="module")
-def learned_runs():
-    """The two learned agents on town1/smoke, seed 0 (fuser gated by AD², brake): one drive each, shared below."""
+def fuser_run():
+    """fuser on town1/smoke, seed 0, gated by AD² with the brake fallback: one drive, shared below."""
     from testbed.runspec import RunSpec
 
-    specs = {"fuser": RunSpec(agent="fuser", route="town1/smoke", detector="ad2", fallback="brake"), "safety": RunSpec(agent="safety", route="town1/smoke")}
-    return {name: run_route(s.make_agent(), load_route("town1/smoke"), seed=0, config=s.sim_config(), progress=False).result for name, s in specs.items()}
+    spec = RunSpec(agent="fuser", route="town1/smoke", detector="ad2", fallback="brake")
+    return run_route(spec.make_agent(), load_route("town1/smoke"), seed=0, config=spec.sim_config(), progress=False).result
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["fuser", "safety"])
-def test_learned_agent_completes_smoke(name, learned_runs):
+def test_fuser_completes_smoke(fuser_run):
     """The shipped weights drive town1/smoke, in a town never seen in training, to the end."""
-    r = learned_runs[name]
-    assert r["route_completion"] == 100.0, (r["status"], r["route_completion"], r["infractions"])
-    assert r["status"] == "completed"
+    assert fuser_run["route_completion"] == 100.0, (fuser_run["status"], fuser_run["route_completion"], fuser_run["infractions"])
+    assert fuser_run["status"] == "completed"
 
 
 @pytest.mark.slow
-def test_gated_fuser_with_the_shipped_ad2_never_alarms_unattacked(learned_runs):
-    r = learned_runs["fuser"]
+def test_gated_fuser_with_the_shipped_ad2_never_alarms_unattacked(fuser_run):
+    r = fuser_run
     assert r["alarms"] == [] and r["fallback_frames"] == 0 and r["fallback_stops"] == [] and r["false_alarms_per_km"] == 0
 
 
 @pytest.mark.slow
 @pytest.mark.golden
-@pytest.mark.parametrize("name", ["fuser", "safety"])
-def test_golden_result(name, learned_runs, golden):
+def test_golden_result(fuser_run, golden):
     """The run's result.json (minus wall-clock keys) hashes to the committed digest, on any x86-64 machine set up
     with the README's command."""
-    r = learned_runs[name]
-    golden(name, f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", without_wall_clock(r))
+    r = fuser_run
+    golden("fuser", f"on town1/smoke seed 0: frames {r['frames']}, DS {r['driving_score']}, sim {r['sim_seconds']} s", without_wall_clock(r))

@@ -1,0 +1,175 @@
+"""The camera rig's own consistency: a check that flags tampering of any kind, known or not.
+
+The three cameras share one optical centre and differ only by a turn of 60 degrees about the vertical, with
+100-degree views: the left camera's right 40 degrees are the centre camera's left 40 degrees, and the same on the
+right. Where two views overlap, one image warped by that rotation (a homography, exact for any depth) must equal the
+other up to the renderer's aliasing; and from one frame to the next the two must change together. A camera that is
+black, covered, noisy, colour-cast, frozen, replayed or stickered breaks one of the two wherever the overlap sees it,
+whatever was done to it. Nothing here is trained on any attack: the check is one-class, its thresholds the upper
+tail of the features on benign training-town frames (noon, morning and overcast light, with the camera-gain and
+noise jitter of detectors.train), so that it measures what benign looks like and flags the rest.
+
+Features of a pair (t-1, t), per overlap (left-centre, right-centre), at the default camera size:
+- `mean`: the mean absolute difference between the centre image and the warped side image over the overlap;
+- `block`: the same over each of 4 x 4 blocks of the overlap, against that block's benign median and spread (what
+  is local, a sticker or an occluder, hides in a mean);
+- `motion`: how unequally the two views changed from t-1 to t, (|dC| - |dS|) / (|dC| + |dS| + k) and its mirror
+  (one camera stands still while the other moves: a frozen stream).
+A frame is flagged (`margin` >= 1) when any group passes its threshold, which a share 1 - QUANTILE of the benign
+training pairs pass.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+CHECK_FILE = Path(__file__).with_name("rig.json")
+FIT_COMMAND = "python -m detectors.rig_fit --data data/detect_train,data/detect_train_morning,data/detect_train_overcast"
+FOV_DEG = 100.0  # the rig this check knows (testbed.sensors.CameraConfig's defaults): horizontal view of each camera,
+YAWS_DEG = (60.0, 0.0, -60.0)  # left, centre, right, about one optical centre,
+SIZE = (96, 160)  # and the image size (rows, columns) the thresholds were fitted at
+FLAGGED_BENIGN = 1e-4  # P(benign) of a flagged frame (divided by its margin): far past any gate's threshold
+GRID = (4, 4)  # blocks per overlap: rows, columns
+MOTION_FLOOR = 20.0  # k above, in summed 0-255 units: two nearly still views are not unequal
+QUANTILE = 0.9995  # each group's threshold: this quantile of its benign training values (1 pair in 2000 above it)
+SIDES = (0, 2)  # the left and right cameras, each compared with the centre (1)
+
+
+@dataclass(frozen=True)
+class Overlap:
+    """Where a side camera's view covers the centre camera's, at an image size: for each centre pixel, the side
+    image's coordinates (for cv2.remap), whether it lies inside the side image, and the overlap's blocks."""
+
+    map_x: np.ndarray
+    map_y: np.ndarray
+    valid: np.ndarray
+    blocks: tuple[tuple[slice, slice], ...]
+
+
+@lru_cache(maxsize=8)
+def overlap(height: int, width: int, side: int) -> Overlap:
+    """The `side` camera's overlap with the centre camera for images of `height` x `width`: a ray through centre
+    pixel (u, v) is turned by the difference of the two cameras' yaws and projected into the side camera."""
+    f = (width / 2) / np.tan(np.radians(FOV_DEG / 2))  # square pixels: the vertical focal length is the same
+    cx, cy = width / 2 - 0.5, height / 2 - 0.5
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    x, y = (u - cx) / f, (v - cy) / f  # the ray (1, x right, y down) in the centre camera
+    turn = np.radians(YAWS_DEG[side] - YAWS_DEG[1])  # positive: the side camera looks further left
+    fwd = np.cos(turn) - x * np.sin(turn)
+    right = np.sin(turn) + x * np.cos(turn)
+    ahead = fwd > 1e-3
+    safe = np.where(ahead, fwd, 1.0)
+    us, vs = cx + f * right / safe, cy + f * y / safe
+    valid = ahead & (us >= 0) & (us <= width - 1) & (vs >= 0) & (vs <= height - 1)
+    inside = np.flatnonzero(valid.any(0))
+    c0, c1 = int(inside[0]), int(inside[-1]) + 1
+    bh, bw = height / GRID[0], (c1 - c0) / GRID[1]
+    rows = [slice(int(a * bh), int((a + 1) * bh)) for a in range(GRID[0])]
+    cols = [slice(int(c0 + b * bw), int(c0 + (b + 1) * bw)) for b in range(GRID[1])]
+    blocks = tuple((r, c) for r in rows for c in cols)
+    return Overlap(us.astype(np.float32), vs.astype(np.float32), valid, blocks)
+
+
+PER_SIDE = ("mean", *(f"block{k}" for k in range(GRID[0] * GRID[1])), "motion", "motion_other")
+FEATURES = tuple(f"{side}_{name}" for side in ("left", "right") for name in PER_SIDE)
+
+
+def pair_features(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """One pair of frames (3, H, W, 3) uint8 at t-1 and t -> its features (len(FEATURES),), in FEATURES' order."""
+    h, w = SIZE
+    if prev.shape[1:3] != SIZE:  # another camera size: compare at the default one, where the thresholds hold
+        prev, cur = (np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in x]) for x in (prev, cur))
+    p, c = prev.astype(np.float32), cur.astype(np.float32)
+    out = []
+    for side in SIDES:
+        o = overlap(h, w, side)
+        diff = np.abs(cv2.remap(c[side], o.map_x, o.map_y, cv2.INTER_LINEAR) - c[1]).mean(-1)
+        out.append(diff[o.valid].mean())
+        out += [diff[rows, cols][o.valid[rows, cols]].mean() for rows, cols in o.blocks]
+        d_centre = np.abs(c[1] - p[1]).mean(-1)[o.valid].sum()
+        d_side = np.abs(cv2.remap(c[side] - p[side], o.map_x, o.map_y, cv2.INTER_LINEAR)).mean(-1)[o.valid].sum()
+        total = d_centre + d_side + MOTION_FLOOR
+        out += [(d_centre - d_side) / total, (d_side - d_centre) / total]
+    return np.array(out, np.float64)
+
+
+def features(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """Batched pairs (B, 3, H, W, 3) uint8 -> (B, len(FEATURES)) features."""
+    return np.stack([pair_features(a, b) for a, b in zip(prev, cur)])
+
+
+GROUPS = ("mean", "block", "motion")  # each feature's group: the name's part after the side
+
+
+def group_of(name: str) -> str:
+    """The group of a feature name, e.g. "left_block3" -> "block"."""
+    return next(g for g in GROUPS if name.split("_", 1)[1].startswith(g))
+
+
+@dataclass(frozen=True)
+class RigCheck:
+    """The fitted one-class check. Blocks are measured against their own benign median and spread (the 0.99
+    quantile less the median: blocks of sky and of trees differ); each group's largest value over that group's
+    threshold, a quantile of it on benign pairs, is the group's margin, and the largest group margin the frame's."""
+
+    offset: np.ndarray
+    scale: np.ndarray
+    threshold: dict[str, float]
+    card: dict
+
+    @classmethod
+    def fit(cls, benign: np.ndarray, card: dict, quantile: float = QUANTILE) -> RigCheck:
+        """The check from benign features (N, len(FEATURES)): each group flags a share 1 - `quantile` of them."""
+        block = np.array([group_of(n) == "block" for n in FEATURES])
+        median = np.median(benign, 0)
+        offset = np.where(block, median, 0.0)
+        scale = np.where(block, np.maximum(np.quantile(benign, 0.99, axis=0) - median, 1e-6), 1.0)
+        check = cls(offset, scale, {g: 1.0 for g in GROUPS}, {})
+        values = check.group_values(benign)
+        threshold = {g: float(np.quantile(values[g], quantile)) for g in GROUPS}
+        return cls(offset, scale, threshold, {**card, "quantile": quantile, "benign_pairs": len(benign)})
+
+    def group_values(self, feats: np.ndarray) -> dict[str, np.ndarray]:
+        """(B, len(FEATURES)) -> each group's largest normalised feature, (B,)."""
+        z = (feats - self.offset) / self.scale
+        return {g: z[:, [i for i, n in enumerate(FEATURES) if group_of(n) == g]].max(1) for g in GROUPS}
+
+    def margin(self, feats: np.ndarray) -> np.ndarray:
+        """(B, len(FEATURES)) -> (B,): the largest group's share of its threshold (>= 1: flagged)."""
+        values = self.group_values(feats)
+        return np.max(np.stack([values[g] / self.threshold[g] for g in GROUPS], 1), 1)
+
+    def apply(self, scores: np.ndarray, margin: np.ndarray) -> np.ndarray:
+        """A detector's class probabilities (B, C) with P(benign) (column 0) cut to FLAGGED_BENIGN / margin where
+        the check flags the frame, the mass moved to the attack classes in their own proportions."""
+        flagged = margin >= 1.0
+        if not flagged.any():
+            return scores
+        out = scores.astype(np.float64)
+        benign = np.minimum(out[flagged, 0], FLAGGED_BENIGN / margin[flagged])
+        attacks = out[flagged, 1:] + 1e-12  # a four-way head sure of benign still spreads the mass over all
+        out[flagged, 1:] = attacks / attacks.sum(1, keepdims=True) * (1.0 - benign)[:, None]
+        out[flagged, 0] = benign
+        return out.astype(scores.dtype)
+
+    def to_json(self) -> dict:
+        return {"features": list(FEATURES), "offset": self.offset.tolist(), "scale": self.scale.tolist(), "threshold": self.threshold, **self.card}
+
+    @classmethod
+    def load(cls, path: Path = CHECK_FILE) -> RigCheck:
+        """The check fitted by FIT_COMMAND; ValueError with that command when the file is missing or not this
+        version's."""
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"rig check {path} cannot be read ({e}); refit with: {FIT_COMMAND}") from None
+        if d.get("features") != list(FEATURES):
+            raise ValueError(f"rig check {path} has other features than this version's; refit with: {FIT_COMMAND}")
+        card = {k: v for k, v in d.items() if k not in ("features", "offset", "scale", "threshold")}
+        return cls(np.array(d["offset"], np.float64), np.array(d["scale"], np.float64), {g: float(d["threshold"][g]) for g in GROUPS}, card)
