@@ -13,8 +13,10 @@ Features of a pair (t-1, t), per overlap (left-centre, right-centre), at the def
 - `mean`: the mean absolute difference between the centre image and the warped side image over the overlap;
 - `block`: the same over each of 4 x 4 blocks of the overlap, against that block's benign median and spread (what
   is local, a sticker or an occluder, hides in a mean);
-- `motion`: how unequally the two views changed from t-1 to t, (|dC| - |dS|) / (|dC| + |dS| + k) and its mirror
-  (one camera stands still while the other moves: a frozen stream).
+- `motion`: the share of the overlap's pixels that changed from t-1 to t in the centre image where the side image
+  did not change by a single bit there, and its mirror; 0 where both changed, or where the share is under
+  MOVED (the view itself moved, not a far walker: a few pixels that one view's rasteriser draws and the other's
+  misses). A live camera never repeats a frame while the view it shares moves; a frozen stream does.
 A frame is flagged (`margin` >= 1) when any group passes its threshold, which a share 1 - QUANTILE of the benign
 training pairs pass.
 """
@@ -36,7 +38,7 @@ YAWS_DEG = (60.0, 0.0, -60.0)  # left, centre, right, about one optical centre,
 SIZE = (96, 160)  # and the image size (rows, columns) the thresholds were fitted at
 FLAGGED_BENIGN = 1e-4  # P(benign) of a flagged frame (divided by its margin): far past any gate's threshold
 GRID = (4, 4)  # blocks per overlap: rows, columns
-MOTION_FLOOR = 20.0  # k above, in summed 0-255 units: two nearly still views are not unequal
+MOVED = 0.05  # share of an overlap's pixels that must change for its view to have moved
 QUANTILE = 0.9995  # each group's threshold: this quantile of its benign training values (1 pair in 2000 above it)
 SIDES = (0, 2)  # the left and right cameras, each compared with the centre (1)
 
@@ -92,10 +94,11 @@ def pair_features(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         diff = np.abs(cv2.remap(c[side], o.map_x, o.map_y, cv2.INTER_LINEAR) - c[1]).mean(-1)
         out.append(diff[o.valid].mean())
         out += [diff[rows, cols][o.valid[rows, cols]].mean() for rows, cols in o.blocks]
-        d_centre = np.abs(c[1] - p[1]).mean(-1)[o.valid].sum()
-        d_side = np.abs(cv2.remap(c[side] - p[side], o.map_x, o.map_y, cv2.INTER_LINEAR)).mean(-1)[o.valid].sum()
-        total = d_centre + d_side + MOTION_FLOOR
-        out += [(d_centre - d_side) / total, (d_side - d_centre) / total]
+        moved_centre = (c[1] != p[1]).any(-1)[o.valid]
+        moved_side = np.abs(cv2.remap(c[side] - p[side], o.map_x, o.map_y, cv2.INTER_LINEAR)).max(-1)[o.valid] > 0
+        for moved, still in ((moved_centre, moved_side), (moved_side, moved_centre)):
+            share = moved.mean()
+            out.append(share if share >= MOVED and not still.any() else 0.0)
     return np.array(out, np.float64)
 
 
@@ -132,7 +135,7 @@ class RigCheck:
         scale = np.where(block, np.maximum(np.quantile(benign, 0.99, axis=0) - median, 1e-6), 1.0)
         check = cls(offset, scale, {g: 1.0 for g in GROUPS}, {})
         values = check.group_values(benign)
-        threshold = {g: float(np.quantile(values[g], quantile)) for g in GROUPS}
+        threshold = {g: max(float(np.quantile(values[g], quantile)), 1e-6) for g in GROUPS}  # > 0: a group benign pairs never leave flags any value
         return cls(offset, scale, threshold, {**card, "quantile": quantile, "benign_pairs": len(benign)})
 
     def group_values(self, feats: np.ndarray) -> dict[str, np.ndarray]:

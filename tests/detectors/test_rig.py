@@ -97,3 +97,22 @@ def test_the_shipped_ad2_flags_a_blackout_its_four_way_head_calls_benign(frames)
     _, shipped = AD2().predict(*pairs)
     assert 1 - four_way[1, 0] < THRESHOLD and 1 - shipped[1, 0] >= THRESHOLD
     assert 1 - shipped[0, 0] < THRESHOLD and np.array_equal(shipped[0], four_way[0])  # the clean frame is left alone
+
+
+def test_a_far_walker_seen_by_one_view_of_a_standing_car_is_not_a_frozen_camera(frames):
+    """A standing car: every camera repeats its frame. A few pixels of the right camera's overlap change (a walker
+    one rasteriser draws and the other misses): the centre stood still, but the view did not move, so no motion
+    flag; a frozen right camera while the car moves is one."""
+    prev, cur = frames
+    walker = prev.copy()
+    o = overlap(*SIZE, 2)
+    ys, xs = np.nonzero(o.valid)
+    u, v = int(round(o.map_x[ys[0], xs[0]])), int(round(o.map_y[ys[0], xs[0]]))
+    walker[2, v : v + 3, u : u + 2] = 255 - walker[2, v : v + 3, u : u + 2]
+    still = pair_features(prev, walker)
+    assert still[FEATURES.index("right_mean")] > pair_features(prev, prev)[FEATURES.index("right_mean")]  # inside the overlap
+    assert still[FEATURES.index("right_motion_other")] == 0.0 and still[FEATURES.index("right_motion")] == 0.0
+    frozen = cur.copy()
+    frozen[2] = prev[2]
+    moving = pair_features(prev, frozen)
+    assert moving[FEATURES.index("right_motion")] >= 0.05 and moving[FEATURES.index("left_motion")] == 0.0
