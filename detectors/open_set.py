@@ -5,7 +5,8 @@ attacks make their samples (detectors.samples): (clean, tampered), (tampered, cl
 frozen camera shows frame t-1's image at t; a replayed one shows, at t-1 and t, that camera's pair from three
 pairs (three simulated seconds) earlier (or later, for the first three; at an episode's start, the end of the one
 before: then another route's images). A frame counts as flagged when its attack probability, 1 - P(benign),
-reaches the gate's threshold; the table gives that share per family beside the share of benign frames flagged.
+reaches the gate's threshold; the table gives that share per family (also over the pairs where the car moved)
+beside the share of benign frames, clean at t-1 and t, flagged.
 """
 
 from __future__ import annotations
