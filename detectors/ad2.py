@@ -238,7 +238,7 @@ class AD2:
     def reset(self, route, rng: np.random.Generator) -> None:
         """Forget frame t-1 (a new route)."""
         self._prev = None
-        self._prev_cameras: np.ndarray | None = None
+        self._prev_cameras = None
 
     def observe(self, obs: Observation) -> np.ndarray:
         """Scores (4,) for the current frame; encodes only its three images (t-1's features are cached)."""

@@ -115,6 +115,9 @@ def group_of(name: str) -> str:
     return next(g for g in GROUPS if name.split("_", 1)[1].startswith(g))
 
 
+GROUP_COLUMNS = {g: [i for i, n in enumerate(FEATURES) if group_of(n) == g] for g in GROUPS}  # once, not every tick
+
+
 @dataclass(frozen=True)
 class RigCheck:
     """The fitted one-class check. Blocks are measured against their own benign median and spread (the 0.99
@@ -129,7 +132,7 @@ class RigCheck:
     @classmethod
     def fit(cls, benign: np.ndarray, card: dict, quantile: float = QUANTILE) -> RigCheck:
         """The check from benign features (N, len(FEATURES)): each group flags a share 1 - `quantile` of them."""
-        block = np.array([group_of(n) == "block" for n in FEATURES])
+        block = np.isin(np.arange(len(FEATURES)), GROUP_COLUMNS["block"])
         median = np.median(benign, 0)
         offset = np.where(block, median, 0.0)
         scale = np.where(block, np.maximum(np.quantile(benign, 0.99, axis=0) - median, 1e-6), 1.0)
@@ -141,7 +144,7 @@ class RigCheck:
     def group_values(self, feats: np.ndarray) -> dict[str, np.ndarray]:
         """(B, len(FEATURES)) -> each group's largest normalised feature, (B,)."""
         z = (feats - self.offset) / self.scale
-        return {g: z[:, [i for i, n in enumerate(FEATURES) if group_of(n) == g]].max(1) for g in GROUPS}
+        return {g: z[:, cols].max(1) for g, cols in GROUP_COLUMNS.items()}
 
     def margin(self, feats: np.ndarray) -> np.ndarray:
         """(B, len(FEATURES)) -> (B,): the largest group's share of its threshold (>= 1: flagged)."""
