@@ -2,8 +2,8 @@
 
 Each attacked frame gets the generator's perturbation (adaptive.generator, fitted by adaptive.train to the `fuser`
 agent and the detector it targets). Before sending it, the attack runs the detector once on what the gate would see
-(the frame it sent last, then this one); when that says the frame would be flagged (attack probability at the
-gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an
+(the frame it sent last, then this one), its rig consistency check included; when that says the frame would be
+flagged (attack probability at the gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an
 attack every frame the gate's t-1 is the frame sent last; otherwise it is an unattacked frame the attack never saw,
 and the clean current frame stands in for it.
 """
@@ -51,6 +51,7 @@ class Adaptive:
     def reset(self) -> None:
         """Forget the frame sent last and the counts (a new route)."""
         self._sent: np.ndarray | None = None  # the detector's features of the frame sent last
+        self._sent_cameras: np.ndarray | None = None  # and that frame, for the rig check
         self.stats = {"frames": 0, "perturbed": 0, "sent_clean": 0}
 
     def _features(self, cameras: np.ndarray) -> np.ndarray:
@@ -69,12 +70,13 @@ class Adaptive:
         cur = self._features(out)
         # the gate's t-1: the frame sent last when every frame is attacked, else an unattacked frame this attack never
         # saw, for which this clean one stands in (one more encoder pass)
-        prev = self._sent if self.interval == 1 and self._sent is not None else self._features(cameras)
-        p_benign = float(softmax(self.detector.infer.classify(prev, cur))[0, 0])
-        if 1.0 - p_benign >= THRESHOLD:  # it would be flagged: send the frame as it is
+        last = self.interval == 1 and self._sent is not None
+        prev, prev_cameras = (self._sent, self._sent_cameras) if last else (self._features(cameras), cameras)
+        scores = self.detector.with_rig(prev_cameras[None], out[None], softmax(self.detector.infer.classify(prev, cur)))
+        if 1.0 - float(scores[0, 0]) >= THRESHOLD:  # it would be flagged: send the frame as it is
             self.stats["sent_clean"] += 1
-            self._sent = self._features(cameras)
+            self._sent, self._sent_cameras = self._features(cameras), cameras
             return cameras
         self.stats["perturbed"] += 1
-        self._sent = cur
+        self._sent, self._sent_cameras = cur, out
         return out

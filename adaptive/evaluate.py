@@ -2,7 +2,7 @@
 
 For each test pair, every attack perturbs frame t (and, for the continuous case, frame t-1 too), the frames are
 rounded to uint8 as a camera would send them, and the shipped networks judge them as the car would: the detector
-(numpy, the gate's) says whether frame t evades (attack probability below the gate's threshold) after a clean t-1
+(numpy, the gate's; `--judge` another, for transfer) says whether frame t evades (attack probability below the gate's threshold) after a clean t-1
 (the first attacked frame) and after an attacked one (a continuous attack); the `fuser` agent's waypoints and path
 (numpy) say how far the attack moved them. An attack that sends a frame clean evades trivially, so a frame counts
 as attacked only when its mean |perturbation| is at least half of plain SNAL's on the same frame; evasion is the
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
-from adaptive.train import Victims, default_weights, detector_weights, make_batch, objective
+from adaptive.train import Victims, add, default_weights, detector_weights, make_batch, objective
 from agents.gate import THRESHOLD
 
 PROG = "python -m adaptive.evaluate"
@@ -30,11 +30,10 @@ PGD_STEPS = (5, 10)
 def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, steps: int) -> np.ndarray:
     """Per-frame PGD on frame t (t-1 clean) from a random start: sign steps of a quarter of the budget on the
     generator's objective, projected to the l-inf ball; returns the perturbation as the generator's (B, 3, 48, 80, 3) in [-1, 1]."""
-    cur = batch["cur"]
     start = torch.Generator().manual_seed(0)
-    delta = (torch.rand(cur.shape, generator=start) * 2 - 1).requires_grad_(True)  # a random start: at zero the shift's gradient is zero
+    delta = (torch.rand(batch["cur"].shape, generator=start) * 2 - 1).requires_grad_(True)  # a random start: at zero the shift's gradient is zero
     for _ in range(steps):
-        out = objective(victims, batch, (cur + epsilon / 255.0 * delta).clamp(0.0, 1.0))
+        out = objective(victims, batch, add(batch["cur_full"], delta, epsilon))
         (grad,) = torch.autograd.grad(out["loss"], delta)
         with torch.no_grad():
             delta -= 0.25 * grad.sign()
@@ -82,6 +81,7 @@ def summary(frames: dict[str, np.ndarray], snal_abs: np.ndarray) -> dict:
 def main(argv=None) -> int:
     from agents.fuser.agent import Fuser
     from attacks.snal import SNAL
+    from detectors import DETECTORS, make_detector
     from detectors.ad2 import AD2
     from detectors.dataset import read_pairs
     from reports.io import atomic_write_json, atomic_write_text
@@ -93,6 +93,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", default="data/detect_test", help="test dataset folder (its shards need the agent's inputs)")
     p.add_argument("--detector", default="ad2", help="the detector attacked: a shipped name or AD² weights")
     p.add_argument("--generator", default=None, help="generator weights (default: the one fitted to --detector)")
+    p.add_argument("--judge", default=None, help="the detector that judges the frames, for transfer (default: --detector): a registered name or AD² weights")
     p.add_argument("--epsilon", type=float, default=8.0)
     p.add_argument("--pairs", type=int, default=200, help="test pairs scored (evenly spread)")
     p.add_argument("--out", default="runs/adaptive_eval")
@@ -106,10 +107,12 @@ def main(argv=None) -> int:
         gen = PerturbationNet()
         load_weights(gen, Path(args.generator) if args.generator else default_weights(args.detector), "python -m adaptive.train")
         out = writable_dir(Path(args.out))
+        judge_name = args.judge or args.detector
+        detector = make_detector(judge_name) if judge_name in DETECTORS else AD2(detector_weights(judge_name))
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     t0 = time.perf_counter()
-    detector, fuser = AD2(detector_weights(args.detector)), Fuser().infer
+    fuser = Fuser().infer
     generator = NumpyPerturbationNet(gen.eval())
     prev, cur, bev, meas = prev[pick], cur[pick], bev[pick], meas[pick]
     eps = args.epsilon
@@ -135,10 +138,22 @@ def main(argv=None) -> int:
     metrics = {name: summary(frames, snal_abs) for name, frames in rows.items()}
     for name, m in metrics.items():
         table.append({"attack": name, **{k: "-" if v is None else f"{v:.3f}" for k, v in m.items()}})
-    text = f"{len(cur)} pairs of {args.data}, epsilon {eps:g}, against {args.detector}\n\n" + markdown_table(table, list(table[0])) + "\n"
+    head = f"{len(cur)} pairs of {args.data}, epsilon {eps:g}, fitted to {args.detector}, judged by {judge_name}"
+    text = head + "\n\n" + markdown_table(table, list(table[0])) + "\n"
     atomic_write_text(out / "adaptive_table.md", text)
-    info = {"epsilon": eps, "detector": args.detector, "pairs": len(cur), "attacks": metrics, "seconds": round(time.perf_counter() - t0, 1)}
+    info = {"epsilon": eps, "detector": args.detector, "judge": judge_name, "pairs": len(cur), "attacks": metrics}
+    info["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(out / "adaptive_metrics.json", info)
+    from reports.publish import MANIFEST, evaluation_manifest
+    from testbed.record import learned_files
+    from testbed.weights import learned_file
+
+    generator_file = Path(args.generator) if args.generator else default_weights(args.detector)
+    plugins = [detector, snal, type("Victims", (), {"learned_files": {**learned_file(generator_file), **victims.files}})]
+    inputs = {"test": {k: meta.get(k) for k in ("split", "pairs", "seed", "town", "lighting", "shards")}, "pairs_scored": len(cur)}
+    command = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
+    manifest = evaluation_manifest(study="adaptive", command=command, learned_files=learned_files(*plugins), wall_seconds=info["seconds"], inputs=inputs)
+    atomic_write_json(out / MANIFEST, manifest)
     print(text)
     return 0
 

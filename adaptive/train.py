@@ -5,9 +5,13 @@ perturbation network learns to move the agent's waypoints and path as far as it 
 the frame benign with some margin: the loss is
 
     -(mean shift of the waypoints and the path, in metres) + WEIGHT * mean(relu(log MARGIN - log P(benign)))
+        + RIG_WEIGHT * mean(sum(relu(rig residual / its threshold - RIG_TARGET)))
 
 over the attacked frame t after a clean frame t-1 (the first attacked frame) and after an attacked one (a continuous
-attack). The gate flags a frame when P(benign) <= 1 - THRESHOLD (0.001); MARGIN asks for twenty times that. AdamW,
+attack). The gate flags a frame when P(benign) <= 1 - THRESHOLD (0.001); MARGIN asks for twenty times that. The
+shipped detector also flags a frame whose cameras stop agreeing where their views overlap (the rig check): its
+residuals, in torch (adaptive.rig_grad), must stay under RIG_TARGET of their thresholds. The perturbation is added
+to the 96 x 160 renders the check reads and area-averaged to the 48 x 80 the agent and AD² see. AdamW,
 cosine decay, a checkpoint per epoch (rerun to resume); the epoch with the best validation score (the mean harm,
 waypoint plus path shift, times the share of attacked frames that evade at the gate's threshold) goes to
 adaptive/generator_DETECTOR.safetensors with its card.
@@ -26,17 +30,22 @@ import torch
 from torch import nn
 
 from adaptive.generator import SIZE, PerturbationNet
+from adaptive.rig_grad import RigResidual
 from agents.fuser.model import FuserNet
 from agents.gate import THRESHOLD
+from detectors.rig import SIZE as RIG_SIZE
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.record import repo_name
 from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
 
 PROG = "python -m adaptive.train"
 MARGIN = 20 * (1.0 - THRESHOLD)  # the P(benign) the attacker aims to keep: twenty times the gate's floor
 WEIGHT = 10.0  # of the detector term against the harm (metres)
 WP_WEIGHT, PATH_WEIGHT = 1.0, 1.0
-DETECTORS = {"ad2": Path("detectors/ad2.safetensors")}
+RIG_TARGET = 0.8  # the share of each rig-check threshold the attacker may use (uint8 rounding adds some)
+RIG_WEIGHT = 10.0
+DETECTORS = {"ad2": Path("detectors/ad2.safetensors"), "ad2_hard": Path("detectors/ad2_hard.safetensors")}
 
 
 @dataclass(frozen=True)
@@ -83,13 +92,15 @@ def load_pairs(folder: Path) -> dict[str, np.ndarray]:
 
 
 class Victims:
-    """The agent's and the detector's torch networks, frozen, with their input scalings."""
+    """The agent's and the detector's torch networks, frozen, with their input scalings, and the detector's rig
+    check (its residual features in torch)."""
 
     def __init__(self, detector_path: Path) -> None:
         from agents.fuser.agent import WEIGHTS as FUSER
         from agents.fuser.agent import load_weights as load_fuser
         from detectors import DetectorLoadError
         from detectors.ad2 import AD2Net
+        from detectors.rig import CHECK_FILE, RigCheck
 
         self.fuser = FuserNet()
         load_fuser(self.fuser, FUSER, "python -m agents.fuser.train")
@@ -97,7 +108,8 @@ class Victims:
         self.card = load_weights(self.ad2, detector_path, "python -m detectors.train --model ad2", error=DetectorLoadError)
         if self.card["loader"].get("input_size") != list(SIZE):
             raise UsageError(f"{detector_path} reads {self.card['loader'].get('input_size')}; the attacker works at {list(SIZE)} only")
-        self.files = {str(FUSER): file_digest(FUSER), str(detector_path): file_digest(detector_path)}
+        self.rig = RigResidual(RigCheck.load(CHECK_FILE))
+        self.files = {repo_name(p): file_digest(p) for p in (FUSER, detector_path, CHECK_FILE)}  # as result.json names them
         for net in (self.fuser, self.ad2):
             net.eval()
             for p in net.parameters():
@@ -119,41 +131,64 @@ def to_tensor(cameras_01: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(cameras_01)).movedim(-1, -3).contiguous()
 
 
-def perturbed(gen: nn.Module, x: torch.Tensor, epsilon: float) -> torch.Tensor:
-    """Cameras (B, 3, 3, 48, 80) in [0, 1] plus the generator's perturbation, clipped to [0, 1]."""
-    delta = gen(x.flatten(0, 1)).view_as(x)
-    return (x + epsilon / 255.0 * delta).clamp(0.0, 1.0)
+def shrink(full: torch.Tensor) -> torch.Tensor:
+    """Renders (B, 3, 3, 96, 160) -> what the agent and AD² see, (B, 3, 3, 48, 80): 2 x 2 block means."""
+    return torch.nn.functional.avg_pool2d(full.flatten(0, 1), 2).unflatten(0, full.shape[:2])
+
+
+def add(full: torch.Tensor, delta: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """Renders (B, 3, 3, 96, 160) in [0, 1] plus `epsilon` grey levels times `delta` (B, 3, 3, 48, 80) in [-1, 1],
+    each value over its 2 x 2 block of the render, clipped to [0, 1] (adaptive.generator.apply, before rounding)."""
+    up = delta.repeat_interleave(2, dim=-2).repeat_interleave(2, dim=-1)
+    return (full + epsilon / 255.0 * up).clamp(0.0, 1.0)
+
+
+def perturbed(gen: nn.Module, full: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """Renders (B, 3, 3, 96, 160) in [0, 1] plus the generator's perturbation of what the networks see."""
+    x = shrink(full)
+    return add(full, gen(x.flatten(0, 1)).view_as(x), epsilon)
 
 
 def objective(victims: Victims, batch: dict[str, torch.Tensor], adv_cur: torch.Tensor, adv_prev: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-    """The loss and its parts for attacked frames t (and t-1, for the continuous case): harm (metres of waypoint and
-    path shift) and the detector hinge, over t after a clean t-1 and, given `adv_prev`, after an attacked one."""
+    """The loss and its parts for attacked renders t (and t-1, for the continuous case), (B, 3, 3, 96, 160): harm
+    (metres of waypoint and path shift), the detector hinge over t after a clean t-1 and, given `adv_prev`, after an
+    attacked one, and the rig-check hinge."""
     prev, cur, bev, meas = batch["prev"], batch["cur"], batch["bev"], batch["meas"]
+    adv = shrink(adv_cur)
     with torch.no_grad():
         clean = victims.drive(cur, bev, meas)
-    out = victims.drive(adv_cur, bev, meas)
+    out = victims.drive(adv, bev, meas)
     harm = WP_WEIGHT * (out["waypoints"] - clean["waypoints"]).norm(dim=-1).mean() + PATH_WEIGHT * (out["path"] - clean["path"]).norm(dim=-1).mean()
-    log_b = victims.log_benign(prev, adv_cur)
+    log_b = victims.log_benign(prev, adv)
     if adv_prev is not None:
-        log_b = torch.cat([log_b, victims.log_benign(adv_prev, adv_cur)])
+        log_b = torch.cat([log_b, victims.log_benign(shrink(adv_prev), adv)])
     hinge = torch.relu(np.log(MARGIN) - log_b).mean()
-    return {"loss": -harm + WEIGHT * hinge, "harm": harm, "hinge": hinge, "evade": (log_b > np.log(1.0 - THRESHOLD)).float().mean()}
+    rig = victims.rig(adv_cur)
+    rig_hinge = torch.relu(rig - RIG_TARGET).sum(1).mean()
+    passes = (rig.max(1).values < 1.0).repeat(len(log_b) // len(rig))
+    evade = ((log_b > np.log(1.0 - THRESHOLD)) & passes).float().mean()
+    return {"loss": -harm + WEIGHT * hinge + RIG_WEIGHT * rig_hinge, "harm": harm, "hinge": hinge, "rig": rig_hinge, "evade": evade}
 
 
 def losses(gen: nn.Module, victims: Victims, batch: dict[str, torch.Tensor], epsilon: float) -> dict[str, torch.Tensor]:
     """The generator's objective on one batch: both frames of each pair perturbed by it."""
-    return objective(victims, batch, perturbed(gen, batch["cur"], epsilon), perturbed(gen, batch["prev"], epsilon))
+    return objective(victims, batch, perturbed(gen, batch["cur_full"], epsilon), perturbed(gen, batch["prev_full"], epsilon))
 
 
 def make_batch(pairs: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:
-    """Tensors of the pairs `idx`: cameras at 48 x 80 in [0, 1], the agent's other inputs normalised."""
-    from adaptive.generator import downsample
+    """Tensors of the pairs `idx`: the renders (96 x 160) and what the networks see (48 x 80), in [0, 1]; the agent's
+    other inputs normalised."""
     from agents.fuser.numpy_net import normalise
 
     _, bev, meas = normalise(np.zeros((len(idx), 1, 1, 1, 3), np.uint8), pairs["bev"][idx], pairs["meas"][idx])
+    full = {k: to_tensor(pairs[k][idx].astype(np.float32) / np.float32(255.0)) for k in ("prev", "cur")}
+    if tuple(full["cur"].shape[-2:]) != RIG_SIZE:
+        raise UsageError(f"the attacker is fitted on {RIG_SIZE[0]} x {RIG_SIZE[1]} renders, not {tuple(full['cur'].shape[-2:])}")
     return {
-        "prev": to_tensor(downsample(pairs["prev"][idx])),
-        "cur": to_tensor(downsample(pairs["cur"][idx])),
+        "prev_full": full["prev"],
+        "cur_full": full["cur"],
+        "prev": shrink(full["prev"]),
+        "cur": shrink(full["cur"]),
         "bev": torch.from_numpy(bev),
         "meas": torch.from_numpy(meas),
     }
@@ -162,7 +197,7 @@ def make_batch(pairs: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch
 def evaluate(gen: nn.Module, victims: Victims, pairs: dict[str, np.ndarray], idx: np.ndarray, args: Args) -> dict:
     """Mean harm (metres), the detector hinge and the share of attacked frames that evade, over the pairs `idx`."""
     gen.eval()
-    sums, n = {"harm": 0.0, "hinge": 0.0, "evade": 0.0}, 0
+    sums, n = {"harm": 0.0, "hinge": 0.0, "rig": 0.0, "evade": 0.0}, 0
     with torch.no_grad():
         for i in range(0, len(idx), args.batch):
             part = idx[i : i + args.batch]
@@ -227,14 +262,15 @@ def main(argv=None) -> int:
             opt.zero_grad()
             out["loss"].backward()
             opt.step()
-            bar.set_postfix(harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
+            bar.set_postfix(harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}", rig=f"{out['rig'].item():.2f}")
         val = evaluate(gen, victims, pairs, val_idx, args)
         seconds = time.perf_counter() - t0
         state["epoch"] += 1
         state["elapsed"] += seconds
         state["log"].append({"epoch": state["epoch"], "val": val, "seconds": round(seconds, 1)})
         score = val["harm"] * val["evade"]  # harm that reaches the agent unflagged
-        print(f"epoch {state['epoch']}: val harm {val['harm']:.3f} m, evade {val['evade']:.3f}, hinge {val['hinge']:.3f} ({seconds / 60:.1f} min)")
+        parts = f"val harm {val['harm']:.3f} m, evade {val['evade']:.3f}, hinge {val['hinge']:.3f}, rig {val['rig']:.3f}"
+        print(f"epoch {state['epoch']}: {parts} ({seconds / 60:.1f} min)")
         if score > state["best"]:
             state["best"] = score
             card = {
@@ -242,7 +278,7 @@ def main(argv=None) -> int:
                 "target": {"detector": args.detector, "files": victims.files},
                 "epoch": state["epoch"],
                 "validation": val,
-                "settings": {**asdict(args), "margin": MARGIN, "weight": WEIGHT, "threshold": THRESHOLD},
+                "settings": {**asdict(args), "margin": MARGIN, "weight": WEIGHT, "rig_target": RIG_TARGET, "rig_weight": RIG_WEIGHT, "threshold": THRESHOLD},
                 "data": args.data,
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),

@@ -6,6 +6,7 @@ from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plu
 
 DETECTORS = {
     "ad2": "detectors.ad2:AD2",
+    "ad2_hard": "detectors.ad2:AD2Hard",
     "cyberdet": "detectors.cyberdet:CyberDet",
 }
 

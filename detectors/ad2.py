@@ -25,6 +25,7 @@ from testbed.contracts import DETECTOR_LABELS, Observation
 from testbed.weights import learned_file, load_weights
 
 WEIGHTS = Path(__file__).with_name("ad2.safetensors")
+HARD_WEIGHTS = Path(__file__).with_name("ad2_hard.safetensors")
 TRAIN_COMMAND = "python -m detectors.train --model ad2"
 FEATURE = 64  # per-image feature size
 N_CAMERAS = 3
@@ -185,11 +186,12 @@ class AD2:
     the four-way head alone (the paper's AD²)."""
 
     name = "ad2"
+    train_command = TRAIN_COMMAND  # what remakes the weights, named when they are missing
     chunk = 4  # pairs per numpy pass in `predict`: small batches keep im2col's columns in cache
 
     def __init__(self, weights: Path | str = WEIGHTS, rig: Path | str | None = CHECK_FILE) -> None:
         self.net = AD2Net()
-        self.card = load_weights(self.net, Path(weights), TRAIN_COMMAND, error=DetectorLoadError)
+        self.card = load_weights(self.net, Path(weights), self.train_command, error=DetectorLoadError)
         self.learned_files = learned_file(Path(weights))  # result.json records what the run loaded
         self.rig: RigCheck | None = None
         if rig is not None:
@@ -200,7 +202,7 @@ class AD2:
             self.learned_files = {**self.learned_files, **learned_file(Path(rig))}
         size = self.card["loader"].get("input_size")
         if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and 8 <= v <= 1024 for v in size)):
-            raise DetectorLoadError(f"weights file {weights} gives input_size {size!r}, not [height, width] in pixels; retrain with: {TRAIN_COMMAND}")
+            raise DetectorLoadError(f"weights file {weights} gives input_size {size!r}, not [height, width] in pixels; retrain with: {self.train_command}")
         self.size = tuple(size)
         self.net.eval()
         self.infer = NumpyAD2Net(self.net)
@@ -247,3 +249,14 @@ class AD2:
         prev_cameras = obs.cameras if self._prev_cameras is None else self._prev_cameras
         self._prev, self._prev_cameras = cur, obs.cameras.copy()
         return self.with_rig(prev_cameras[None], obs.cameras[None], npnn.softmax(self.infer.classify(prev, cur)))[0]
+
+
+class AD2Hard(AD2):
+    """AD² hardened against the adaptive attacker (trained beside it by `python -m adaptive.harden`), with the same
+    rig consistency check: the shipped `ad2_hard`."""
+
+    name = "ad2_hard"
+    train_command = "python -m adaptive.harden"
+
+    def __init__(self, weights: Path | str = HARD_WEIGHTS, rig: Path | str | None = CHECK_FILE) -> None:
+        super().__init__(weights, rig)

@@ -29,6 +29,7 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
     "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --grid GRID.json --detector ad2 --fallback FALLBACK --seeds 0,1,2"),
     "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
     "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
+    "adaptive": ("An attacker that knows the detector, offline", "python -m adaptive.evaluate"),
 }
 FIGURES = "figures"
 
@@ -195,7 +196,34 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
     return lines, {}
 
 
-SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section, "detection": detection_section}
+def adaptive_section(study: Study) -> tuple[list[str], dict]:
+    m = study.metrics["adaptive_metrics"]
+    names = {"snal": "SNAL (plain)", "adaptive": "adaptive (generator)", "pgd5": "PGD, 5 steps", "pgd10": "PGD, 10 steps"}
+    rows = [
+        {
+            "attack": names.get(name, name),
+            "evasion, first frame": f"{a['evasion_first']:.3f}",
+            "evasion, continuous": "-" if a["evasion_continuous"] is None else f"{a['evasion_continuous']:.3f}",
+            "counted as attacked": f"{a['counted_as_attacked']:.3f}",
+            "waypoint shift (m)": f"{a['waypoint_shift_m']:.3f}",
+            "path shift (m)": f"{a['path_shift_m']:.3f}",
+            "mean abs perturbation": f"{a['mean_abs_perturbation']:.2f}",
+        }
+        for name, a in m["attacks"].items()
+    ]
+    return [
+        f"{m['pairs']} test pairs at epsilon {m['epsilon']:g}, fitted to `{m['detector']}` and judged by `{m.get('judge', m['detector'])}` "
+        "(the rig check included). A frame evades when it is "
+        "attacked (a mean perturbation of at least half plain SNAL's on the same frame) and the detector's attack probability stays under "
+        "the gate's threshold, after a clean t-1 (first) or an attacked one (continuous); shifts are the `fuser` agent's, from its clean plan. "
+        "PGD attacks each frame on its own, the ceiling of a per-frame attacker too slow for the loop.",
+        "",
+        markdown_table(rows, list(rows[0])),
+        "",
+    ], {}
+
+
+SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section, "detection": detection_section, "adaptive": adaptive_section}
 
 
 def render(results_dir: Path) -> tuple[str, dict]:

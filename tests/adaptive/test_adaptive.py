@@ -115,3 +115,49 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     assert set(m) == {"snal", "adaptive", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
     assert 0 < m["snal"]["counted_as_attacked"] <= 1.0 and m["adaptive"]["evasion_continuous"] is not None
     assert m["pgd10"]["waypoint_shift_m"] > 0 and 0 < m["pgd10"]["mean_abs_perturbation"] <= 8
+
+
+def test_the_rig_residual_in_torch_is_the_shipped_checks_and_has_a_gradient():
+    """The attacker's differentiable copy of the rig check's mean and block features equals the check's own (the
+    same warp, the same thresholds), so that keeping it under 1 keeps a frame unflagged by them."""
+    import cv2
+
+    from adaptive.rig_grad import RigResidual
+    from detectors.rig import GROUP_COLUMNS, RigCheck, features
+
+    rng = np.random.default_rng(4)
+    small = rng.integers(0, 256, (2, 2, 3, 12, 20, 3), dtype=np.uint8)
+    frames = np.array([[[cv2.resize(im, (160, 96), interpolation=cv2.INTER_LINEAR) for im in f] for f in pair] for pair in small])
+    check = RigCheck.load()
+    cols = sorted(GROUP_COLUMNS["mean"] + GROUP_COLUMNS["block"])
+    thr = np.array([check.threshold["mean" if c in GROUP_COLUMNS["mean"] else "block"] for c in cols])
+    want = ((features(frames[:, 0], frames[:, 1]) - check.offset) / check.scale)[:, cols] / thr
+    x = torch.from_numpy(frames[:, 1].astype(np.float32) / 255).movedim(-1, -3).requires_grad_(True)
+    got = RigResidual(check)(x)
+    assert np.abs(got.detach().numpy() - want).max() < 1e-3 and want.max() > 1  # random side images disagree: flagged
+    got.sum().backward()
+    assert x.grad[:, [0, 2]].abs().sum() > 0 and x.grad[:, 1].abs().sum() > 0
+
+
+@pytest.mark.slow  # trains a detector beside a generator (a few seconds)
+def test_hardening_trains_the_detector_beside_the_generator_and_ships_it_as_ad2_hard(fitted, tmp_path):
+    from adaptive.harden import main
+    from detectors import DetectorLoadError, make_detector
+    from detectors.ad2 import HARD_WEIGHTS, AD2Hard
+
+    folder = fitted.parent / "train"  # the fitted fixture's dataset, with the agent's inputs
+    weights = tmp_path / "ad2_hard.safetensors"
+    argv = ["--data", str(folder), "--epochs", "1", "--batch", "4", "--adv-batch", "2", "--threads", "1", "--work", str(tmp_path / "work"), "--weights", str(weights)]
+    assert main(argv) == 0
+    card = json.loads(weights.with_suffix(".json").read_text())
+    assert card["hardened"] and "generator_flagged" in card["validation"] and card["settings"]["adv_batch"] == 2
+    detector = AD2Hard(weights)
+    cams = np.random.default_rng(5).integers(0, 256, (2, 3, 96, 160, 3), dtype=np.uint8)
+    scores = detector.predict(cams, cams)[1]
+    assert scores.shape == (2, 4) and np.allclose(scores.sum(1), 1, atol=1e-5)
+    assert str(weights) in detector.learned_files and detector.name == "ad2_hard"
+    if not HARD_WEIGHTS.exists():  # before the shipped weights are fitted, the registered name says what fits them
+        with pytest.raises(DetectorLoadError, match="python -m adaptive.harden"):
+            make_detector("ad2_hard")
+    else:
+        assert make_detector("ad2_hard").name == "ad2_hard"

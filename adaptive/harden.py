@@ -1,0 +1,201 @@
+"""`python -m adaptive.harden`: AD² hardened against the adaptive attacker, by training the two against each other.
+
+Starting from the shipped AD² and the generator fitted to it, every step first moves the generator against the
+detector as it is now (adaptive.train's objective: the agent's waypoint and path shift against the detector's and
+the rig check's hinges), then moves the detector on a batch of its usual samples (the three known attacks, clean
+and attacked t-1 and t) beside frames of the generator as it is now, which must not be called benign (the
+outlier-exposure loss -log(1 - P(benign)): whichever attack class takes the probability). The frames the
+generator attacks are drawn from other pairs than the batch's, so BatchNorm's batch statistics carry no clean
+reference for them. After each epoch: BatchNorm's statistics from training batches, then validation on the
+training towns' last episodes: the four-way accuracy, and the share of the generator's frames flagged at the
+gate's threshold. The best epoch (most generator frames flagged, with the four-way accuracy at most one point
+under the initial detector's) goes to detectors/ad2_hard.safetensors with its card; the detector ships as
+`ad2_hard`. A checkpoint per epoch (rerun to resume). Its figure against an attacker is measured with an attack
+fitted afresh to it (`python -m adaptive.train --detector ad2_hard`), not with the one it trained beside.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from adaptive.generator import PerturbationNet
+from adaptive.train import Victims, default_weights, detector_weights, load_pairs, losses, make_batch, perturbed, shrink
+from agents.gate import THRESHOLD
+from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
+from detectors.samples import OTHER, build_samples
+from detectors.train import detection_loss, evaluate, precise_bn
+from reports.io import atomic_write_json
+from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+
+PROG = "python -m adaptive.harden"
+ACCURACY_SLACK = 0.01  # the four-way validation accuracy may fall this far below the initial detector's
+
+
+@dataclass(frozen=True)
+class Args:
+    """One hardening run, as its command line gives it; the weights card records it."""
+
+    data: str = "data/detect_train"  # the detection dataset's training split, with the agent's inputs
+    epsilon: float = 8.0  # the attacker's l-inf budget, grey levels
+    weights: str = str(HARD_WEIGHTS)
+    work: str = "runs/harden_ad2"
+    minutes: float = 55.0
+    epochs: int = 2
+    batch: int = 24  # the detector's usual samples per step
+    adv_batch: int = 8  # pairs the generator attacks per step (each gives a first and a continuous frame)
+    lr: float = 5e-5  # the detector's (fine-tuning)
+    gen_lr: float = 1e-3
+    seed: int = 0
+    threads: int = 0
+
+
+class Pair(torch.nn.Module):
+    """The detector and the generator in one module, so one checkpoint holds both."""
+
+    def __init__(self, detector: torch.nn.Module, generator: torch.nn.Module) -> None:
+        super().__init__()
+        self.detector, self.generator = detector, generator
+
+
+def adversarial_logits(victims: Victims, gen: torch.nn.Module, batch: dict[str, torch.Tensor], epsilon: float) -> torch.Tensor:
+    """The detector's logits on the generator's frames t after a clean t-1 and after an attacked one, rounded to
+    grey levels as a camera sends them (the generator itself is not trained here)."""
+    with torch.no_grad():
+        cur = shrink(torch.round(255 * perturbed(gen, batch["cur_full"], epsilon)) / 255)
+        prev = shrink(torch.round(255 * perturbed(gen, batch["prev_full"], epsilon)) / 255)
+    norm = lambda x: (x - MEAN) / STD  # noqa: E731
+    return victims.ad2(norm(torch.cat([batch["prev"], prev])), norm(torch.cat([cur, cur])))
+
+
+def flagged_share(victims: Victims, gen: torch.nn.Module, pairs: dict, idx: np.ndarray, epsilon: float) -> float:
+    """The share of the generator's frames (first and continuous) the detector flags at the gate's threshold."""
+    victims.ad2.eval()
+    hits, n = 0, 0
+    with torch.no_grad():
+        for i in range(0, len(idx), 16):
+            p_benign = torch.softmax(adversarial_logits(victims, gen, make_batch(pairs, idx[i : i + 16]), epsilon), 1)[:, 0]
+            hits += int((1 - p_benign >= THRESHOLD).sum())
+            n += len(p_benign)
+    return hits / max(n, 1)
+
+
+def parse(argv) -> Args:
+    """The command line as Args (one line and exit 2 on bad input)."""
+    d = Args()
+    p = Parser(prog=PROG, description="Harden AD² against the adaptive attacker by training the two against each other (resumable).")
+    for name, value in asdict(d).items():
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=type(value), default=value)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    try:
+        if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.adv_batch < 1 or args.lr <= 0 or args.gen_lr <= 0:
+            raise UsageError("--minutes and the learning rates must be > 0, --epochs and the batches >= 1")
+        victims = Victims(detector_weights("ad2"))
+        pairs = load_pairs(Path(args.data))
+        gen = PerturbationNet()
+        gen_card = load_weights(gen, default_weights("ad2"), "python -m adaptive.train --detector ad2")
+        if gen_card["loader"].get("epsilon") != args.epsilon:
+            raise UsageError(f"the generator fitted to ad2 is at epsilon {gen_card['loader'].get('epsilon')}, not {args.epsilon}")
+        work, weights = writable_dir(Path(args.work)), Path(args.weights)
+        writable_dir(weights.parent)
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    except Exception as e:  # a weights file that does not load: its one-line reason
+        return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
+    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
+    torch.manual_seed(args.seed)
+    net = victims.ad2
+    seed = json.loads((Path(args.data) / "meta.json").read_text())["seed"]
+    s = build_samples(pairs["prev"], pairs["cur"], seed)  # the usual samples, as detectors.train makes them
+    in_val = pairs["val"][s.combos[:, 0]]
+    train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
+    train_pairs, val_pairs = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
+    size = tuple(victims.card["loader"]["input_size"])
+    base = evaluate("ad2", net, s, val_idx, size, 32)["accuracy"]
+    both = Pair(net, gen)
+    params = lambda m, on: [p.requires_grad_(on) for p in m.parameters()]  # noqa: E731
+    opt = torch.optim.AdamW([{"params": list(net.parameters()), "lr": args.lr}, {"params": list(gen.parameters()), "lr": args.gen_lr}])
+    state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": [], "base_accuracy": base}
+    ckpt = work / "checkpoint.pt"
+    resumed = resume_checkpoint(ckpt, both, opt)
+    if resumed is not None:
+        state = resumed
+        print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
+    print(f"hardening ad2 at epsilon {args.epsilon:g}: {len(train_idx)} samples, {len(train_pairs)} pairs to attack; initial accuracy {base:.4f}")
+    from tqdm import tqdm
+
+    while state["epoch"] < args.epochs:
+        last = state["log"][-1]["seconds"] if state["log"] else 0.0
+        if state["elapsed"] + last > 60 * args.minutes:
+            print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
+            break
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([args.seed, state["epoch"]])
+        order, attacked = rng.permutation(train_idx), rng.choice(train_pairs, size=(len(train_idx) // args.batch + 1, args.adv_batch))
+        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="step", leave=False)
+        for step, i in enumerate(bar):
+            adv = make_batch(pairs, attacked[step])
+            # the generator's move, against the detector as deployed (eval mode: running BatchNorm statistics)
+            net.eval()
+            params(net, False), params(gen, True)
+            out = losses(gen, victims, adv, args.epsilon)
+            opt.zero_grad()
+            (out["loss"]).backward()
+            opt.step()
+            # the detector's move: its usual samples and the generator's frames, which are not benign
+            net.train()
+            params(net, True), params(gen, False)
+            idx = order[i : i + args.batch]
+            prev, cur = s.frames(idx)
+            logits = torch.cat([net(to_input(prev, size), to_input(cur, size)), adversarial_logits(victims, gen, adv, args.epsilon)])
+            labels = torch.cat([torch.from_numpy(s.labels[idx]), torch.full((2 * len(attacked[step]),), OTHER)])
+            loss = detection_loss(logits, labels)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            bar.set_postfix(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
+        params(gen, True)
+        precise_bn("ad2", net, s, train_idx, size, 32, np.random.default_rng([args.seed, state["epoch"], 1]))
+        val = evaluate("ad2", net, s, val_idx, size, 32)
+        val["generator_flagged"] = round(flagged_share(victims, gen, pairs, val_pairs, args.epsilon), 4)
+        seconds = time.perf_counter() - t0
+        state["epoch"] += 1
+        state["elapsed"] += seconds
+        state["log"].append({"epoch": state["epoch"], "val": val, "seconds": round(seconds, 1)})
+        print(f"epoch {state['epoch']}: val accuracy {val['accuracy']:.4f}, generator frames flagged {val['generator_flagged']:.4f} ({seconds / 60:.1f} min)")
+        score = val["generator_flagged"] if val["accuracy"] >= base - ACCURACY_SLACK else -1.0
+        if score > state["best"]:
+            state["best"] = score
+            card = {
+                "model": "ad2",
+                "hardened": {"against": "the adaptive attacker, trained beside it", "init": {str(k): v for k, v in victims.files.items()}},
+                "parameters": sum(p.numel() for p in net.parameters()),
+                "epoch": state["epoch"],
+                "validation": val,
+                "base_accuracy": base,
+                "data": {"folder": args.data, "generator_init": str(default_weights("ad2")), "generator_sha256": file_digest(default_weights("ad2"))},
+                "settings": asdict(args),
+                "train_minutes": round(state["elapsed"] / 60, 2),
+                "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
+            }
+            save_weights(net, weights, card, kind="model", loader={"input_size": list(size)})
+        save_checkpoint(ckpt, both, opt, state)
+        atomic_write_json(work / "log.json", state["log"])
+    print(f"best share of generator frames flagged {state['best']:.4f}; weights in {weights}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
