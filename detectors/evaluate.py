@@ -31,8 +31,9 @@ from testbed.contracts import DETECTOR_LABELS
 from testbed.plugins import PluginLoadError
 
 PROG = "python -m detectors.evaluate"
-MODELS = ("ad2", "cyberdet", "lap4", "cop", "corp")
-LEARNED = ("ad2", "cyberdet")  # shipped weights; the others are fitted here
+PAPER_MODELS = ("ad2", "cyberdet", "lap4", "cop", "corp")  # the paper's Tables 5 and 6, the default
+MODELS = (*PAPER_MODELS, "ad2_hard")  # and AD² hardened against the adaptive attacker
+LEARNED = ("ad2", "cyberdet", "ad2_hard")  # shipped weights; the others are fitted here
 TIMED_INSTANCES = 30
 TSNE_POINTS = 2000
 
@@ -120,10 +121,10 @@ class PairModel:
 
 def build_model(name: str, train: Samples | None, weights_dir: Path):
     """The named model, loaded from `weights_dir` (AD², CyberDet) or fitted on `train` (the feature baselines)."""
-    if name == "ad2":
-        from detectors.ad2 import AD2
+    if name in ("ad2", "ad2_hard"):
+        from detectors.ad2 import AD2, AD2Hard
 
-        return PairModel(AD2(weights_dir / "ad2.safetensors"))
+        return PairModel((AD2 if name == "ad2" else AD2Hard)(weights_dir / f"{name}.safetensors"))
     if name == "cyberdet":
         from detectors.cyberdet import CyberDet
 
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Evaluate the attack detectors: the paper's Tables 5 and 6, ROC, confusion and t-SNE plots.")
     p.add_argument("--data", default="data/detect_test", help="test dataset folder")
     p.add_argument("--train-data", default="data/detect_train", help="training dataset folder (the feature baselines are fitted on it)")
-    p.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, from {', '.join(MODELS)}")
+    p.add_argument("--models", default=",".join(PAPER_MODELS), help=f"comma-separated, from {', '.join(MODELS)}")
     p.add_argument("--unseen", action="store_true", help="also score attack settings no training sample used")
     p.add_argument("--tamper", action="store_true", help="also score camera tampering no detector was trained on, at the gate's threshold")
     p.add_argument("--weights-dir", default=str(Path(__file__).parent), help="folder of ad2.safetensors and cyberdet.safetensors (default: the shipped ones)")
@@ -204,7 +205,7 @@ def main(argv=None) -> int:
             "ms_per_instance": round(timing[name], 3),
             "fit_seconds": round(m.fit_seconds, 1),
         }
-        if name == "ad2":
+        if name in ("ad2", "ad2_hard"):
             metrics[name]["input"] = "x".join(map(str, m.detector.size))
         if name == "cyberdet":
             metrics[name]["input"] = "96x160, k = 1 differences"

@@ -18,7 +18,7 @@ from reports.io import atomic_savefig  # noqa: E402
 from testbed.contracts import DETECTOR_LABELS  # noqa: E402
 
 PAPER = Path(__file__).with_name("paper_detection.json")
-NAMES = {"ad2": "AD²", "cyberdet": "CyberDet", "lap4": "LAP4", "cop": "CoP", "corp": "CoRP"}
+NAMES = {"ad2": "AD²", "cyberdet": "CyberDet", "lap4": "LAP4", "cop": "CoP", "corp": "CoRP", "ad2_hard": "AD² hardened"}
 
 
 def paper_figures() -> dict:
