@@ -6,7 +6,7 @@ the rig check's hinges), then moves the detector on a batch of its usual samples
 and attacked t-1 and t) beside frames of the generator as it is now, which must not be called benign (the
 outlier-exposure loss -log(1 - P(benign)): whichever attack class takes the probability). The frames the
 generator attacks are drawn from other pairs than the batch's, so BatchNorm's batch statistics carry no clean
-reference for them. After each epoch: BatchNorm's statistics from training batches, then validation on the
+reference for them. An epoch is `--steps` such steps (a third of the usual samples). After each epoch: BatchNorm's statistics from training batches, then validation on the
 training towns' last episodes: the four-way accuracy, and the share of the generator's frames flagged at the
 gate's threshold. The best epoch (most generator frames flagged, with the four-way accuracy at most one point
 under the initial detector's) goes to detectors/ad2_hard.safetensors with its card; the detector ships as
@@ -49,7 +49,8 @@ class Args:
     weights: str = str(HARD_WEIGHTS)
     work: str = "runs/harden_ad2"
     minutes: float = 55.0
-    epochs: int = 2
+    epochs: int = 3
+    steps: int = 300  # per epoch: each a generator move and a detector move (an epoch sees a third of the samples)
     batch: int = 24  # the detector's usual samples per step
     adv_batch: int = 8  # pairs the generator attacks per step (each gives a first and a continuous frame)
     lr: float = 5e-5  # the detector's (fine-tuning)
@@ -100,8 +101,8 @@ def parse(argv) -> Args:
 def main(argv=None) -> int:
     args = parse(argv)
     try:
-        if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.adv_batch < 1 or args.lr <= 0 or args.gen_lr <= 0:
-            raise UsageError("--minutes and the learning rates must be > 0, --epochs and the batches >= 1")
+        if args.minutes <= 0 or min(args.epochs, args.steps, args.batch, args.adv_batch) < 1 or args.lr <= 0 or args.gen_lr <= 0:
+            raise UsageError("--minutes and the learning rates must be > 0, --epochs, --steps and the batches >= 1")
         victims = Victims(detector_weights("ad2"))
         pairs = load_pairs(Path(args.data))
         gen = PerturbationNet()
@@ -143,9 +144,10 @@ def main(argv=None) -> int:
             break
         t0 = time.perf_counter()
         rng = np.random.default_rng([args.seed, state["epoch"]])
-        order, attacked = rng.permutation(train_idx), rng.choice(train_pairs, size=(len(train_idx) // args.batch + 1, args.adv_batch))
-        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="step", leave=False)
-        for step, i in enumerate(bar):
+        order = rng.choice(train_idx, size=(args.steps, args.batch), replace=args.steps * args.batch > len(train_idx))
+        attacked = rng.choice(train_pairs, size=(args.steps, args.adv_batch))
+        bar = tqdm(range(args.steps), desc=f"epoch {state['epoch'] + 1}", unit="step", leave=False)
+        for step in bar:
             adv = make_batch(pairs, attacked[step])
             # the generator's move, against the detector as deployed (eval mode: running BatchNorm statistics)
             net.eval()
@@ -157,7 +159,7 @@ def main(argv=None) -> int:
             # the detector's move: its usual samples and the generator's frames, which are not benign
             net.train()
             params(net, True), params(gen, False)
-            idx = order[i : i + args.batch]
+            idx = order[step]
             prev, cur = s.frames(idx)
             logits = torch.cat([net(to_input(prev, size), to_input(cur, size)), adversarial_logits(victims, gen, adv, args.epsilon)])
             labels = torch.cat([torch.from_numpy(s.labels[idx]), torch.full((2 * len(attacked[step]),), OTHER)])

@@ -147,7 +147,8 @@ def test_hardening_trains_the_detector_beside_the_generator_and_ships_it_as_ad2_
 
     folder = fitted.parent / "train"  # the fitted fixture's dataset, with the agent's inputs
     weights = tmp_path / "ad2_hard.safetensors"
-    argv = ["--data", str(folder), "--epochs", "1", "--batch", "4", "--adv-batch", "2", "--threads", "1", "--work", str(tmp_path / "work"), "--weights", str(weights)]
+    argv = ["--data", str(folder), "--epochs", "1", "--steps", "3", "--batch", "4", "--adv-batch", "2", "--threads", "1"]
+    argv += ["--work", str(tmp_path / "work"), "--weights", str(weights)]
     assert main(argv) == 0
     card = json.loads(weights.with_suffix(".json").read_text())
     assert card["hardened"] and "generator_flagged" in card["validation"] and card["settings"]["adv_batch"] == 2
