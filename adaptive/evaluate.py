@@ -112,6 +112,9 @@ def main(argv=None) -> int:
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     t0 = time.perf_counter()
+    from testbed.record import learned_files, provenance
+
+    started = provenance()  # the code as the evaluation starts (edits while it runs do not count)
     fuser = Fuser().infer
     generator = NumpyPerturbationNet(gen.eval())
     prev, cur, bev, meas = prev[pick], cur[pick], bev[pick], meas[pick]
@@ -145,14 +148,14 @@ def main(argv=None) -> int:
     info["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(out / "adaptive_metrics.json", info)
     from reports.publish import MANIFEST, evaluation_manifest
-    from testbed.record import learned_files
     from testbed.weights import learned_file
 
     generator_file = Path(args.generator) if args.generator else default_weights(args.detector)
     plugins = [detector, snal, type("Victims", (), {"learned_files": {**learned_file(generator_file), **victims.files}})]
     inputs = {"test": {k: meta.get(k) for k in ("split", "pairs", "seed", "town", "lighting", "shards")}, "pairs_scored": len(cur)}
     command = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
-    manifest = evaluation_manifest(study="adaptive", command=command, learned_files=learned_files(*plugins), wall_seconds=info["seconds"], inputs=inputs)
+    files = learned_files(*plugins)
+    manifest = evaluation_manifest(study="adaptive", command=command, learned_files=files, wall_seconds=info["seconds"], inputs=inputs, prov=started)
     atomic_write_json(out / MANIFEST, manifest)
     print(text)
     return 0

@@ -6,12 +6,13 @@ the rig check's hinges), then moves the detector on a batch of its usual samples
 and attacked t-1 and t) beside frames of the generator as it is now, which must not be called benign (the
 outlier-exposure loss -log(1 - P(benign)): whichever attack class takes the probability). The frames the
 generator attacks are drawn from other pairs than the batch's, so BatchNorm's batch statistics carry no clean
-reference for them. An epoch is `--steps` such steps (a third of the usual samples). After each epoch: BatchNorm's statistics from training batches, then validation on the
-training towns' last episodes: the four-way accuracy, and the share of the generator's frames flagged at the
-gate's threshold. The best epoch (most generator frames flagged, with the four-way accuracy at most one point
-under the initial detector's) goes to detectors/ad2_hard.safetensors with its card; the detector ships as
-`ad2_hard`. A checkpoint per epoch (rerun to resume). Its figure against an attacker is measured with an attack
-fitted afresh to it (`python -m adaptive.train --detector ad2_hard`), not with the one it trained beside.
+reference for them. An epoch is `--steps` such steps (a third of the usual samples). After each epoch: BatchNorm's
+statistics from training batches, then validation on the training towns' last episodes: the four-way accuracy,
+and the share of the generator's frames flagged at the gate's threshold. The best epoch (most generator frames
+flagged, with the four-way accuracy at most one point under the initial detector's) goes to
+detectors/ad2_hard.safetensors with its card; the detector ships as `ad2_hard`. A checkpoint per epoch (rerun to
+resume). Its figure against an attacker is measured with an attack fitted afresh to it
+(`python -m adaptive.train --detector ad2_hard`), not with the one it trained beside.
 """
 
 from __future__ import annotations

@@ -189,6 +189,9 @@ def main(argv=None) -> int:
         return fail(PROG, str(e))
     torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them
     t0 = time.perf_counter()
+    from testbed.record import learned_files, provenance
+
+    started = provenance()  # the code as the evaluation starts (edits while it runs do not count)
     test = load_samples(Path(args.data))
     train = load_samples(Path(args.train_data)) if needs_train else None
     try:
@@ -241,7 +244,6 @@ def main(argv=None) -> int:
         written.append(out / "tamper_table.md")
     atomic_write_json(out / "metrics.json", metrics)
     from reports.publish import MANIFEST, evaluation_manifest
-    from testbed.record import learned_files
 
     plugins = [m.detector for m in built.values() if isinstance(m, PairModel)] + [SNAL()]
     if {"cop", "corp"} & set(built):
@@ -255,7 +257,7 @@ def main(argv=None) -> int:
         inputs["train"] = {k: train_meta.get(k) for k in ("split", "pairs", "samples", "seed", "scale", "town", "lighting", "shards")}
     command = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
     wall = time.perf_counter() - t0
-    manifest = evaluation_manifest(study="detection", command=command, learned_files=learned_files(*plugins), wall_seconds=wall, inputs=inputs)
+    manifest = evaluation_manifest(study="detection", command=command, learned_files=learned_files(*plugins), wall_seconds=wall, inputs=inputs, prov=started)
     atomic_write_json(out / MANIFEST, manifest)
     for name, m in metrics.items():
         print(f"{name:<9} accuracy {m['accuracy']:.4f}  parameters {m['parameters']:>9}  {m['ms_per_instance']:.2f} ms/instance")

@@ -61,7 +61,7 @@ def heading(title: str, study: Study) -> str:
     """The study's heading, marked partial and stale where it is."""
     marks = []
     planned = study.manifest.get("planned_runs")
-    if planned and len(study.results) < planned:
+    if planned and not study.metrics and len(study.results) < planned:  # an offline evaluation is whole once published
         marks.append(f"partial: {len(study.results)} of {planned} runs")
     stale = stale_files(study.manifest)
     if stale:

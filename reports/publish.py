@@ -68,12 +68,13 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
     }
 
 
-def evaluation_manifest(*, study: str, command: str, learned_files: dict[str, str], wall_seconds: float, inputs: dict) -> dict:
+def evaluation_manifest(*, study: str, command: str, learned_files: dict[str, str], wall_seconds: float, inputs: dict, prov: dict | None = None) -> dict:
     """The manifest of a study made by one offline command (e.g. the detection evaluation), in the keys of a sweep's,
-    with `inputs` saying what it read (e.g. the datasets' meta)."""
+    with `inputs` saying what it read (e.g. the datasets' meta) and `prov` the code and machine as the command
+    started (testbed.record.provenance; taken now when not given), so that files edited while it ran do not count."""
     from testbed.record import provenance
 
-    prov = provenance()
+    prov = prov or provenance()
     return {
         "study": study,
         "runs": 1,

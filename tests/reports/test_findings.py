@@ -125,7 +125,7 @@ def test_a_detection_evaluation_is_published_as_is_and_rendered_with_its_tables(
     assert sorted(p.name for p in (results / "detection").iterdir()) == ["manifest.json", "metrics.json", "table5.md", "tamper_metrics.json"]  # no figures
     text, _ = render(results)
     section = text[text.index("## Detection offline") :]
-    assert "stale" not in section.splitlines()[0] and "python -m detectors.evaluate --tamper" in section
+    assert "stale" not in section.splitlines()[0] and "partial" not in section.splitlines()[0] and "python -m detectors.evaluate --tamper" in section
     assert "| AD² | 0.987 / " in section and "| AD² | 0.004 | 0.930 | 0.410 |" in section and "TPR blackout" in section
 
 
