@@ -4,15 +4,15 @@ Starting from the shipped AD² and the generator fitted to it, every step first 
 detector as it is now (adaptive.train's objective: the agent's waypoint and path shift against the detector's and
 the rig check's hinges), then moves the detector on a batch of its usual samples (the three known attacks, clean
 and attacked t-1 and t) beside frames of the generator as it is now, which must not be called benign (the
-outlier-exposure loss -log(1 - P(benign)): whichever attack class takes the probability). The frames the
-generator attacks are drawn from other pairs than the batch's, so BatchNorm's batch statistics carry no clean
-reference for them. An epoch is `--steps` such steps (a third of the usual samples). After each epoch: BatchNorm's
-statistics from training batches, then validation on the training towns' last episodes: the four-way accuracy,
-and the share of the generator's frames flagged at the gate's threshold. The best epoch (most generator frames
-flagged, with the four-way accuracy at most one point under the initial detector's) goes to
-detectors/ad2_hard.safetensors with its card; the detector ships as `ad2_hard`. A checkpoint per epoch (rerun to
-resume). Its figure against an attacker is measured with an attack fitted afresh to it
-(`python -m adaptive.train --detector ad2_hard`), not with the one it trained beside.
+outlier-exposure loss -log(1 - P(benign)): whichever attack class takes the probability). BatchNorm keeps the
+shipped AD²'s statistics (eval mode throughout): in a first run with batch statistics, the training loss on the
+generator's frames fell to 0.003 while the generator still passed the deployed network (running statistics) on
+every frame. An epoch is `--steps` such steps (a third of the usual samples). After each epoch, validation on the
+training towns' last episodes: the four-way accuracy, and the share of the generator's frames flagged at the
+gate's threshold. The best epoch (most generator frames flagged, with the four-way accuracy at most one point
+under the initial detector's) goes to detectors/ad2_hard.safetensors with its card; the detector ships as
+`ad2_hard`. A checkpoint per epoch (rerun to resume). Its figure against an attacker is measured with an attack
+fitted afresh to it (`python -m adaptive.train --detector ad2_hard`), not with the one it trained beside.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from adaptive.train import Victims, default_weights, detector_weights, load_pair
 from agents.gate import THRESHOLD
 from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
 from detectors.samples import OTHER, build_samples
-from detectors.train import detection_loss, evaluate, precise_bn
+from detectors.train import detection_loss, evaluate
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     size = tuple(victims.card["loader"]["input_size"])
     base = evaluate("ad2", net, s, val_idx, size, 32)["accuracy"]
     both = Pair(net, gen)
+    net.eval()  # BatchNorm keeps the shipped AD²'s statistics throughout: trained and deployed, it computes the same
     params = lambda m, on: [p.requires_grad_(on) for p in m.parameters()]  # noqa: E731
     opt = torch.optim.AdamW([{"params": list(net.parameters()), "lr": args.lr}, {"params": list(gen.parameters()), "lr": args.gen_lr}])
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": [], "base_accuracy": base}
@@ -150,15 +151,13 @@ def main(argv=None) -> int:
         bar = tqdm(range(args.steps), desc=f"epoch {state['epoch'] + 1}", unit="step", leave=False)
         for step in bar:
             adv = make_batch(pairs, attacked[step])
-            # the generator's move, against the detector as deployed (eval mode: running BatchNorm statistics)
-            net.eval()
+            # the generator's move, against the detector as deployed
             params(net, False), params(gen, True)
             out = losses(gen, victims, adv, args.epsilon)
             opt.zero_grad()
             (out["loss"]).backward()
             opt.step()
             # the detector's move: its usual samples and the generator's frames, which are not benign
-            net.train()
             params(net, True), params(gen, False)
             idx = order[step]
             prev, cur = s.frames(idx)
@@ -170,7 +169,6 @@ def main(argv=None) -> int:
             opt.step()
             bar.set_postfix(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
         params(gen, True)
-        precise_bn("ad2", net, s, train_idx, size, 32, np.random.default_rng([args.seed, state["epoch"], 1]))
         val = evaluate("ad2", net, s, val_idx, size, 32)
         val["generator_flagged"] = round(flagged_share(victims, gen, pairs, val_pairs, args.epsilon), 4)
         seconds = time.perf_counter() - t0
