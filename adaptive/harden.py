@@ -35,6 +35,7 @@ from detectors.samples import OTHER, build_samples
 from detectors.train import detection_loss, evaluate
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.record import repo_name
 from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
 
 PROG = "python -m adaptive.harden"
@@ -186,8 +187,8 @@ def main(argv=None) -> int:
                 "epoch": state["epoch"],
                 "validation": val,
                 "base_accuracy": base,
-                "data": {"folder": args.data, "generator_init": str(default_weights("ad2")), "generator_sha256": file_digest(default_weights("ad2"))},
-                "settings": asdict(args),
+                "data": {"folder": args.data, "generator_init": repo_name(default_weights("ad2")), "generator_sha256": file_digest(default_weights("ad2"))},
+                "settings": {**asdict(args), "weights": repo_name(args.weights)},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
             }
