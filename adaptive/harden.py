@@ -69,6 +69,12 @@ class Pair(torch.nn.Module):
         self.detector, self.generator = detector, generator
 
 
+def trainable(module: torch.nn.Module, on: bool) -> None:
+    """Whether `module`'s parameters take gradients (each side of the game moves while the other stands)."""
+    for p in module.parameters():
+        p.requires_grad_(on)
+
+
 def adversarial_logits(victims: Victims, gen: torch.nn.Module, batch: dict[str, torch.Tensor], epsilon: float) -> torch.Tensor:
     """The detector's logits on the generator's frames t after a clean t-1 and after an attacked one, rounded to
     grey levels as a camera sends them (the generator itself is not trained here)."""
@@ -129,7 +135,6 @@ def main(argv=None) -> int:
     base = evaluate("ad2", net, s, val_idx, size, 32)["accuracy"]
     both = Pair(net, gen)
     net.eval()  # BatchNorm keeps the shipped AD²'s statistics throughout: trained and deployed, it computes the same
-    params = lambda m, on: [p.requires_grad_(on) for p in m.parameters()]  # noqa: E731
     opt = torch.optim.AdamW([{"params": list(net.parameters()), "lr": args.lr}, {"params": list(gen.parameters()), "lr": args.gen_lr}])
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": [], "base_accuracy": base}
     ckpt = work / "checkpoint.pt"
@@ -153,13 +158,15 @@ def main(argv=None) -> int:
         for step in bar:
             adv = make_batch(pairs, attacked[step])
             # the generator's move, against the detector as deployed
-            params(net, False), params(gen, True)
+            trainable(net, False)
+            trainable(gen, True)
             out = losses(gen, victims, adv, args.epsilon)
             opt.zero_grad()
             (out["loss"]).backward()
             opt.step()
             # the detector's move: its usual samples and the generator's frames, which are not benign
-            params(net, True), params(gen, False)
+            trainable(net, True)
+            trainable(gen, False)
             idx = order[step]
             prev, cur = s.frames(idx)
             logits = torch.cat([net(to_input(prev, size), to_input(cur, size)), adversarial_logits(victims, gen, adv, args.epsilon)])
@@ -169,7 +176,7 @@ def main(argv=None) -> int:
             loss.backward()
             opt.step()
             bar.set_postfix(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
-        params(gen, True)
+        trainable(gen, True)
         val = evaluate("ad2", net, s, val_idx, size, 32)
         val["generator_flagged"] = round(flagged_share(victims, gen, pairs, val_pairs, args.epsilon), 4)
         seconds = time.perf_counter() - t0

@@ -30,12 +30,11 @@ class RigResidual:
             self.grids.append(torch.from_numpy(grid.astype(np.float32))[None])
             self.valid.append(torch.from_numpy(o.valid.astype(np.float32)))
             self.blocks.append(o.blocks)
-        columns = GROUP_COLUMNS["mean"] + GROUP_COLUMNS["block"]
-        threshold = np.array([check.threshold["mean" if c in GROUP_COLUMNS["mean"] else "block"] for c in sorted(columns)])
-        self.columns = sorted(columns)
-        self.offset = torch.tensor(check.offset[self.columns] / check.scale[self.columns], dtype=torch.float32)
-        self.unit = torch.tensor(1.0 / (check.scale[self.columns] * threshold), dtype=torch.float32)
-        self.threshold = torch.tensor(threshold, dtype=torch.float32)
+        columns = sorted(GROUP_COLUMNS["mean"] + GROUP_COLUMNS["block"])
+        threshold = np.array([check.threshold["mean" if c in GROUP_COLUMNS["mean"] else "block"] for c in columns])
+        per = check.scale[columns] * threshold  # (feature - offset) / scale / threshold = feature * unit - bias
+        self.unit = torch.tensor(1.0 / per, dtype=torch.float32)
+        self.bias = torch.tensor(check.offset[columns] / per, dtype=torch.float32)
 
     def __call__(self, frames: torch.Tensor) -> torch.Tensor:
         """Frames (B, 3 cameras, 3, 96, 160) in [0, 1] -> (B, features) each over its threshold, in FEATURES' order
@@ -49,4 +48,4 @@ class RigResidual:
             out.append(diff.sum((1, 2)) / valid.sum())
             out += [diff[:, r, c].sum((1, 2)) / valid[r, c].sum() for r, c in blocks]
         feats = torch.stack(out, 1)
-        return feats * self.unit - self.offset / self.threshold
+        return feats * self.unit - self.bias
