@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
@@ -83,8 +84,11 @@ def save_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimiz
     """A training checkpoint (model, optimiser, the trainer's state dict as plain JSON data), written atomically; it
     loads with torch.load(weights_only=True), which unpickles no objects (numpy scalars in the state become floats)."""
     plain = json.loads(json.dumps(state, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
+    opt_state = opt.state_dict()
+    for group in opt_state["param_groups"]:  # a schedule computed in numpy leaves a numpy scalar as the learning rate
+        group.update({k: v.item() for k, v in group.items() if isinstance(v, np.generic)})
     with atomic_path(path, ".pt") as tmp:
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": plain}, tmp)
+        torch.save({"model": model.state_dict(), "opt": opt_state, "state": plain}, tmp)
 
 
 def resume_checkpoint(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict | None:

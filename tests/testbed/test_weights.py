@@ -75,7 +75,8 @@ def test_the_shipped_detector_refuses_a_corrupt_or_cardless_file(tmp_path):
 
 
 def test_checkpoints_load_without_unpickling_objects(tmp_path):
-    """A checkpoint's trainer state is plain data, so torch.load(weights_only=True) takes it (numpy scalars become floats)."""
+    """A checkpoint's trainer state is plain data, so torch.load(weights_only=True) takes it (numpy scalars become floats,
+    in the trainer's state and in the optimiser's learning rate, which a cosine schedule computes in numpy)."""
     import numpy as np
 
     from testbed.weights import resume_checkpoint, save_checkpoint
@@ -84,9 +85,12 @@ def test_checkpoints_load_without_unpickling_objects(tmp_path):
     opt = torch.optim.AdamW(net.parameters())
     net(torch.randn(4, 3)).sum().backward()
     opt.step()
+    opt.param_groups[0]["lr"] = np.float64(1e-3) * 0.5 * (1.0 + np.cos(np.pi / 3))
     save_checkpoint(tmp_path / "c.pt", net, opt, {"epoch": 2, "best": np.inf, "log": [{"loss": np.float32(0.5)}]})
     again = torch.nn.Linear(3, 2)
-    state = resume_checkpoint(tmp_path / "c.pt", again, torch.optim.AdamW(again.parameters()))
+    again_opt = torch.optim.AdamW(again.parameters())
+    state = resume_checkpoint(tmp_path / "c.pt", again, again_opt)
+    assert again_opt.param_groups[0]["lr"] == opt.param_groups[0]["lr"] and isinstance(opt.param_groups[0]["lr"], np.float64)
     assert state == {"epoch": 2, "best": float("inf"), "log": [{"loss": 0.5}]} and torch.equal(again.weight, net.weight)
     torch.save({"model": {}, "opt": {}, "state": np.float64(1.0)}, tmp_path / "evil.pt")  # an object weights_only refuses
     with pytest.raises(Exception, match="[Ww]eights only load failed"):
