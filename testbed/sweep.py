@@ -87,6 +87,8 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append(f"noise{spec.camera_noise:g}")
     if (spec.width, spec.height) != (RunSpec.width, RunSpec.height):
         parts.append(f"{spec.width}x{spec.height}")
+    if spec.blank_cameras:
+        parts.append("blank")
     return "_".join(parts) + f"_s{spec.seed}"
 
 
@@ -325,6 +327,7 @@ def main(argv=None) -> int:
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
     p.add_argument("--width", type=int, default=RunSpec.width, help="camera image width (a size other than 160x96 is in the run folders' names)")
     p.add_argument("--height", type=int, default=RunSpec.height, help="camera image height")
+    p.add_argument("--blank-cameras", action="store_true", help="mid-grey camera images, none drawn (in the run folders' names)")
     p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2)")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
@@ -347,7 +350,7 @@ def main(argv=None) -> int:
         from agents.registry import AgentLoadError
         from detectors import DetectorLoadError
 
-        base = RunSpec(route=args.routes, traffic=args.traffic, width=args.width, height=args.height)
+        base = RunSpec(route=args.routes, traffic=args.traffic, width=args.width, height=args.height, blank_cameras=args.blank_cameras)
         base.routes()
         routes = base.route_names()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
