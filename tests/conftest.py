@@ -92,3 +92,19 @@ def golden():
         assert table.get(key) == h.hexdigest(), f"{key} changed ({about}); if intended, refresh tests/testbed/golden.json (tests/conftest.py: golden)"
 
     return check
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Files with a golden drive first, then files with any slow test, then the rest (each group in its usual
+    order): the workers pick files in this order, so the long ones start at once and the short ones fill the end."""
+
+    def weight(item: pytest.Item) -> int:
+        return 2 if item.get_closest_marker("golden") else 1 if item.get_closest_marker("slow") else 0
+
+    def file(item: pytest.Item) -> str:
+        return item.nodeid.split("::")[0]
+
+    heaviest: dict[str, int] = {}
+    for item in items:
+        heaviest[file(item)] = max(heaviest.get(file(item), 0), weight(item))
+    items.sort(key=lambda item: -heaviest[file(item)])  # a stable sort: each group keeps its order

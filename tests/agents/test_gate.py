@@ -219,9 +219,11 @@ class AlarmFrom:
 def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
     from agents.expert import Expert
     from testbed.runner import run_route
+    from testbed.sensors import CameraConfig
     from testbed.sim import SimConfig
 
-    log = run_route(GatedAgent(Expert(), AlarmFrom(200), "brake"), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=400)
+    small = SimConfig(traffic="none", camera=CameraConfig(width=64, height=48))  # the expert ignores its cameras
+    log = run_route(GatedAgent(Expert(), AlarmFrom(200), "brake"), smoke, seed=0, config=small, progress=False, max_frames=400)
     r, t = log.result, log.trace
     assert r["fallback"] == "brake" and r["detector"] == "from" and r["status"] == "cut"
     # suspect from frame 200, alarmed (CONFIRM = 2) and braking from 201

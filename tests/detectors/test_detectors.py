@@ -225,12 +225,13 @@ def test_one_training_step_lowers_the_loss():
 
 
 @pytest.mark.slow
-def test_tiny_dataset_same_seed_same_pairs(cli, tmp_path):
+def test_tiny_dataset_same_seed_same_pairs(tmp_path):
+    from detectors.dataset import main
+
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        proc = cli("detectors.dataset", "--split", "test", "--scale", "0.005", "--workers", "1", "--out", str(out))
-        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert main(["--split", "test", "--scale", "0.005", "--workers", "1", "--out", str(out)]) == 0
         runs.append(out)
     meta = json.loads((runs[0] / "meta.json").read_text())
     assert meta["pairs"] == 2 and meta["samples"] == 20 and meta["shards"] == ["pairs000_town1_route0.npz"]
@@ -367,15 +368,16 @@ def test_baselines_fit_and_predict(tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
+def test_evaluate_writes_tables_and_metrics(tmp_path):
     test, train = fake_dataset(tmp_path / "test", "test", 3, 2), fake_dataset(tmp_path / "train", "train", 4, 3)
     from detectors.cyberdet import CyberDetNet
 
     save_weights(AD2Net(), tmp_path / "ad2.safetensors", {"model": "ad2"}, kind="model", loader={"input_size": [48, 80]})
     save_weights(CyberDetNet(), tmp_path / "cyberdet.safetensors", {"model": "cyberdet"}, kind="model", loader={"order": 1})
     out = tmp_path / "eval"
-    proc = cli("detectors.evaluate", "--data", str(test), "--train-data", str(train), "--weights-dir", str(tmp_path), "--unseen", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    from detectors.evaluate import main
+
+    assert main(["--data", str(test), "--train-data", str(train), "--weights-dir", str(tmp_path), "--unseen", "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"ad2", "cyberdet", "lap4", "cop", "corp"}
     for m in metrics.values():
@@ -390,12 +392,13 @@ def test_evaluate_writes_tables_and_metrics(cli, tmp_path):
         assert (out / png).stat().st_size > 10_000
 
 
-@pytest.mark.slow
-def test_evaluate_bad_input_one_line_exit_2(cli, tmp_path):
+def test_evaluate_bad_input_one_line_exit_2(capsys, tmp_path):
+    from detectors.evaluate import main
+
     for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):
-        proc = cli("detectors.evaluate", *args, "--out", str(tmp_path / "out"))
-        lines = [l for l in proc.stderr.splitlines() if l.strip()]
-        assert proc.returncode == 2 and len(lines) == 1 and mentions in lines[0], proc.stderr
+        status = main([*args, "--out", str(tmp_path / "out")])
+        lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+        assert status == 2 and len(lines) == 1 and mentions in lines[0], lines
 
 
 @pytest.mark.slow  # a training run, if a short one

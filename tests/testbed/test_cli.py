@@ -1,6 +1,7 @@
 """The route CLI: a user agent's infractions, and one-line errors with exit status 2 on bad input."""
 
 import json
+from types import SimpleNamespace
 
 import pytest
 
@@ -8,14 +9,31 @@ from testbed.scoring import PENALTY
 
 
 @pytest.fixture
-def route_cli(cli):
-    """`python -m testbed.route --no-progress ARGS...` in the repository root."""
-    return lambda *args: cli("testbed.route", "--no-progress", *args)
+def route_cli(capsys):
+    """`python -m testbed.route --no-progress ARGS...`, run in this process: an object with returncode, stdout, stderr."""
+    from testbed import route
+
+    def run(*args: str) -> SimpleNamespace:
+        try:
+            code = route.main(["--no-progress", *args])
+        except SystemExit as stop:  # argparse's own errors exit
+            code = stop.code
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
+
+    return run
 
 
 def error_lines(proc):
-    """Every non-empty stderr line (PyBullet's import banner included: worlds.bullet hides it)."""
+    """Every non-empty stderr line."""
     return [l for l in proc.stderr.splitlines() if l.strip()]
+
+
+def test_a_fresh_process_says_bad_input_in_one_line(cli, tmp_path):
+    """In a process of its own, PyBullet's import banner included (worlds.bullet hides it), bad input is one line, exit 2."""
+    proc = cli("testbed.route", "--no-progress", "--agent", "nobody", "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2 and len(error_lines(proc)) == 1 and "expert" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(
@@ -65,8 +83,10 @@ def test_unwritable_out(route_cli, tmp_path):
 @pytest.mark.slow
 def test_user_agent_infractions(route_cli, tmp_path):
     out = tmp_path / "straight"
-    small = ("--traffic", "none", "--width", "64", "--height", "48")  # it drives to the route's timeout: cheap frames
-    proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town1/smoke", *small, "--out", str(out))
+    small = ("--traffic", "none", "--width", "64", "--height", "48")
+    # town3/smoke: straight on through a red light and off the route, which ends the run (on town1/smoke it hits a
+    # wall and stands there to the route's timeout)
+    proc = route_cli("--agent", "tests/agents/straight.py:Straight", "--route", "town3/smoke", *small, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     for name in ("result.json", "lane_deviation.png", "trajectory.png", "cameras.png"):
         assert (out / name).stat().st_size > 0

@@ -43,7 +43,8 @@ def drive(env, steps: int) -> list[dict]:
 @pytest.mark.slow
 def test_async_vector_env_matches_single_envs():
     seeds, steps = [1, 2], 100
-    make = lambda: gym.make(ENV_ID, route="town1/smoke")  # noqa: E731
+    small = {"traffic": "light", "width": 64, "height": 48}
+    make = lambda: gym.make(ENV_ID, route="town1/smoke", **small)  # noqa: E731
     vec = gym.vector.AsyncVectorEnv([make, make])
     try:
         first, _ = vec.reset(seed=seeds)
@@ -53,7 +54,7 @@ def test_async_vector_env_matches_single_envs():
     finally:
         vec.close()
     for i, seed in enumerate(seeds):
-        env = gym.make(ENV_ID, route="town1/smoke")
+        env = gym.make(ENV_ID, route="town1/smoke", **small)
         try:
             obs, _ = env.reset(seed=seed)
             single = [obs] + drive(env, steps)

@@ -5,6 +5,8 @@ import pytest
 
 from agents.expert import Expert
 from testbed.runner import run_route
+from testbed.sensors import CameraConfig
+from testbed.sim import SimConfig
 from worlds.routes import load_route
 
 PREFIX = 400  # frames of the second drive, compared with the first's
@@ -13,8 +15,8 @@ PREFIX = 400  # frames of the second drive, compared with the first's
 @pytest.fixture(scope="module")
 def runs():
     """The expert on town1/smoke, seed 3, dense traffic, and the first PREFIX frames of the same run again."""
-    route = load_route("town1/smoke")
-    return run_route(Expert(), route, seed=3, progress=False), run_route(Expert(), route, seed=3, progress=False, max_frames=PREFIX)
+    route, small = load_route("town1/smoke"), SimConfig(camera=CameraConfig(width=64, height=48))  # the expert ignores its cameras
+    return run_route(Expert(), route, seed=3, config=small, progress=False), run_route(Expert(), route, seed=3, config=small, progress=False, max_frames=PREFIX)
 
 
 @pytest.mark.slow

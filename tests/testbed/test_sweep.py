@@ -6,12 +6,13 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from testbed.runner import without_wall_clock
 
-SMALL = ("--width", "64", "--height", "48")  # the expert ignores its cameras: cheap frames (the size is in the run folders' names)
+SMALL = ("--width", "64", "--height", "48", "--blank-cameras")  # the expert ignores its cameras: none drawn (the run folders' names say so)
 
 
 MINI = ("--preset", "mini", "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", *SMALL)
@@ -27,10 +28,23 @@ def expert_mini(tmp_path_factory):
     return out, proc
 
 
+@pytest.fixture
+def sweep_here(capsys):
+    """`python -m testbed.sweep ARGS...` in this process (its pool forks it): an object with returncode, stdout, stderr."""
+    from testbed import sweep
+
+    def run(*args: str) -> SimpleNamespace:
+        code = sweep.main(list(args))
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
+
+    return run
+
+
 @pytest.mark.slow
-def test_mini_sweep_tables_and_resume(cli, tmp_path, expert_mini):
+def test_mini_sweep_tables_and_resume(sweep_here, tmp_path, expert_mini):
     def sweep(out):
-        return cli("testbed.sweep", *MINI, "--out", str(out))
+        return sweep_here(*MINI, "--out", str(out))
 
     first, proc = expert_mini
     shutil.copytree(first, tmp_path, dirs_exist_ok=True)
@@ -41,15 +55,14 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path, expert_mini):
     csv = (tmp_path / "table8_esia_criteria.csv").read_text().splitlines()
     assert csv[0].startswith("Agent,Config,Seed,Route Completion Test")
     assert (tmp_path / "figure4_lane_deviation.png").stat().st_size > 10_000
-    r = json.loads((tmp_path / "expert_esia_high_d4_64x48_s0" / "result.json").read_text())
+    r = json.loads((tmp_path / "expert_esia_high_d4_64x48_blank_s0" / "result.json").read_text())
     assert r["attack"]["name"] == "esia" and r["attacked_frames"] > 0
     # break one run: the rerun redoes only that one
-    (tmp_path / "expert_none_64x48_s0" / "result.json").unlink()
+    (tmp_path / "expert_none_64x48_blank_s0" / "result.json").unlink()
     proc = sweep(tmp_path)
     assert proc.returncode == 0 and "1 of 2 runs already finished" in proc.stdout and "running 1" in proc.stdout
     # gated: the two ungated runs are reused, the two gated ones run, and the with/without table and chart appear
-    proc = cli(
-        "testbed.sweep",
+    proc = sweep_here(
         "--preset",
         "mini",
         "--agents",
@@ -68,7 +81,7 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path, expert_mini):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "2 of 4 runs already finished" in proc.stdout and "running 2" in proc.stdout
-    g = json.loads((tmp_path / "expert-tests-detectors-stub.py-LateAlarm-brake_none_64x48_s0" / "result.json").read_text())
+    g = json.loads((tmp_path / "expert-tests-detectors-stub.py-LateAlarm-brake_none_64x48_blank_s0" / "result.json").read_text())
     assert g["agent"] == "expert" and g["fallback"] == "brake" and g["fallback_frames"] > 40 and g["false_alarms_per_km"] > 0
     rows = (tmp_path / "gate_brake.csv").read_text().splitlines()
     assert rows[0].startswith("Agent,Config,DS,DS gated,P,P gated,R,R gated,Collisions,Collisions gated") and len(rows) == 3
@@ -77,13 +90,12 @@ def test_mini_sweep_tables_and_resume(cli, tmp_path, expert_mini):
 
 
 @pytest.mark.slow
-def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(cli, tmp_path, expert_mini):
+def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(sweep_here, tmp_path, expert_mini):
     """An agent that raises at frame 50 fails its runs, the sweep goes on and writes every table (the cell
     marked), lists the failed runs with their messages, and a rerun redoes those runs only. (The expert's two
     runs come finished from the module's mini sweep.)"""
     shutil.copytree(expert_mini[0], tmp_path, dirs_exist_ok=True)
     args = (
-        "testbed.sweep",
         "--preset",
         "mini",
         "--agents",
@@ -96,9 +108,9 @@ def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(
         "--out",
         str(tmp_path),
     )
-    proc = cli(*args)
+    proc = sweep_here(*args)
     assert proc.returncode == 1, proc.stderr[-2000:]
-    failed = [tmp_path / "raises50_none_64x48_s0", tmp_path / "raises50_esia_high_d4_64x48_s0"]
+    failed = [tmp_path / "raises50_none_64x48_blank_s0", tmp_path / "raises50_esia_high_d4_64x48_blank_s0"]
     for folder in failed:
         r = json.loads((folder / "result.json").read_text())
         assert r["status"] == "agent_error" and r["agent_error"]["frame"] == 50
@@ -111,7 +123,7 @@ def test_sweep_with_a_crashing_agent_writes_its_tables_and_redoes_only_that_run(
     assert "(agent_error x1)" in table and "| expert |" in table
     kept = {f: f.stat().st_mtime_ns for f in tmp_path.glob("expert_*/result.json")}
     assert len(kept) == 2 and not list(tmp_path.glob("expert_*/error.txt"))
-    proc = cli(*args)
+    proc = sweep_here(*args)
     assert proc.returncode == 1 and "2 of 4 runs already finished" in proc.stdout and "running 2 (2 failed before)" in proc.stdout
     assert {f: f.stat().st_mtime_ns for f in kept} == kept
 
@@ -173,6 +185,7 @@ def test_run_folders_are_slugs_and_truncated_results_are_unfinished(tmp_path):
     name = run_name(RunSpec(agent="/abs/path/agent.py:Agent", attack="snal", epsilon=4, interval=11, seed=2))
     assert "/" not in name and name == "abs-path-agent.py-Agent_snal_eps4_d11_s2"
     assert run_name(RunSpec(agent="x.py:Mine"), agent_name="mine") == "mine_none_s0"
+    assert run_name(RunSpec(agent="expert", blank_cameras=True)) == "expert_none_blank_s0"  # not the folder of the run that draws them
     (tmp_path / "result.json").write_text('{"agent": "fu')  # cut short by a kill
     assert not finished(tmp_path)
     (tmp_path / "result.json").write_text('{"agent": "fuser"}')

@@ -2,7 +2,7 @@
 
 import pytest
 
-SMALL = ("--width", "64", "--height", "48")  # the expert ignores its cameras: cheap frames (the size is in the run folders' names)
+SMALL = ("--width", "64", "--height", "48", "--blank-cameras")  # the expert ignores its cameras: none drawn (the run folders' names say so)
 
 
 @pytest.mark.slow
@@ -28,8 +28,8 @@ def test_leaderboard_preset_over_routes(cli, tmp_path):
     proc = cli(*args)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert sorted(p.parent.relative_to(tmp_path).as_posix() for p in tmp_path.glob("*/*/result.json")) == [
-        "seed1000-smoke/expert_none_64x48_s0",
-        "town1-smoke/expert_none_64x48_s0",
+        "seed1000-smoke/expert_none_64x48_blank_s0",
+        "town1-smoke/expert_none_64x48_blank_s0",
     ]
     board = (tmp_path / "leaderboard.md").read_text()
     assert "| expert | town1 | 1 | 1 |" in board and "| expert | held-out | 1 | 1 |" in board

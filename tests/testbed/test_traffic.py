@@ -12,6 +12,8 @@ from testbed.events import plan_events
 from testbed.lights import light_states
 from testbed.runner import run_route
 from testbed.scoring import PENALTY
+from testbed.sensors import CameraConfig
+from testbed.sim import SimConfig
 from testbed.traffic import Traffic
 from testbed.vehicle import DT, VehicleState
 from worlds.catalog import load_town
@@ -89,7 +91,8 @@ def test_route0_has_three_scripted_events():
 
 @pytest.mark.slow
 def test_reckless_agent_is_penalised():
-    log = run_route(Reckless(), load_route("town1/route1"), seed=0, progress=False, max_frames=400)
+    small = SimConfig(camera=CameraConfig(width=64, height=48))  # it reads no camera
+    log = run_route(Reckless(), load_route("town1/route1"), seed=0, config=small, progress=False, max_frames=400)
     r = log.result
     inf = r["infractions"]
     assert len(inf["collisions_vehicle"]) + len(inf["collisions_pedestrian"]) >= 1

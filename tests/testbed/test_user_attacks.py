@@ -24,7 +24,8 @@ def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path):
     out = tmp_path / "run"
     assert (
         route_cli.main(
-            ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", BLACKOUT, "--interval", "3", "--out", str(out), "--no-progress"]
+            ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", BLACKOUT, "--interval", "3", "--width", "64", "--height", "48"]
+            + ["--out", str(out), "--no-progress"]
         )
         == 0
     )
@@ -43,9 +44,9 @@ def test_sweep_grid_with_a_user_attack(tmp_path):
     grid = tmp_path / "grid.json"
     grid.write_text(json.dumps([{"attack": "none"}, {"attack": BLACKOUT, "interval": 2}]))
     out = tmp_path / "sweep"
-    small = ["--width", "64", "--height", "48"]  # the expert ignores its cameras: cheap frames
+    small = ["--width", "64", "--height", "48", "--blank-cameras"]  # the expert ignores its cameras: none drawn
     assert sweep.main(["--grid", str(grid), "--agents", "expert", "--route", "town1/smoke", "--traffic", "none", *small, "--out", str(out)]) == 0
-    r = json.loads((out / "expert_tests-attacks-blackout.py-BlackoutLeft_d2_64x48_s0" / "result.json").read_text())
+    r = json.loads((out / "expert_tests-attacks-blackout.py-BlackoutLeft_d2_64x48_blank_s0" / "result.json").read_text())
     assert r["attack"]["name"] == "blackout_left" and r["attacked_frames"] > 0
     table = (out / "table_blackout_left.md").read_text()
     assert "| blackout_left |" in table and "| none |" in table

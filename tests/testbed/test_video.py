@@ -18,7 +18,7 @@ def recorded(tmp_path_factory):
     folders = {}
     for video in (True, False):
         out = tmp_path_factory.mktemp("video" if video else "plain")
-        argv = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "light", "--attack", "esia", "--attack-start", str(ATTACK_START)]
+        argv = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", "esia", "--attack-start", str(ATTACK_START)]
         argv += ["--width", "96", "--height", "64", "--out", str(out), "--no-progress"] + (["--video", "--video-every", "2"] if video else [])
         assert route_cli.main(argv) == 0
         folders[video] = out
