@@ -12,6 +12,7 @@ with collision shapes only, because TinyRenderer draws collision shapes of bodie
 from __future__ import annotations
 
 import os
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -101,6 +102,15 @@ class MeshBuilder:
         return ids
 
 
+@lru_cache(maxsize=2)
+def read_ground(path: str) -> np.ndarray:
+    """A cached ground image, decoded once per process (a quarter of a second each time a world is built, as an
+    env's every reset does); read-only, as every scene of the town shares it."""
+    ground = np.ascontiguousarray(cv2.imread(path, cv2.IMREAD_COLOR)[:, :, ::-1])
+    ground.flags.writeable = False
+    return ground
+
+
 class Scene:
     """A town loaded into its own PyBullet DIRECT client."""
 
@@ -126,7 +136,7 @@ class Scene:
         """The ground image (roads, sidewalks, markings); cameras project it, TinyRenderer never draws it."""
         path = folder / "ground.png"
         if path.exists():
-            self.ground = np.ascontiguousarray(cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1])
+            self.ground = read_ground(str(path))
         else:
             self.ground, _ = ground_image(self.town, np.random.default_rng([self.town.seed, 0x6E0]))
             _write_png(path, self.ground)
