@@ -1,6 +1,5 @@
 """Learned agents: one training step works, weights load from safetensors only, bad weights fail clearly."""
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +60,7 @@ def quick(**kw) -> TrainSettings:
     return TrainSettings(**{"minutes": 5, "batch": 4, "seed": 0, "command": "test", **kw})
 
 
+@pytest.mark.slow  # three training runs, if short ones
 def test_training_exports_loadable_safetensors(shards, tmp_path):
     weights = tmp_path / "fuser.safetensors"
     state = run_training(quick(name="fuser", extra_heads=False, data=str(shards), weights=str(weights), work=str(tmp_path / "work"), epochs=1, lr=1e-3))
@@ -115,13 +115,14 @@ def test_missing_and_corrupt_weights(tmp_path):
         Fuser(pickle)
 
 
-def test_corrupt_weights_cli_one_line(cli, tmp_path):
+def test_corrupt_weights_cli_one_line(tmp_path, monkeypatch, capsys):
+    from testbed import route
+
     (tmp_path / "fuser.safetensors").write_bytes(b"not a tensor file")
-    proc = cli(
-        "testbed.route", "--agent", "fuser", "--route", "town1/smoke", "--out", str(tmp_path / "out"), env={**os.environ, "AD2_WEIGHTS_DIR": str(tmp_path)}
-    )
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert proc.returncode == 2 and len(lines) == 1
+    monkeypatch.setenv("AD2_WEIGHTS_DIR", str(tmp_path))
+    status = route.main(["--agent", "fuser", "--route", "town1/smoke", "--no-progress", "--out", str(tmp_path / "out")])
+    lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert status == 2 and len(lines) == 1, lines
     assert "python -m agents.fuser.train" in lines[0]
     assert not (tmp_path / "out" / "result.json").exists()
 
