@@ -30,6 +30,7 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
     "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
     "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
     "adaptive": ("An attacker that knows the detector, offline", "python -m adaptive.evaluate"),
+    "adaptive_hard": ("The hardened detector against an attacker fitted afresh to it, offline", "python -m adaptive.evaluate --detector ad2_hard"),
 }
 FIGURES = "figures"
 
@@ -223,7 +224,14 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
     ], {}
 
 
-SECTIONS = {"paper": paper_section, "gated": gated_section, "leaderboard": leaderboard_section, "detection": detection_section, "adaptive": adaptive_section}
+SECTIONS = {
+    "paper": paper_section,
+    "gated": gated_section,
+    "leaderboard": leaderboard_section,
+    "detection": detection_section,
+    "adaptive": adaptive_section,
+    "adaptive_hard": adaptive_section,
+}
 
 
 def render(results_dir: Path) -> tuple[str, dict]:

@@ -34,13 +34,16 @@ class AttackLoadError(PluginLoadError):
     """A user attack that cannot be loaded or built (one line)."""
 
 
-def build_attack(name: str, epsilon: int = 8, severity: str = "high", interval: int = 1) -> Attack | None:
+def build_attack(name: str, epsilon: int = 8, severity: str = "high", interval: int = 1, *, detector: str = "none") -> Attack | None:
     """A registered attack by name (with the paper's parameters), or a user's `path/to/file.py:Class` or
-    `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure."""
+    `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure.
+    The adaptive attack targets the run's `detector` where a generator is fitted to it (a shipped detector's
+    name), else the shipped ad2."""
     if name in WHITE_BOX:  # it sees the agent and the detector, so it lives outside attacks/
         from adaptive.attack import Adaptive
+        from adaptive.train import DETECTORS
 
-        return Adaptive(epsilon=epsilon, interval=interval)
+        return Adaptive(epsilon=epsilon, interval=interval, detector=detector if detector in DETECTORS else "ad2")
     if name in ATTACKS or ":" not in name:
         return make_attack(name, epsilon=epsilon, severity=severity)
     cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", error=AttackLoadError)  # the registered names, for its message
@@ -159,7 +162,7 @@ class RunSpec:
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
         self.check()
-        attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity, interval=self.interval)
+        attack = build_attack(self.attack, epsilon=self.epsilon, severity=self.severity, interval=self.interval, detector=self.detector)
         camera = replace(
             CameraConfig(),
             width=self.width,

@@ -2,6 +2,7 @@
 self-check sends a frame clean when the detector would flag it."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,3 +163,15 @@ def test_hardening_trains_the_detector_beside_the_generator_and_ships_it_as_ad2_
             make_detector("ad2_hard")
     else:
         assert make_detector("ad2_hard").name == "ad2_hard"
+
+
+def test_the_closed_loop_attack_targets_the_runs_detector_where_a_generator_is_fitted_to_it():
+    """`--attack adaptive --detector ad2_hard` loads the generator fitted to ad2_hard and self-checks with it; with no
+    detector, or one of the user's, the attack targets the shipped ad2."""
+    from testbed.runspec import RunSpec
+
+    def files(detector: str) -> set[str]:
+        return {Path(f).name for f in RunSpec(attack="adaptive", detector=detector).sim_config().attack.learned_files}
+
+    assert files("ad2_hard") == {"generator_ad2_hard.safetensors", "ad2_hard.safetensors", "rig.json"}
+    assert files("none") == files("tests/detectors/stub.py:LateAlarm") == {"generator_ad2.safetensors", "ad2.safetensors", "rig.json"}
