@@ -33,7 +33,7 @@ from testbed.plugins import PluginLoadError
 PROG = "python -m detectors.evaluate"
 PAPER_MODELS = ("ad2", "cyberdet", "lap4", "cop", "corp")  # the paper's Tables 5 and 6, the default
 MODELS = (*PAPER_MODELS, "ad2_hard")  # and AD² hardened against the adaptive attacker
-LEARNED = ("ad2", "cyberdet", "ad2_hard")  # shipped weights; the others are fitted here
+LEARNED = ("ad2", "cyberdet", "ad2_hard")  # learned weights (CyberDet's are not shipped); the others are fitted here
 TIMED_INSTANCES = 30
 TSNE_POINTS = 2000
 
@@ -119,6 +119,14 @@ class PairModel:
         return int(sum(p.numel() for p in self.detector.net.parameters()))
 
 
+def train_command(name: str) -> str:
+    """The command that makes a learned model's weights, for the error that says they are missing."""
+    from detectors.ad2 import AD2, AD2Hard
+    from detectors.cyberdet import TRAIN_COMMAND
+
+    return {"ad2": AD2.train_command, "ad2_hard": AD2Hard.train_command, "cyberdet": TRAIN_COMMAND}[name]
+
+
 def build_model(name: str, train: Samples | None, weights_dir: Path):
     """The named model, loaded from `weights_dir` (AD², CyberDet) or fitted on `train` (the feature baselines)."""
     if name in ("ad2", "ad2_hard"):
@@ -185,6 +193,9 @@ def main(argv=None) -> int:
         needs_train = any(m not in LEARNED for m in models)
         if needs_train:
             read_pairs(Path(args.train_data))
+        missing = [m for m in models if m in LEARNED and not (Path(args.weights_dir) / f"{m}.safetensors").exists()]
+        if missing:
+            raise UsageError(f"no weights for {missing[0]} in {args.weights_dir} ({train_command(missing[0])} makes them); or leave it out of --models")
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them

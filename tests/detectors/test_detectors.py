@@ -395,7 +395,13 @@ def test_evaluate_writes_tables_and_metrics(tmp_path):
 def test_evaluate_bad_input_one_line_exit_2(capsys, tmp_path):
     from detectors.evaluate import main
 
-    for args, mentions in ((["--models", "resnet"], "unknown model"), (["--data", str(tmp_path / "none")], "not a detection dataset")):
+    test = fake_dataset(tmp_path / "test", "test", 1, 2)
+    cases = (
+        (["--models", "resnet"], "unknown model"),
+        (["--data", str(tmp_path / "none")], "not a detection dataset"),
+        (["--models", "ad2,cyberdet", "--data", str(test), "--weights-dir", str(tmp_path)], "no weights for ad2"),  # before the samples load
+    )
+    for args, mentions in cases:
         status = main([*args, "--out", str(tmp_path / "out")])
         lines = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
         assert status == 2 and len(lines) == 1 and mentions in lines[0], lines
