@@ -127,11 +127,15 @@ def gate_pairs(results: list[dict], fallback: str) -> list[tuple[tuple, list[dic
 
 def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
     """Per configuration (means over seeds): DS, P, R and collisions without the gate and with it, and what the
-    gate did: mean detection delay, missed bursts, false alarms per km, time under fallback, attacked frames withheld."""
+    gate did: mean detection delay, missed bursts, false alarms per km, time under fallback, attacked frames withheld,
+    the share of attacked frames that carried a perturbation and were not flagged (evaded) beside the mean perturbation
+    sent (grey levels), and ticks per second."""
     rows = []
     for key, plain, gated in gate_pairs(results, fallback):
         delays = [g["detection_delay"]["mean_frames"] for g in gated if g.get("detection_delay", {}).get("mean_frames") is not None]
         withheld = [g["attacked_frames_withheld"] for g in gated if "attacked_frames_withheld" in g]
+        evaded = [g["attacked_frames_unflagged"] for g in gated if "attacked_frames_unflagged" in g]
+        sent = [g["attack"]["mean_abs_perturbation"] for g in gated if "mean_abs_perturbation" in g.get("attack", {})]
         dd = [g["detection_delay"] for g in gated]
         rows.append(
             {
@@ -150,6 +154,9 @@ def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
                 "False alarms / km": _mean_std([g["false_alarms_per_km"] for g in gated]),
                 "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
                 "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
+                "Evaded": f"{np.mean(evaded):.3f}" if evaded else "-",
+                "Mean |perturbation|": f"{np.mean(sent):.2f}" if sent else "-",
+                "Ticks/s": f"{np.mean([g['ticks_per_second'] for g in gated]):.1f}",
                 "runs": str(len(gated)),
             }
         )
