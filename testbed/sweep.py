@@ -60,10 +60,31 @@ def clean_grid() -> list[dict]:
     return [{"attack": "none", "interval": 1}]
 
 
-PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid, "leaderboard": clean_grid}
+GATED_START = 1500  # the gate's study attacks from here: the car is driving (from frame 0 every fallback drives the same run)
+
+
+def gated_grid() -> list[dict]:
+    """The gate's study: no attack, and each attack continuous from GATED_START, the adaptive attacker included."""
+    grid = [{"attack": "none", "interval": 1}]
+    attacks = [{"attack": "poltergeist"}, {"attack": "snal", "epsilon": 8}, {"attack": "esia", "severity": "high"}, {"attack": "adaptive", "epsilon": 8}]
+    return grid + [{**a, "interval": 1, "attack_start": GATED_START} for a in attacks]
+
+
+def gated_hold_grid() -> list[dict]:
+    """The gate's study for `hold`: gated_grid and the three black-box attacks on every 2nd and 4th frame (does an
+    attack between clean frames slip past a fallback that drives on the last clean one?)."""
+    periodic = gated_grid()[1:4]
+    return gated_grid() + [{**c, "interval": d} for d in (2, 4) for c in periodic]
+
+
+PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid, "leaderboard": clean_grid, "gated": gated_grid, "gated_hold": gated_hold_grid}
 LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + [f"seed{n}/route0" for n in (1000, 1001, 1002)])
 # what a preset runs unless --agents / --routes / --seeds say otherwise
-PRESET_DEFAULTS = {"leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"}}
+PRESET_DEFAULTS = {
+    "leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"},
+    "gated": {"seeds": "0,1,2"},
+    "gated_hold": {"seeds": "0,1,2"},
+}
 DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0"}
 
 

@@ -218,3 +218,15 @@ def test_stale_temporaries_are_removed(tmp_path):
     open(tmp_path / ".figure.png.abcd1234.png", "wb").close()  # what a kill -9 leaves (atomic_path could not clean up)
     assert not os.path.exists(leftover)
     assert remove_stale_temporaries([tmp_path]) == 1 and sorted(os.listdir(tmp_path)) == ["keep.png"]
+
+
+def test_the_gated_presets_attack_a_driving_car_and_hold_adds_periodic_attacks():
+    from testbed.sweep import GATED_START, PRESETS
+
+    gated, hold = PRESETS["gated"](), PRESETS["gated_hold"]()
+    assert gated[0]["attack"] == "none" and hold[: len(gated)] == gated
+    assert {c["attack"] for c in gated[1:]} == {"poltergeist", "snal", "esia", "adaptive"}
+    assert all(c["attack_start"] == GATED_START and c["interval"] == 1 for c in gated[1:])
+    periodic = hold[len(gated) :]
+    assert sorted((c["attack"], c["interval"]) for c in periodic) == sorted((a, d) for a in ("poltergeist", "snal", "esia") for d in (2, 4))
+    assert all(c["attack_start"] == GATED_START for c in periodic)
