@@ -172,7 +172,9 @@ def leaderboard_section(study: Study) -> tuple[list[str], dict]:
 
 def detection_section(study: Study) -> tuple[list[str], dict]:
     m = study.metrics
-    lines = [
+    left_out = "CyberDet is left out: its weights are not shipped (25 MB; `python -m detectors.train --model cyberdet` makes them)."
+    lines = [] if "cyberdet" in m["metrics"] else [left_out, ""]
+    lines += [
         "### Table 5: accuracy, and AUC, TPR and FPR per class (ours / the paper's)",
         "",
         markdown_table(rows := table5_rows(m["metrics"]), list(rows[0])),
@@ -189,7 +191,8 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
         lines += [
             "### Camera tampering no detector was trained on",
             "",
-            f"Share of tampered frames flagged at the gate's threshold (attack probability >= {threshold}), beside the benign frames flagged there.",
+            f"Share of tampered frames flagged at the gate's threshold (attack probability >= {threshold}), in brackets over the pairs where the "
+            "car moved (a frozen or replayed camera of a standing car shows what the live one would), beside the benign frames flagged there.",
             "",
             markdown_table(rows := open_set_rows(m["tamper_metrics"]), list(rows[0])),
             "",
