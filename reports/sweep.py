@@ -155,7 +155,7 @@ def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
                 "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
                 "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
                 "Evaded": f"{np.mean(evaded):.3f}" if evaded else "-",
-                "Mean |perturbation|": f"{np.mean(sent):.2f}" if sent else "-",
+                "Mean perturbation": f"{np.mean(sent):.2f}" if sent else "-",
                 "Ticks/s": f"{np.mean([g['ticks_per_second'] for g in gated]):.1f}",
                 "runs": str(len(gated)),
             }

@@ -36,11 +36,17 @@ def criteria_row(r: dict) -> dict[str, str]:
     }
 
 
+def _cell(text) -> str:
+    """A table cell's text with its pipes escaped (|L_dev| would otherwise split the cell, and a header with more
+    cells than its rule is no table at all)."""
+    return str(text).replace("|", "\\|")
+
+
 def markdown_table(rows: list[dict[str, str]], columns) -> str:
     """A Markdown table of `rows` (dicts) in `columns` order."""
-    head = "| " + " | ".join(columns) + " |"
+    head = "| " + " | ".join(_cell(c) for c in columns) + " |"
     rule = "| " + " | ".join("---" for _ in columns) + " |"
-    body = ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
+    body = ["| " + " | ".join(_cell(row.get(c, "")) for c in columns) + " |" for row in rows]
     return "\n".join([head, rule, *body])
 
 

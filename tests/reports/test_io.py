@@ -1,6 +1,7 @@
 """Atomic writes: the whole file or the old one, never a half-written one, and the usual file mode."""
 
 import os
+import re
 
 import pytest
 import torch
@@ -26,3 +27,11 @@ def test_a_failed_write_leaves_the_old_file(tmp_path):
         open(tmp, "w").write("half")
         raise RuntimeError("killed")
     assert path.read_text() == "old" and os.listdir(tmp_path) == ["r.json"]
+
+
+def test_a_markdown_table_keeps_its_columns_when_a_cell_holds_a_pipe():
+    from reports.tables import markdown_table
+
+    lines = markdown_table([{"|L_dev| (m)": "0.06 ± 0.08", "note": "a|b"}], ["|L_dev| (m)", "note"]).splitlines()
+    cells = [len(re.findall(r"(?<!\\)\|", line)) for line in lines]  # unescaped pipes: the cell borders
+    assert cells == [3, 3, 3] and "a\\|b" in lines[2]

@@ -89,7 +89,7 @@ def test_mini_sweep_tables_and_resume(sweep_here, tmp_path, expert_mini):
     assert "esia high d=4" in rows[2] and (tmp_path / "gate_brake_ds.png").stat().st_size > 10_000
     esia = dict(zip(*reader(rows[::2])))  # the header and the ESIA row: what it sent beside what got past
     ge = json.loads((tmp_path / "expert-tests-detectors-stub.py-LateAlarm-brake_esia_high_d4_64x48_blank_s0" / "result.json").read_text())
-    assert esia["Mean |perturbation|"] == f"{ge['attack']['mean_abs_perturbation']:.2f}" and esia["Evaded"] == f"{ge['attacked_frames_unflagged']:.3f}"
+    assert esia["Mean perturbation"] == f"{ge['attack']['mean_abs_perturbation']:.2f}" and esia["Evaded"] == f"{ge['attacked_frames_unflagged']:.3f}"
     assert float(esia["Ticks/s"]) > 0
     assert (tmp_path / "table4_esia.md").read_text().count("\n") == table.count("\n")  # the paper's tables keep the agent on its own
 
