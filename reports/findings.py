@@ -26,7 +26,7 @@ from testbed.record import REPO, changed_learned_files
 PROG = "python -m reports.findings"
 STUDIES = {  # folder under results/ -> heading, and the command that makes it when it is missing
     "paper": ("The paper's attack grid (Tables 2-4 and claims a-d)", "python -m testbed.sweep --preset paper --seeds 0,1,2"),
-    "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --grid GRID.json --detector ad2 --fallback FALLBACK --seeds 0,1,2"),
+    "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --preset gated_hold --detector ad2 --fallback hold"),
     "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
     "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
     "adaptive": ("An attacker that knows the detector, offline", "python -m adaptive.evaluate"),
