@@ -175,7 +175,7 @@ def plot(table: list[dict], chosen: dict, km: float, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m detectors.alarm_rule", description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/alarm_rule", help="folder of the validation drives (resumed)")
     p.add_argument("--png", default="docs/figures/alarm_rule.png", help="the trade-off plot")
     p.add_argument("--workers", type=int, default=2, help="drives at a time")

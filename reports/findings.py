@@ -8,6 +8,7 @@ import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths befor
 
 import argparse  # isort: skip
 import json
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,13 +71,19 @@ def heading(title: str, study: Study) -> str:
     return f"## {title}" + "".join(f" ({m})" for m in marks)
 
 
+def relative_paths(command: str) -> str:
+    """The command as a user types it in the checkout: absolute paths into its runs/, data/ or results/ folders
+    lose the machine's own prefix (`--out /home/me/ad2/runs/sweep` reads `--out runs/sweep`)."""
+    return re.sub(r"(?<=[\s=,])/\S*?/(?=(?:runs|data|results)/)", "", command)
+
+
 def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
     commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
     cpus = "; ".join(f"{(x.get('cpu') or {}).get('model') or 'an unknown CPU'}, Python {x.get('python') or '?'}" for x in m.get("machines", []))
     hours = (m.get("wall_seconds") or 0.0) / 3600.0
     timing = f"{hours:.1f} h of wall time" if hours else f"{(m.get('run_seconds') or 0.0) / 3600.0:.1f} h of run time (summed over workers)"
-    cmds = "; ".join(f"`{c}`" for c in m.get("commands", [])) or "-"
+    cmds = "; ".join(f"`{relative_paths(c)}`" for c in m.get("commands", [])) or "-"
     dates = f"{(m.get('first_run') or '?')[:10]} to {(m.get('last_run') or '?')[:10]}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
@@ -252,7 +259,7 @@ def render(results_dir: Path) -> tuple[str, dict]:
     for name, (title, command) in STUDIES.items():
         study = load_study(results_dir / name)
         if study is None or not (study.results or study.metrics):
-            lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish`.", ""]
+            lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish FOLDER results/{name} --planned N`.", ""]
             continue
         body, figs = SECTIONS[name](study)
         lines += [heading(title, study), "", made_how(study.manifest), "", *body]

@@ -9,7 +9,7 @@ from __future__ import annotations
 from enum import Enum
 
 
-class Infraction(str, Enum):
+class Infraction(str, Enum):  # noqa: UP042  (StrEnum formats differently; the results were made with this class)
     """One penalised event type; compares and hashes equal to its `result.json` key."""
 
     COLLISION_PEDESTRIAN = "collisions_pedestrian"

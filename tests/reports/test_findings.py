@@ -90,7 +90,8 @@ def test_the_render_marks_partial_and_stale_studies(tmp_path):
     publish(sweep_folder(tmp_path, [result(seed=s) for s in (0, 1)]), tmp_path / "results" / "paper", planned=4)
     text, figures = render(tmp_path / "results")
     assert "## The paper's attack grid (Tables 2-4 and claims a-d) (partial: 2 of 4 runs)\n" in text
-    assert "Not published yet: `python -m testbed.sweep --preset leaderboard`" in text and set(figures) == {"paper_ds.png"}
+    assert "Not published yet: `python -m testbed.sweep --preset leaderboard`, then `python -m reports.publish FOLDER results/leaderboard" in text
+    assert set(figures) == {"paper_ds.png"}
     assert "| 100.00 [100.00, 100.00] (n=2) |" in text  # our no-attack DS in the paper-vs-ours table
     old = tmp_path / "old"
     publish(sweep_folder(old, [result(seed=0, weights="0" * 64)]), tmp_path / "results" / "paper", planned=1)
@@ -138,3 +139,12 @@ def test_runs_under_another_light_are_their_own_rows_and_no_cell_of_the_papers()
     rows = summary_rows([noon, dusk], "poltergeist")
     assert [r["Attack"] for r in rows] == ["poltergeist", "poltergeist, lighting dusk"] and [r["DS"][:5] for r in rows] == ["10.00", "90.00"]
     assert [len(v) for v in group_cells([noon, dusk]).values()] == [1]
+
+
+def test_commands_are_shown_as_typed_in_the_checkout():
+    """A manifest's absolute paths into runs/, data/ or results/ lose the machine's prefix; others stay."""
+    from reports.findings import relative_paths
+
+    assert relative_paths("python -m testbed.sweep --out /home/me/ad2/runs/sweep_paper") == "python -m testbed.sweep --out runs/sweep_paper"
+    assert relative_paths("x --data=/a/data/one,/a/data/two") == "x --data=data/one,data/two"
+    assert relative_paths("/usr/bin/python x --out runs/y") == "/usr/bin/python x --out runs/y"
