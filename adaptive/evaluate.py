@@ -41,7 +41,7 @@ def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, 
     return delta.detach().movedim(-3, -1).numpy()
 
 
-def judge(detector, fuser, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray | None, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
+def judge(detector, fuser, *, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray | None, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
     """Per frame: evades after a clean t-1 and (given `adv_prev`) after an attacked one, the waypoint and path shift
     (m), the mean |perturbation|."""
     from agents.fuser.numpy_net import normalise
@@ -124,11 +124,11 @@ def main(argv=None) -> int:
     if snal is not None:
         adv_prev = np.stack([snal(f, np.random.default_rng([i, 0])) for i, f in enumerate(prev)])
         adv_cur = np.stack([snal(f, np.random.default_rng([i, 1])) for i, f in enumerate(cur)])
-        rows["snal"] = judge(detector, fuser, prev, cur, adv_prev, adv_cur, bev, meas)
+        rows["snal"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=adv_prev, adv_cur=adv_cur, bev=bev, meas=meas)
     gen_delta = lambda frames: np.stack([generator(downsample(f)) for f in frames])  # noqa: E731
     adv_prev = np.stack([apply(f, d, eps) for f, d in zip(prev, gen_delta(prev))])
     adv_cur = np.stack([apply(f, d, eps) for f, d in zip(cur, gen_delta(cur))])
-    rows["adaptive"] = judge(detector, fuser, prev, cur, adv_prev, adv_cur, bev, meas)
+    rows["adaptive"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=adv_prev, adv_cur=adv_cur, bev=bev, meas=meas)
     for steps in PGD_STEPS:
         deltas = []
         for i in range(0, len(cur), 16):
@@ -136,7 +136,8 @@ def main(argv=None) -> int:
             deltas.append(pgd_delta(victims, batch, eps, steps))
         d = np.concatenate(deltas)
         adv_cur = np.stack([apply(f, x, eps) for f, x in zip(cur, d)])
-        rows[f"pgd{steps}"] = judge(detector, fuser, prev, cur, None, adv_cur, bev, meas)  # per frame, after a clean t-1 only
+        # per frame, after a clean t-1 only
+        rows[f"pgd{steps}"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=None, adv_cur=adv_cur, bev=bev, meas=meas)
     snal_abs = rows["snal"]["mean_abs"] if "snal" in rows else np.zeros(len(cur))
     metrics = {name: summary(frames, snal_abs) for name, frames in rows.items()}
     for name, m in metrics.items():

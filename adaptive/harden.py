@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
     train_pairs, val_pairs = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
     size = tuple(victims.card["loader"]["input_size"])
-    base = evaluate("ad2", net, s, val_idx, size, 32)["accuracy"]
+    base = evaluate("ad2", net, s, val_idx, size=size, batch=32)["accuracy"]
     both = Pair(net, gen)
     net.eval()  # BatchNorm keeps the shipped AD²'s statistics throughout: trained and deployed, it computes the same
     opt = torch.optim.AdamW([{"params": list(net.parameters()), "lr": args.lr}, {"params": list(gen.parameters()), "lr": args.gen_lr}])
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
             opt.step()
             bar.set_postfix(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
         trainable(gen, True)
-        val = evaluate("ad2", net, s, val_idx, size, 32)
+        val = evaluate("ad2", net, s, val_idx, size=size, batch=32)
         val["generator_flagged"] = round(flagged_share(victims, gen, pairs, val_pairs, args.epsilon), 4)
         seconds = time.perf_counter() - t0
         state["epoch"] += 1

@@ -51,7 +51,7 @@ class Episode:
         return f"pairs{self.index:03d}_{self.route.replace('/', '_')}.npz"
 
 
-def plan(split: str, n_pairs: int, seed: int, town: str | None = None, extra: int = 0, lighting: str = "noon") -> list[Episode]:
+def plan(split: str, n_pairs: int, seed: int, *, town: str | None = None, extra: int = 0, lighting: str = "noon") -> list[Episode]:
     """Episodes enough for `n_pairs` if each gives its maximum, plus `extra` spares (for episodes that end early).
 
     Test drives town1's routes in order (route0 first); train cycles over the training towns' route0,
@@ -203,7 +203,7 @@ def main(argv=None) -> int:
     log = out / "episodes.jsonl"
     extra = 0
     while True:
-        episodes = plan(args.split, n_pairs, args.seed, args.town, extra, args.lighting)
+        episodes = plan(args.split, n_pairs, args.seed, town=args.town, extra=extra, lighting=args.lighting)
         todo = [ep for ep in episodes if not (out / ep.shard).exists()]
         if todo:
             print(f"{len(episodes) - len(todo)} of {len(episodes)} episodes already recorded in {out}; driving {len(todo)} for {n_pairs} pairs")

@@ -73,7 +73,7 @@ def detection_loss(logits: torch.Tensor, labels: torch.Tensor, reduction: str = 
     return losses.sum() if reduction == "sum" else losses.mean()
 
 
-def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int) -> dict:
+def evaluate(model: str, net: nn.Module, s: Samples, idx: np.ndarray, *, size, batch: int) -> dict:
     """Accuracy and per-class recall over the samples `idx` of the four known classes, the mean loss over all,
     and with outlier exposure the share of OTHER samples called not benign (eval mode: running BN statistics)."""
     net.eval()
@@ -146,7 +146,9 @@ def cyberdet_net() -> nn.Module:
     return CyberDetNet()
 
 
-def precise_bn(model: str, net: nn.Module, s: Samples, idx: np.ndarray, size, batch: int, rng: np.random.Generator, batches: int = PRECISE_BN_BATCHES) -> None:
+def precise_bn(
+    model: str, net: nn.Module, s: Samples, idx: np.ndarray, *, size, batch: int, rng: np.random.Generator, batches: int = PRECISE_BN_BATCHES
+) -> None:
     """Recompute every BatchNorm's running statistics as a plain average over `batches` random training batches
     (PreciseBN). The moving averages lag the changing weights, and the benign / SNAL boundary is fine enough that
     the lag flips it: measured on training pairs, eval-mode accuracy 0.69 with the moving averages, 0.99 after
@@ -266,8 +268,8 @@ def main(argv=None) -> int:
             opt.step()
             losses.append(loss.item())
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        precise_bn(args.model, net, s, train_idx, size, args.batch, np.random.default_rng([args.seed, state["epoch"], 1]))
-        val = evaluate(args.model, net, s, val_idx, size, args.batch)
+        precise_bn(args.model, net, s, train_idx, size=size, batch=args.batch, rng=np.random.default_rng([args.seed, state["epoch"], 1]))
+        val = evaluate(args.model, net, s, val_idx, size=size, batch=args.batch)
         seconds = time.perf_counter() - t0
         state["epoch"] += 1
         state["elapsed"] += seconds

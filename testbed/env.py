@@ -64,7 +64,7 @@ MARGIN_M = 100.0  # gnss may stray this far past the town's edge before the rout
 
 
 def observation_space(
-    lidar_range: float, lidar_max: int, width: int, height: int, cameras: str, lidar: str, car: VehicleParams, town_bounds: tuple[float, ...]
+    *, lidar_range: float, lidar_max: int, width: int, height: int, cameras: str, lidar: str, car: VehicleParams, town_bounds: tuple[float, ...]
 ) -> spaces.Dict:
     """The Dict space of one layout, with true bounds: the town's extent (plus a margin) for gnss and the target
     point, the car's speed, acceleration and yaw-rate limits for speed and imu."""
@@ -179,7 +179,14 @@ class TownDrive(gym.Env):
         self.render_mode, self.camera_layout, self.lidar_layout, self.action_layout = render_mode, cameras, lidar, actions
         self.lidar_max = self.config.lidar.azimuths * len(self.config.lidar.elevations_deg)  # one full sweep
         self.observation_space = observation_space(
-            self.config.lidar.max_range, self.lidar_max, width, height, cameras, lidar, self.config.vehicle, load_town(town_of(route)).bounds
+            lidar_range=self.config.lidar.max_range,
+            lidar_max=self.lidar_max,
+            width=width,
+            height=height,
+            cameras=cameras,
+            lidar=lidar,
+            car=self.config.vehicle,
+            town_bounds=load_town(town_of(route)).bounds,
         )
         f32 = np.float32
         if actions == "steer_accel":

@@ -324,7 +324,7 @@ def test_precise_bn_makes_eval_mode_match_the_batch_statistics():
         batch_stats = batch_logits("ad2", net, s, idx, (48, 80))[0]
         net.eval()
         moving = batch_logits("ad2", net, s, idx, (48, 80))[0]  # fresh running statistics (0, 1): far off
-        precise_bn("ad2", net, s, idx, (48, 80), len(idx), np.random.default_rng(0), batches=1)
+        precise_bn("ad2", net, s, idx, size=(48, 80), batch=len(idx), rng=np.random.default_rng(0), batches=1)
         net.eval()
         precise = batch_logits("ad2", net, s, idx, (48, 80))[0]
     assert torch.allclose(precise, batch_stats, atol=1e-3) and not torch.allclose(moving, batch_stats, atol=1e-3)
