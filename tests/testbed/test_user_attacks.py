@@ -1,12 +1,14 @@
 """User attacks from a file (`--attack path/to/file.py:Class`) in testbed.route and testbed.sweep --grid, and bad grids."""
 
 import json
+from functools import partial
 
 import numpy as np
 import pytest
 
 from testbed import route as route_cli
 from testbed import sweep
+from testbed.runner import run_route
 from testbed.runspec import RunSpec, build_attack
 
 BLACKOUT = "tests/attacks/blackout.py:BlackoutLeft"
@@ -20,7 +22,8 @@ def test_a_user_attack_from_a_file_touches_only_what_it_says():
 
 
 @pytest.mark.slow
-def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path):
+def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path, monkeypatch):
+    monkeypatch.setattr(route_cli, "run_route", partial(run_route, max_frames=240))  # 80 attacked frames tell as much as the whole route
     out = tmp_path / "run"
     assert (
         route_cli.main(
@@ -30,7 +33,7 @@ def test_route_runs_a_user_attack_and_marks_its_frames(tmp_path):
         == 0
     )
     r = json.loads((out / "result.json").read_text())
-    assert r["attack"]["name"] == "blackout_left" and r["attack"]["interval"] == 3
+    assert r["attack"]["name"] == "blackout_left" and r["attack"]["interval"] == 3 and r["frames"] == 240
     assert r["attacked_frames"] == (r["frames"] - 1) // 3 + 1  # observations 0, 3, 6, ... of frames 0 .. frames-1
     with np.load(out / "trace.npz") as t:
         assert np.array_equal(np.flatnonzero(t["attacked"]) % 3, np.full(int(t["attacked"].sum()), 2))  # rows hold frames 1, 2, ...

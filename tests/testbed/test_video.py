@@ -1,33 +1,39 @@
 """`--video`: town1/smoke recorded to run.mp4, read back; recording changes nothing in the run."""
 
 import json
+from functools import partial
 
 import numpy as np
 import pytest
 
 from reports.video import VideoError, check_encoder, read_frames
 from testbed import route as route_cli
-from testbed.runner import without_wall_clock
+from testbed.runner import run_route, without_wall_clock
 
 ATTACK_START = 200
+FRAMES = 320  # the drive is cut here: 120 attacked frames, the border's switch at ATTACK_START well inside
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """The expert on town1/smoke under ESIA from frame ATTACK_START, run once with --video and once without."""
+    """The expert on town1/smoke under ESIA from frame ATTACK_START, run once with --video and once without, each
+    cut after FRAMES frames (the route CLI's drive, ended as `testbed.bench` ends one)."""
     folders = {}
-    for video in (True, False):
-        out = tmp_path_factory.mktemp("video" if video else "plain")
-        argv = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", "esia", "--attack-start", str(ATTACK_START)]
-        argv += ["--width", "96", "--height", "64", "--out", str(out), "--no-progress"] + (["--video", "--video-every", "2"] if video else [])
-        assert route_cli.main(argv) == 0
-        folders[video] = out
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(route_cli, "run_route", partial(run_route, max_frames=FRAMES))
+        for video in (True, False):
+            out = tmp_path_factory.mktemp("video" if video else "plain")
+            argv = ["--agent", "expert", "--route", "town1/smoke", "--traffic", "none", "--attack", "esia", "--attack-start", str(ATTACK_START)]
+            argv += ["--width", "96", "--height", "64", "--out", str(out), "--no-progress"] + (["--video", "--video-every", "2"] if video else [])
+            assert route_cli.main(argv) == 0
+            folders[video] = out
     return folders
 
 
 @pytest.mark.slow
 def test_video_has_one_frame_per_recorded_tick(recorded):
     result = json.loads((recorded[True] / "result.json").read_text())
+    assert result["status"] == "cut" and result["frames"] == FRAMES
     count, frames = read_frames(recorded[True] / "run.mp4", every=5)
     assert count == (result["frames"] - 1) // 2 + 1  # observations 0 .. frames-1, every 2nd
     h, w, _ = frames[0].shape
