@@ -73,8 +73,9 @@ def gated_grid() -> list[dict]:
 def gated_hold_grid() -> list[dict]:
     """The gate's study for `hold`: gated_grid and the three black-box attacks on every 2nd and 4th frame (does an
     attack between clean frames slip past a fallback that drives on the last clean one?)."""
-    periodic = gated_grid()[1:4]
-    return gated_grid() + [{**c, "interval": d} for d in (2, 4) for c in periodic]
+    grid = gated_grid()
+    periodic = [c for c in grid[1:] if c["attack"] != "adaptive"]
+    return grid + [{**c, "interval": d} for d in (2, 4) for c in periodic]
 
 
 PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid, "leaderboard": clean_grid, "gated": gated_grid, "gated_hold": gated_hold_grid}
