@@ -8,18 +8,25 @@ from __future__ import annotations
 import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
 
 import hashlib  # isort: skip
+import importlib.util
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from testbed.criteria import Tick
-from worlds.catalog import load_town
-from worlds.routes import load_route
+SETUP = ("numpy", "cv2", "pybullet", "torch", "gymnasium", "matplotlib", "scipy")  # what requirements.txt installs
+if missing := [m for m in SETUP if importlib.util.find_spec(m) is None]:  # a Python without the set-up: one line, exit 2
+    sys.stderr.write(f"{sys.executable} lacks {', '.join(missing)}: run `pip install -r requirements.txt` first (README, Quick start)\n")
+    raise SystemExit(2)
+
+import numpy as np  # noqa: E402
+
+from testbed.criteria import Tick  # noqa: E402
+from worlds.catalog import load_town  # noqa: E402
+from worlds.routes import load_route  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "tests" / "testbed" / "golden.json"
