@@ -8,7 +8,7 @@ from __future__ import annotations
 import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
 
 import hashlib  # isort: skip
-import importlib.util
+import importlib.metadata
 import json
 import os
 import subprocess
@@ -17,8 +17,20 @@ from pathlib import Path
 
 import pytest
 
-SETUP = ("numpy", "cv2", "pybullet", "torch", "gymnasium", "matplotlib", "scipy")  # what requirements.txt installs
-if missing := [m for m in SETUP if importlib.util.find_spec(m) is None]:  # a Python without the set-up: one line, exit 2
+# what requirements.txt installs, by distribution: asking the import system instead (find_spec) would run the set-up's
+# start-up hook's finder for gymnasium without the import that registers the env
+SETUP = ("numpy", "opencv-python-headless", "pybullet", "torch", "gymnasium", "matplotlib", "scipy")
+
+
+def _installed(dist: str) -> bool:
+    try:
+        importlib.metadata.distribution(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+if missing := [d for d in SETUP if not _installed(d)]:  # a Python without the set-up: one line, exit 2
     sys.stderr.write(f"{sys.executable} lacks {', '.join(missing)}: run `pip install -r requirements.txt` first (README, Quick start)\n")
     raise SystemExit(2)
 
