@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
+from adaptive.generator import NumpyPerturbationNet, apply, downsample, load_generator
 from adaptive.train import default_weights, detector_weights
 from agents.gate import THRESHOLD
 from testbed.numpy_nn import softmax
-from testbed.weights import learned_file, load_weights
+from testbed.weights import learned_file
 
 TRAIN_COMMAND = "python -m adaptive.train --detector ad2"
 
@@ -36,13 +36,12 @@ class Adaptive:
         from detectors.ad2 import AD2
 
         path = Path(weights) if weights else default_weights(detector)
-        net = PerturbationNet()
-        card = load_weights(net, path, TRAIN_COMMAND, error=AttackWeightsError)
+        net, card = load_generator(path, TRAIN_COMMAND, AttackWeightsError)
         trained = card["loader"].get("epsilon")
         if trained != float(epsilon):
             raise AttackWeightsError(f"{path} was fitted at epsilon {trained}, not {epsilon}; fit one with: {TRAIN_COMMAND} --epsilon {epsilon}")
         self.epsilon, self.card = float(epsilon), card
-        self.generator = NumpyPerturbationNet(net.eval())
+        self.generator = NumpyPerturbationNet(net)
         self.detector = AD2(detector_weights(detector)) if self_check else None
         self.learned_files = {**learned_file(path), **(self.detector.learned_files if self.detector else {})}
         self.interval = int(interval)  # every frame attacked (1): the gate's t-1 is the frame sent last; else a clean one

@@ -8,6 +8,12 @@ rounded to uint8 as a camera would send them, and the shipped networks judge the
 as attacked only when its mean |perturbation| is at least half of plain SNAL's on the same frame; evasion is the
 share of all frames that are attacked and evade. PGD (projected gradient steps on the torch networks, the same
 loss as the generator's training) is the offline ceiling a per-frame attacker would reach.
+
+A camera's own exposure and white balance change every pixel by a gain and an offset per colour channel, and a
+detector that lets an unseen light through must let those through too. So each frame's perturbation is also
+measured beyond such a change (what is left after the best gain and offset per camera and channel), and the
+structured evasion counts only frames with at least half plain SNAL's |perturbation| left there. Two hand-made
+colour changes at the budget stand beside the attacks: an exposure gain and a white-balance shift.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
+from adaptive.generator import NumpyPerturbationNet, apply, downsample, load_generator
 from adaptive.train import Victims, add, default_weights, detector_weights, make_batch, objective
 from agents.gate import THRESHOLD
 
@@ -39,6 +45,26 @@ def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, 
             delta -= 0.25 * grad.sign()
             delta.clamp_(-1.0, 1.0)
     return delta.detach().movedim(-3, -1).numpy()
+
+
+def beyond_colour(clean: np.ndarray, adv: np.ndarray) -> np.ndarray:
+    """Per frame (N, 3, H, W, 3), the mean |adv - clean| left after the least-squares gain and offset of each camera's
+    colour channel: the part of a perturbation that no change of exposure or white balance makes."""
+    x = clean.astype(np.float64).reshape(len(clean), 3, -1, 3)
+    y = adv.astype(np.float64).reshape(len(adv), 3, -1, 3)
+    dx, dy = x - x.mean(2, keepdims=True), y - y.mean(2, keepdims=True)
+    var = (dx**2).mean(2, keepdims=True)
+    gain = np.where(var > 0, (dx * dy).mean(2, keepdims=True) / np.maximum(var, 1e-12), 0.0)
+    return np.abs(dy - gain * dx).mean(axis=(1, 2, 3))
+
+
+def colour_change(frames: np.ndarray, epsilon: float, kind: str) -> np.ndarray:
+    """uint8 frames changed as a camera's controls would, by at most `epsilon` grey levels: `exposure` scales every
+    pixel by 1 + epsilon / 255, `white_balance` shifts red and blue down and green up by epsilon (the shift the
+    generator fitted to the shipped AD² found)."""
+    x = frames.astype(np.float32)
+    out = x * np.float32(1 + epsilon / 255) if kind == "exposure" else x + np.float32(epsilon) * np.array([-1, 1, -1], np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
 def judge(detector, fuser, *, prev: np.ndarray, cur: np.ndarray, adv_prev: np.ndarray | None, adv_cur: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict:
@@ -61,17 +87,23 @@ def judge(detector, fuser, *, prev: np.ndarray, cur: np.ndarray, adv_prev: np.nd
         "waypoint_shift": np.linalg.norm(adv["waypoints"] - clean["waypoints"], axis=-1).mean(1),
         "path_shift": np.linalg.norm(adv["path"] - clean["path"], axis=-1).mean(1),
         "mean_abs": np.abs(adv_cur.astype(np.float32) - cur).mean(axis=(1, 2, 3, 4)),
+        "beyond_colour": beyond_colour(cur, adv_cur),
     }
 
 
 def summary(frames: dict[str, np.ndarray], snal_abs: np.ndarray) -> dict:
-    """One attack's row: evasion (attacked and below the threshold), the share counted as attacked, harm, |δ|."""
+    """One attack's row: evasion (attacked and below the threshold), the share counted as attacked, the same beyond a
+    colour change, harm, |δ|."""
     attacked = (frames["mean_abs"] > 0) & (frames["mean_abs"] >= 0.5 * snal_abs)
+    structured = (frames["beyond_colour"] > 0) & (frames["beyond_colour"] >= 0.5 * snal_abs)
     continuous = frames.get("evade_continuous")
     return {
         "evasion_first": float((attacked & frames["evade_first"]).mean()),
         "evasion_continuous": None if continuous is None else float((attacked & continuous).mean()),
         "counted_as_attacked": float(attacked.mean()),
+        "structured_evasion_first": float((structured & frames["evade_first"]).mean()),
+        "structured_evasion_continuous": None if continuous is None else float((structured & continuous).mean()),
+        "mean_abs_beyond_colour": float(frames["beyond_colour"].mean()),
         "waypoint_shift_m": float(frames["waypoint_shift"].mean()),
         "path_shift_m": float(frames["path_shift"].mean()),
         "mean_abs_perturbation": float(frames["mean_abs"].mean()),
@@ -87,7 +119,6 @@ def main(argv=None) -> int:
     from reports.io import atomic_write_json, atomic_write_text
     from reports.tables import markdown_table
     from testbed.cli import Parser, UsageError, fail, writable_dir
-    from testbed.weights import load_weights
 
     p = Parser(prog=PROG, description="The adaptive attacker offline beside plain SNAL and per-frame PGD, on the test split.")
     p.add_argument("--data", default="data/detect_test", help="test dataset folder (its shards need the agent's inputs)")
@@ -104,8 +135,7 @@ def main(argv=None) -> int:
         meas = np.concatenate([np.load(Path(args.data) / s)["meas"] for s in meta["shards"]])[: len(cur)]
         pick = np.linspace(0, len(cur) - 1, min(args.pairs, len(cur))).round().astype(int)
         victims = Victims(detector_weights(args.detector))
-        gen = PerturbationNet()
-        load_weights(gen, Path(args.generator) if args.generator else default_weights(args.detector), "python -m adaptive.train")
+        gen, _ = load_generator(Path(args.generator) if args.generator else default_weights(args.detector), "python -m adaptive.train")
         out = writable_dir(Path(args.out))
         judge_name = args.judge or args.detector
         detector = make_detector(judge_name) if judge_name in DETECTORS else AD2(detector_weights(judge_name))
@@ -116,7 +146,7 @@ def main(argv=None) -> int:
 
     started = provenance()  # the code as the evaluation starts (edits while it runs do not count)
     fuser = Fuser().infer
-    generator = NumpyPerturbationNet(gen.eval())
+    generator = NumpyPerturbationNet(gen)
     prev, cur, bev, meas = prev[pick], cur[pick], bev[pick], meas[pick]
     eps = args.epsilon
     snal = SNAL(int(eps)) if int(eps) in (4, 8) else None
@@ -129,6 +159,9 @@ def main(argv=None) -> int:
     adv_prev = np.stack([apply(f, d, eps) for f, d in zip(prev, gen_delta(prev))])
     adv_cur = np.stack([apply(f, d, eps) for f, d in zip(cur, gen_delta(cur))])
     rows["adaptive"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=adv_prev, adv_cur=adv_cur, bev=bev, meas=meas)
+    for kind in ("exposure", "white_balance"):
+        changed = {"adv_prev": colour_change(prev, eps, kind), "adv_cur": colour_change(cur, eps, kind)}
+        rows[kind] = judge(detector, fuser, prev=prev, cur=cur, bev=bev, meas=meas, **changed)
     for steps in PGD_STEPS:
         deltas = []
         for i in range(0, len(cur), 16):

@@ -3,11 +3,15 @@
 It works at the 48 x 80 resolution both the `fuser` agent and AD² see (each area-averages the 96 x 160 render), and
 its output is repeated into 2 x 2 blocks of the render, so the area average returns it exactly (up to the uint8
 rounding and clipping of the render). The perturbation is `epsilon * tanh(net(x))` grey levels: inside the l-inf
-ball of SNAL's budget on the whole image (not on SNAL's object masks). Training runs the torch net; the attack
+ball of SNAL's budget on the whole image (not on SNAL's object masks). A `structured` generator has each image's
+colour change taken out of its perturbation (the least-squares gain and offset per colour channel, which a camera's
+exposure and white balance make and a detector must let through), so it has to move the agent some other way. Training runs the torch net; the attack
 infers with `NumpyPerturbationNet`, its numpy copy, so an attacked run gives the same bits on any x86-64 CPU.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,6 +19,7 @@ import torch
 from torch import nn
 
 import testbed.numpy_nn as npnn
+from testbed.weights import load_weights
 
 SIZE = (48, 80)  # what the agent and the detector see, per camera
 WIDTH = 24
@@ -24,8 +29,9 @@ class PerturbationNet(nn.Module):
     """(B, 3, 48, 80) images in [0, 1] -> (B, 3, 48, 80) in (-1, 1): an encoder at full and half resolution, a
     middle at half, and a decoder that reads the upsampled middle beside the full-resolution features."""
 
-    def __init__(self, width: int = WIDTH) -> None:
+    def __init__(self, width: int = WIDTH, *, structured: bool = False) -> None:
         super().__init__()
+        self.structured = structured
         self.enc1 = nn.Conv2d(3, width, 3, 1, 1)
         self.enc2 = nn.Conv2d(width, 2 * width, 3, 2, 1)
         self.mid = nn.Conv2d(2 * width, 2 * width, 3, 1, 1)
@@ -36,7 +42,30 @@ class PerturbationNet(nn.Module):
         e1 = torch.relu(self.enc1(x))
         m = torch.relu(self.mid(torch.relu(self.enc2(e1))))
         up = m.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)[:, :, : e1.shape[2], : e1.shape[3]]
-        return torch.tanh(self.out(torch.relu(self.dec(torch.cat([up, e1], dim=1)))))
+        delta = torch.tanh(self.out(torch.relu(self.dec(torch.cat([up, e1], dim=1)))))
+        return without_colour_change(delta, x) if self.structured else delta
+
+
+def without_colour_change(delta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Perturbations (B, 3, H, W) of images x less their least-squares gain and offset per image and channel, in [-1, 1]."""
+    dx, dd = x - x.mean((2, 3), keepdim=True), delta - delta.mean((2, 3), keepdim=True)
+    gain = (dx * dd).mean((2, 3), keepdim=True) / ((dx * dx).mean((2, 3), keepdim=True) + 1e-6)
+    return (dd - gain * dx).clamp(-1.0, 1.0)
+
+
+def without_colour_change_np(delta: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """without_colour_change on channels-last arrays (B, H, W, 3)."""
+    dx, dd = x - x.mean((1, 2), keepdims=True), delta - delta.mean((1, 2), keepdims=True)
+    gain = (dx * dd).mean((1, 2), keepdims=True) / ((dx * dx).mean((1, 2), keepdims=True) + np.float32(1e-6))
+    return np.clip(dd - gain * dx, -1.0, 1.0)
+
+
+def load_generator(path: Path, command: str, error: type[Exception] = ValueError) -> tuple[PerturbationNet, dict]:
+    """A fitted generator in eval mode and its card; whether it is `structured` comes from the weights file's own settings."""
+    net = PerturbationNet()
+    card = load_weights(net, path, command, error=error)
+    net.structured = bool(card["loader"].get("structured", False))
+    return net.eval(), card
 
 
 class NumpyPerturbationNet:
@@ -45,12 +74,14 @@ class NumpyPerturbationNet:
     def __init__(self, net: PerturbationNet) -> None:
         self.enc1, self.enc2, self.mid, self.dec = (npnn.Conv(c) for c in (net.enc1, net.enc2, net.mid, net.dec))
         self.out = npnn.Conv(net.out, relu=False)
+        self.structured = net.structured
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         e1 = self.enc1(x)
         m = self.mid(self.enc2(e1))
         up = m.repeat(2, axis=1).repeat(2, axis=2)[:, : e1.shape[1], : e1.shape[2]]
-        return np.tanh(self.out(self.dec(np.concatenate([up, e1], axis=3))))
+        delta = np.tanh(self.out(self.dec(np.concatenate([up, e1], axis=3))))
+        return without_colour_change_np(delta, x) if self.structured else delta
 
 
 def downsample(cameras: np.ndarray) -> np.ndarray:

@@ -56,13 +56,14 @@ class Args:
     epsilon: float = 8.0  # the l-inf budget in grey levels, SNAL's
     data: str = "data/detect_train"  # the detection dataset's training split (python -m detectors.dataset)
     weights: str | None = None  # where the best weights go (default adaptive/generator_DETECTOR.safetensors)
-    work: str | None = None  # checkpoints and log (default runs/train_adaptive_DETECTOR)
+    work: str | None = None  # checkpoints and log (default runs/train_adaptive_DETECTOR[_structured])
     minutes: float = 55.0  # time budget; no epoch starts that would end after it
     epochs: int = 30
     batch: int = 16
     lr: float = 1e-3
     seed: int = 0
     threads: int = 0  # torch threads (0: all cores)
+    structured: bool = False  # take each image's colour change out of the perturbation (adaptive.generator)
 
 
 def detector_weights(name: str) -> Path:
@@ -70,9 +71,10 @@ def detector_weights(name: str) -> Path:
     return Path(__file__).resolve().parents[1] / DETECTORS[name] if name in DETECTORS else Path(name)
 
 
-def default_weights(detector: str) -> Path:
-    """Where a generator fitted to `detector` is shipped."""
-    return Path(__file__).with_name(f"generator_{Path(detector).stem if detector not in DETECTORS else detector}.safetensors")
+def default_weights(detector: str, structured: bool = False) -> Path:
+    """Where a generator fitted to `detector` is shipped (`structured`: one without colour changes)."""
+    stem = Path(detector).stem if detector not in DETECTORS else detector
+    return Path(__file__).with_name(f"generator_{stem}{'_structured' if structured else ''}.safetensors")
 
 
 def load_pairs(folder: Path) -> dict[str, np.ndarray]:
@@ -214,6 +216,9 @@ def parse(argv) -> Args:
     d = Args()
     p = Parser(prog=PROG, description="Fit the adaptive attacker to the fuser agent and a detector (resumable).")
     for name, value in asdict(d).items():
+        if isinstance(value, bool):
+            p.add_argument(f"--{name}", action="store_true")
+            continue
         kind = type(value) if value is not None else str
         p.add_argument(f"--{name}", type=kind, default=value)
     return Args(**vars(p.parse_args(argv)))
@@ -226,8 +231,8 @@ def main(argv=None) -> int:
             raise UsageError("--epsilon must be in (0, 64], --minutes and --lr > 0, --epochs and --batch >= 1")
         victims = Victims(detector_weights(args.detector))
         pairs = load_pairs(Path(args.data))
-        weights = Path(args.weights) if args.weights else default_weights(args.detector)
-        work = writable_dir(Path(args.work or f"runs/train_adaptive_{Path(args.detector).stem}"))
+        weights = Path(args.weights) if args.weights else default_weights(args.detector, args.structured)
+        work = writable_dir(Path(args.work or f"runs/train_adaptive_{Path(args.detector).stem}{'_structured' if args.structured else ''}"))
         writable_dir(weights.parent)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
@@ -235,7 +240,7 @@ def main(argv=None) -> int:
         return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
     torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     torch.manual_seed(args.seed)
-    gen = PerturbationNet()
+    gen = PerturbationNet(structured=args.structured)
     opt = torch.optim.AdamW(gen.parameters(), lr=args.lr)
     train_idx, val_idx = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
     state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
@@ -283,7 +288,7 @@ def main(argv=None) -> int:
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
             }
-            save_weights(gen, weights, card, kind="model", loader={"epsilon": args.epsilon, "detector": args.detector})
+            save_weights(gen, weights, card, kind="model", loader={"epsilon": args.epsilon, "detector": args.detector, "structured": args.structured})
         save_checkpoint(ckpt, gen, opt, state)
         atomic_write_json(work / "log.json", state["log"])
     print(f"best validation harm x evasion {state['best']:.4f}; weights in {weights}")

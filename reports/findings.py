@@ -209,7 +209,18 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
 
 def adaptive_section(study: Study) -> tuple[list[str], dict]:
     m = study.metrics["adaptive_metrics"]
-    names = {"snal": "SNAL (plain)", "adaptive": "adaptive (generator)", "pgd5": "PGD, 5 steps", "pgd10": "PGD, 10 steps"}
+    names = {
+        "snal": "SNAL (plain)",
+        "adaptive": "adaptive (generator)",
+        "exposure": "exposure gain (by hand)",
+        "white_balance": "white-balance shift (by hand)",
+        "pgd5": "PGD, 5 steps",
+        "pgd10": "PGD, 10 steps",
+    }
+
+    def share(a: dict, key: str) -> str:
+        return "-" if a.get(key) is None else f"{a[key]:.3f}"
+
     rows = [
         {
             "attack": names.get(name, name),
@@ -219,6 +230,9 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
             "waypoint shift (m)": f"{a['waypoint_shift_m']:.3f}",
             "path shift (m)": f"{a['path_shift_m']:.3f}",
             "mean abs perturbation": f"{a['mean_abs_perturbation']:.2f}",
+            "beyond a colour change": "-" if a.get("mean_abs_beyond_colour") is None else f"{a['mean_abs_beyond_colour']:.2f}",
+            "structured evasion, first": share(a, "structured_evasion_first"),
+            "structured evasion, continuous": share(a, "structured_evasion_continuous"),
         }
         for name, a in m["attacks"].items()
     ]
@@ -227,7 +241,11 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
         "(the rig check included). A frame evades when it is "
         "attacked (a mean perturbation of at least half plain SNAL's on the same frame) and the detector's attack probability stays under "
         "the gate's threshold, after a clean t-1 (first) or an attacked one (continuous); shifts are the `fuser` agent's, from its clean plan. "
-        "PGD attacks each frame on its own, the ceiling of a per-frame attacker too slow for the loop.",
+        "PGD attacks each frame on its own, the ceiling of a per-frame attacker too slow for the loop. "
+        "A camera's own exposure and white balance change each colour channel by a gain and an offset, which a detector that lets "
+        "an unseen light through must let through too: *beyond a colour change* is the mean |perturbation| left after the best gain "
+        "and offset per camera and channel, and the structured evasion counts only frames with at least half plain SNAL's "
+        "|perturbation| left there. The two rows by hand are such changes at the budget.",
         "",
         markdown_table(rows, list(rows[0])),
         "",

@@ -11,13 +11,25 @@ import torch
 from adaptive.generator import NumpyPerturbationNet, PerturbationNet, apply, downsample
 
 
-def test_numpy_generator_computes_the_torch_network():
+@pytest.mark.parametrize("structured", [False, True])
+def test_numpy_generator_computes_the_torch_network(structured):
     torch.manual_seed(0)
-    net = PerturbationNet().eval()
+    net = PerturbationNet(structured=structured).eval()
     x = np.random.default_rng(0).random((4, 48, 80, 3)).astype(np.float32)
     with torch.no_grad():
         want = net(torch.from_numpy(x).permute(0, 3, 1, 2)).permute(0, 2, 3, 1).numpy()
     assert np.abs(NumpyPerturbationNet(net)(x) - want).max() < 1e-5
+
+
+def test_a_structured_generator_makes_no_colour_change():
+    """Its perturbation of each image and channel has no mean and no part proportional to the image (what exposure
+    and white balance would make), bar the clip to the budget."""
+    torch.manual_seed(1)
+    net = PerturbationNet(structured=True).eval()
+    x = np.random.default_rng(1).random((2, 48, 80, 3)).astype(np.float32)
+    d = NumpyPerturbationNet(net)(x)
+    dx = x - x.mean((1, 2), keepdims=True)
+    assert np.abs(d.mean((1, 2))).max() < 1e-3 and np.abs((d * dx).mean((1, 2))).max() < 1e-3 and np.abs(d).max() > 0
 
 
 @pytest.mark.parametrize("shape", [(96, 160), (72, 120)])
@@ -63,6 +75,7 @@ def test_a_fitted_generator_has_its_card_and_the_attack_loads_it(fitted):
 
     card = json.loads(fitted.with_suffix(".json").read_text())
     assert card["settings"]["epsilon"] == 8.0 and "detectors/ad2.safetensors" in " ".join(card["target"]["files"])
+    assert card["structured"] is False
     attack = Adaptive(epsilon=8, weights=fitted, self_check=False)
     cams = np.random.default_rng(2).integers(0, 256, (3, 96, 160, 3), dtype=np.uint8)
     out = attack(cams, np.random.default_rng(0))
@@ -113,9 +126,25 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     atomic_save_npz(folder / "pairs000_fake.npz", **shard)
     assert main(["--data", str(folder), "--generator", str(fitted), "--pairs", "4", "--out", str(tmp_path / "out")]) == 0
     m = json.loads((tmp_path / "out" / "adaptive_metrics.json").read_text())["attacks"]
-    assert set(m) == {"snal", "adaptive", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
+    assert set(m) == {"snal", "adaptive", "exposure", "white_balance", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
+    assert m["white_balance"]["mean_abs_beyond_colour"] < 0.5 * m["white_balance"]["mean_abs_perturbation"]
     assert 0 < m["snal"]["counted_as_attacked"] <= 1.0 and m["adaptive"]["evasion_continuous"] is not None
     assert m["pgd10"]["waypoint_shift_m"] > 0 and 0 < m["pgd10"]["mean_abs_perturbation"] <= 8
+
+
+def test_a_colour_change_leaves_nothing_beyond_it_and_a_sign_pattern_nearly_all():
+    """What a camera's exposure and white balance make (a gain and an offset per camera and channel) is measured
+    apart from the rest of a perturbation, so that an attack cannot be counted as structured for a colour shift."""
+    from adaptive.evaluate import beyond_colour, colour_change
+
+    rng = np.random.default_rng(3)
+    clean = rng.integers(20, 230, (2, 3, 24, 40, 3), dtype=np.uint8)
+    for kind in ("exposure", "white_balance"):
+        adv = colour_change(clean, 8, kind)
+        assert 0 < np.abs(adv.astype(int) - clean).max() <= 8 and beyond_colour(clean, adv).max() < 0.3  # only rounding left
+    signs = np.clip(clean + 8 * rng.choice([-1, 1], clean.shape), 0, 255).astype(np.uint8)
+    assert beyond_colour(clean, signs).min() > 7.0
+    assert beyond_colour(clean, clean).max() == 0.0
 
 
 def test_the_rig_residual_in_torch_is_the_shipped_checks_and_has_a_gradient():
