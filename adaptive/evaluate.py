@@ -7,7 +7,8 @@ rounded to uint8 as a camera would send them, and the shipped networks judge the
 (numpy) say how far the attack moved them. An attack that sends a frame clean evades trivially, so a frame counts
 as attacked only when its mean |perturbation| is at least half of plain SNAL's on the same frame; evasion is the
 share of all frames that are attacked and evade. PGD (projected gradient steps on the torch networks, the same
-loss as the generator's training) is the offline ceiling a per-frame attacker would reach.
+loss as the generator's training) is the offline ceiling a per-frame attacker would reach. perturbations.png shows
+the first pair under each attack, with its |perturbation| amplified.
 
 A camera's own exposure and white balance change every pixel by a gain and an offset per colour channel, and a
 detector that lets an unseen light through must let those through too. So each frame's perturbation is also
@@ -116,6 +117,7 @@ def main(argv=None) -> int:
     from detectors import DETECTORS, make_detector
     from detectors.ad2 import AD2
     from detectors.dataset import read_pairs
+    from reports.detection import samples_png
     from reports.io import atomic_write_json, atomic_write_text
     from reports.tables import markdown_table
     from testbed.cli import Parser, UsageError, fail, writable_dir
@@ -150,18 +152,21 @@ def main(argv=None) -> int:
     prev, cur, bev, meas = prev[pick], cur[pick], bev[pick], meas[pick]
     eps = args.epsilon
     snal = SNAL(int(eps)) if int(eps) in (4, 8) else None
-    rows, table = {}, []
+    rows, table, examples = {}, [], []
     if snal is not None:
         adv_prev = np.stack([snal(f, np.random.default_rng([i, 0])) for i, f in enumerate(prev)])
         adv_cur = np.stack([snal(f, np.random.default_rng([i, 1])) for i, f in enumerate(cur)])
         rows["snal"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=adv_prev, adv_cur=adv_cur, bev=bev, meas=meas)
+        examples.append(("SNAL", adv_prev[0], adv_cur[0], cur[0]))
     gen_delta = lambda frames: np.stack([generator(downsample(f)) for f in frames])  # noqa: E731
     adv_prev = np.stack([apply(f, d, eps) for f, d in zip(prev, gen_delta(prev))])
     adv_cur = np.stack([apply(f, d, eps) for f, d in zip(cur, gen_delta(cur))])
     rows["adaptive"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=adv_prev, adv_cur=adv_cur, bev=bev, meas=meas)
+    examples.append(("adaptive", adv_prev[0], adv_cur[0], cur[0]))
     for kind in ("exposure", "white_balance"):
         changed = {"adv_prev": colour_change(prev, eps, kind), "adv_cur": colour_change(cur, eps, kind)}
         rows[kind] = judge(detector, fuser, prev=prev, cur=cur, bev=bev, meas=meas, **changed)
+        examples.append((kind.replace("_", " "), changed["adv_prev"][0], changed["adv_cur"][0], cur[0]))
     for steps in PGD_STEPS:
         deltas = []
         for i in range(0, len(cur), 16):
@@ -171,6 +176,7 @@ def main(argv=None) -> int:
         adv_cur = np.stack([apply(f, x, eps) for f, x in zip(cur, d)])
         # per frame, after a clean t-1 only
         rows[f"pgd{steps}"] = judge(detector, fuser, prev=prev, cur=cur, adv_prev=None, adv_cur=adv_cur, bev=bev, meas=meas)
+        examples.append((f"PGD {steps} (t-1 clean)", prev[0], adv_cur[0], cur[0]))
     snal_abs = rows["snal"]["mean_abs"] if "snal" in rows else np.zeros(len(cur))
     metrics = {name: summary(frames, snal_abs) for name, frames in rows.items()}
     for name, m in metrics.items():
@@ -178,6 +184,7 @@ def main(argv=None) -> int:
     head = f"{len(cur)} pairs of {args.data}, epsilon {eps:g}, fitted to {args.detector}, judged by {judge_name}"
     text = head + "\n\n" + markdown_table(table, list(table[0])) + "\n"
     atomic_write_text(out / "adaptive_table.md", text)
+    samples_png(out / "perturbations.png", examples)
     info = {"epsilon": eps, "detector": args.detector, "judge": judge_name, "pairs": len(cur), "attacks": metrics}
     info["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(out / "adaptive_metrics.json", info)

@@ -126,6 +126,7 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     atomic_save_npz(folder / "pairs000_fake.npz", **shard)
     assert main(["--data", str(folder), "--generator", str(fitted), "--pairs", "4", "--out", str(tmp_path / "out")]) == 0
     m = json.loads((tmp_path / "out" / "adaptive_metrics.json").read_text())["attacks"]
+    assert (tmp_path / "out" / "perturbations.png").stat().st_size > 10_000
     assert set(m) == {"snal", "adaptive", "exposure", "white_balance", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
     assert m["white_balance"]["mean_abs_beyond_colour"] < 0.5 * m["white_balance"]["mean_abs_perturbation"]
     assert 0 < m["snal"]["counted_as_attacked"] <= 1.0 and m["adaptive"]["evasion_continuous"] is not None
