@@ -12,7 +12,7 @@ the first pair under each attack, with its |perturbation| amplified.
 
 A camera's own exposure and white balance change every pixel by a gain and an offset per colour channel, and a
 detector that lets an unseen light through must let those through too. So each frame's perturbation is also
-measured beyond such a change (what is left after the best gain and offset per camera and channel), and the
+measured beyond such a change (what is left after the gain and offset per camera and channel that leave least), and the
 structured evasion counts only frames with at least half plain SNAL's |perturbation| left there. Two hand-made
 colour changes at the budget stand beside the attacks: an exposure gain and a white-balance shift.
 """
@@ -48,15 +48,23 @@ def pgd_delta(victims: Victims, batch: dict[str, torch.Tensor], epsilon: float, 
     return delta.detach().movedim(-3, -1).numpy()
 
 
-def beyond_colour(clean: np.ndarray, adv: np.ndarray) -> np.ndarray:
-    """Per frame (N, 3, H, W, 3), the mean |adv - clean| left after the least-squares gain and offset of each camera's
-    colour channel: the part of a perturbation that no change of exposure or white balance makes."""
-    x = clean.astype(np.float64).reshape(len(clean), 3, -1, 3)
-    y = adv.astype(np.float64).reshape(len(adv), 3, -1, 3)
-    dx, dy = x - x.mean(2, keepdims=True), y - y.mean(2, keepdims=True)
-    var = (dx**2).mean(2, keepdims=True)
-    gain = np.where(var > 0, (dx * dy).mean(2, keepdims=True) / np.maximum(var, 1e-12), 0.0)
-    return np.abs(dy - gain * dx).mean(axis=(1, 2, 3))
+def beyond_colour(clean: np.ndarray, adv: np.ndarray, iterations: int = 10) -> np.ndarray:
+    """Per frame (N, 3, H, W, 3), the least mean |adv - clean| left after a gain and an offset of each camera's colour
+    channel (fitted for the least absolute residual, by reweighted least squares): the part of a perturbation that no
+    change of exposure or white balance makes. Never more than the perturbation's own mean |.|."""
+    out = np.empty(len(clean))
+    for i in range(len(clean)):
+        x = clean[i].astype(np.float64).reshape(3, -1, 3).transpose(0, 2, 1)  # (camera, channel, pixel)
+        y = adv[i].astype(np.float64).reshape(3, -1, 3).transpose(0, 2, 1)
+        w = np.ones_like(x)
+        for _ in range(iterations):
+            sw = w.sum(-1, keepdims=True)
+            dx, dy = x - (w * x).sum(-1, keepdims=True) / sw, y - (w * y).sum(-1, keepdims=True) / sw
+            gain = (w * dx * dy).sum(-1, keepdims=True) / np.maximum((w * dx * dx).sum(-1, keepdims=True), 1e-9)
+            resid = np.abs(dy - gain * dx)
+            w = 1.0 / np.maximum(resid, 0.05)
+        out[i] = np.minimum(resid.mean(-1), np.abs(y - x).mean(-1)).mean()
+    return out
 
 
 def colour_change(frames: np.ndarray, epsilon: float, kind: str) -> np.ndarray:

@@ -128,7 +128,7 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     m = json.loads((tmp_path / "out" / "adaptive_metrics.json").read_text())["attacks"]
     assert (tmp_path / "out" / "perturbations.png").stat().st_size > 10_000
     assert set(m) == {"snal", "adaptive", "exposure", "white_balance", "pgd5", "pgd10"} and m["pgd5"]["evasion_continuous"] is None
-    assert m["white_balance"]["mean_abs_beyond_colour"] < 0.5 * m["white_balance"]["mean_abs_perturbation"]
+    assert m["white_balance"]["mean_abs_beyond_colour"] < 0.1 * m["white_balance"]["mean_abs_perturbation"]
     assert 0 < m["snal"]["counted_as_attacked"] <= 1.0 and m["adaptive"]["evasion_continuous"] is not None
     assert m["pgd10"]["waypoint_shift_m"] > 0 and 0 < m["pgd10"]["mean_abs_perturbation"] <= 8
 
@@ -145,6 +145,9 @@ def test_a_colour_change_leaves_nothing_beyond_it_and_a_sign_pattern_nearly_all(
         assert 0 < np.abs(adv.astype(int) - clean).max() <= 8 and beyond_colour(clean, adv).max() < 0.3  # only rounding left
     signs = np.clip(clean + 8 * rng.choice([-1, 1], clean.shape), 0, 255).astype(np.uint8)
     assert beyond_colour(clean, signs).min() > 7.0
+    sparse = clean.copy()
+    sparse[:, :, :6, :8] += 8  # a small bright patch (as a SNAL ghost): all of it is left, none of it is a colour change
+    assert np.allclose(beyond_colour(clean, sparse), np.abs(sparse.astype(int) - clean).mean(axis=(1, 2, 3, 4)), atol=0.02)
     assert beyond_colour(clean, clean).max() == 0.0
 
 
