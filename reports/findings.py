@@ -243,7 +243,7 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
         "the gate's threshold, after a clean t-1 (first) or an attacked one (continuous); shifts are the `fuser` agent's, from its clean plan. "
         "PGD attacks each frame on its own, the ceiling of a per-frame attacker too slow for the loop. "
         "A camera's own exposure and white balance change each colour channel by a gain and an offset, which a detector that lets "
-        "an unseen light through must let through too: *beyond a colour change* is the mean |perturbation| left after the best gain "
+        "an unseen light through must let through too: *beyond a colour change* is the least mean |perturbation| left after a gain "
         "and offset per camera and channel, and the structured evasion counts only frames with at least half plain SNAL's "
         "|perturbation| left there. The two rows by hand are such changes at the budget.",
         "",
