@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adaptive.generator import PerturbationNet
+from adaptive.generator import load_generator
 from adaptive.train import Victims, default_weights, detector_weights, load_pairs, losses, make_batch, perturbed, shrink
 from agents.gate import THRESHOLD
 from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
@@ -36,7 +36,7 @@ from detectors.train import detection_loss, evaluate
 from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import repo_name
-from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+from testbed.weights import file_digest, resume_checkpoint, save_checkpoint, save_weights
 
 PROG = "python -m adaptive.harden"
 ACCURACY_SLACK = 0.01  # the four-way validation accuracy may fall this far below the initial detector's
@@ -48,6 +48,7 @@ class Args:
 
     data: str = "data/detect_train"  # the detection dataset's training split, with the agent's inputs
     epsilon: float = 8.0  # the attacker's l-inf budget, grey levels
+    generator: str = ""  # the generator it starts beside (default: the one fitted to ad2; a structured one stays so)
     weights: str = str(HARD_WEIGHTS)
     work: str = "runs/harden_ad2"
     minutes: float = 55.0
@@ -113,10 +114,10 @@ def main(argv=None) -> int:
             raise UsageError("--minutes and the learning rates must be > 0, --epochs, --steps and the batches >= 1")
         victims = Victims(detector_weights("ad2"))
         pairs = load_pairs(Path(args.data))
-        gen = PerturbationNet()
-        gen_card = load_weights(gen, default_weights("ad2"), "python -m adaptive.train --detector ad2")
+        gen_file = Path(args.generator) if args.generator else default_weights("ad2")
+        gen, gen_card = load_generator(gen_file, "python -m adaptive.train --detector ad2")
         if gen_card["loader"].get("epsilon") != args.epsilon:
-            raise UsageError(f"the generator fitted to ad2 is at epsilon {gen_card['loader'].get('epsilon')}, not {args.epsilon}")
+            raise UsageError(f"the generator {gen_file} is at epsilon {gen_card['loader'].get('epsilon')}, not {args.epsilon}")
         work, weights = writable_dir(Path(args.work)), Path(args.weights)
         writable_dir(weights.parent)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
@@ -194,7 +195,7 @@ def main(argv=None) -> int:
                 "epoch": state["epoch"],
                 "validation": val,
                 "base_accuracy": base,
-                "data": {"folder": args.data, "generator_init": repo_name(default_weights("ad2")), "generator_sha256": file_digest(default_weights("ad2"))},
+                "data": {"folder": args.data, "generator_init": repo_name(gen_file), "generator_sha256": file_digest(gen_file)},
                 "settings": {**asdict(args), "weights": repo_name(args.weights)},
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),

@@ -182,9 +182,10 @@ def test_hardening_trains_the_detector_beside_the_generator_and_ships_it_as_ad2_
     folder = fitted.parent / "train"  # the fitted fixture's dataset, with the agent's inputs
     weights = tmp_path / "ad2_hard.safetensors"
     argv = ["--data", str(folder), "--epochs", "1", "--steps", "3", "--batch", "4", "--adv-batch", "2", "--threads", "1"]
-    argv += ["--work", str(tmp_path / "work"), "--weights", str(weights)]
+    argv += ["--work", str(tmp_path / "work"), "--weights", str(weights), "--generator", str(fitted)]
     assert main(argv) == 0
     card = json.loads(weights.with_suffix(".json").read_text())
+    assert card["data"]["generator_init"].endswith(fitted.name)
     assert card["hardened"] and "generator_flagged" in card["validation"] and card["settings"]["adv_batch"] == 2
     detector = AD2Hard(weights)
     cams = np.random.default_rng(5).integers(0, 256, (2, 3, 96, 160, 3), dtype=np.uint8)
