@@ -42,22 +42,20 @@ class PerturbationNet(nn.Module):
         e1 = torch.relu(self.enc1(x))
         m = torch.relu(self.mid(torch.relu(self.enc2(e1))))
         up = m.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)[:, :, : e1.shape[2], : e1.shape[3]]
-        delta = torch.tanh(self.out(torch.relu(self.dec(torch.cat([up, e1], dim=1)))))
-        return without_colour_change(delta, x) if self.structured else delta
+        raw = self.out(torch.relu(self.dec(torch.cat([up, e1], dim=1))))
+        if not self.structured:
+            return torch.tanh(raw)
+        # the colour change goes before tanh too, so that a saturated output cannot hide a zero gradient behind it
+        return colour_free(torch.tanh(colour_free(raw, x, (2, 3))), x, (2, 3)).clamp(-1.0, 1.0)
 
 
-def without_colour_change(delta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """Perturbations (B, 3, H, W) of images x less their least-squares gain and offset per image and channel, in [-1, 1]."""
-    dx, dd = x - x.mean((2, 3), keepdim=True), delta - delta.mean((2, 3), keepdim=True)
-    gain = (dx * dd).mean((2, 3), keepdim=True) / ((dx * dx).mean((2, 3), keepdim=True) + 1e-6)
-    return (dd - gain * dx).clamp(-1.0, 1.0)
-
-
-def without_colour_change_np(delta: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """without_colour_change on channels-last arrays (B, H, W, 3)."""
-    dx, dd = x - x.mean((1, 2), keepdims=True), delta - delta.mean((1, 2), keepdims=True)
-    gain = (dx * dd).mean((1, 2), keepdims=True) / ((dx * dx).mean((1, 2), keepdims=True) + np.float32(1e-6))
-    return np.clip(dd - gain * dx, -1.0, 1.0)
+def colour_free(delta, x, axes: tuple[int, int]):
+    """Perturbations of images x (torch or numpy; `axes` their pixel axes) less their least-squares gain and offset
+    per image and channel."""
+    dx = x - x.mean(axes, keepdims=True)
+    dd = delta - delta.mean(axes, keepdims=True)
+    gain = (dx * dd).mean(axes, keepdims=True) / ((dx * dx).mean(axes, keepdims=True) + 1e-6)
+    return dd - gain * dx
 
 
 def load_generator(path: Path, command: str, error: type[Exception] = ValueError) -> tuple[PerturbationNet, dict]:
@@ -80,8 +78,10 @@ class NumpyPerturbationNet:
         e1 = self.enc1(x)
         m = self.mid(self.enc2(e1))
         up = m.repeat(2, axis=1).repeat(2, axis=2)[:, : e1.shape[1], : e1.shape[2]]
-        delta = np.tanh(self.out(self.dec(np.concatenate([up, e1], axis=3))))
-        return without_colour_change_np(delta, x) if self.structured else delta
+        raw = self.out(self.dec(np.concatenate([up, e1], axis=3)))
+        if not self.structured:
+            return np.tanh(raw)
+        return np.clip(colour_free(np.tanh(colour_free(raw, x, (1, 2))), x, (1, 2)), -1.0, 1.0).astype(np.float32)
 
 
 def downsample(cameras: np.ndarray) -> np.ndarray:
