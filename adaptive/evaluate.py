@@ -193,7 +193,7 @@ def main(argv=None) -> int:
     text = head + "\n\n" + markdown_table(table, list(table[0])) + "\n"
     atomic_write_text(out / "adaptive_table.md", text)
     samples_png(out / "perturbations.png", examples)
-    info = {"epsilon": eps, "detector": args.detector, "judge": judge_name, "pairs": len(cur), "attacks": metrics}
+    info = {"epsilon": eps, "detector": args.detector, "judge": judge_name, "structured": gen.structured, "pairs": len(cur), "attacks": metrics}
     info["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(out / "adaptive_metrics.json", info)
     from reports.publish import MANIFEST, evaluation_manifest

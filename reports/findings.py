@@ -32,6 +32,14 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
     "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
     "adaptive": ("An attacker that knows the detector, offline", "python -m adaptive.evaluate"),
     "adaptive_hard": ("The hardened detector against an attacker fitted afresh to it, offline", "python -m adaptive.evaluate --detector ad2_hard"),
+    "adaptive_structured": (
+        "An attacker that knows the detector and makes no colour change, offline",
+        "python -m adaptive.evaluate --generator adaptive/generator_ad2_structured.safetensors",
+    ),
+    "adaptive_structured_hard": (
+        "The same attacker against the hardened detector, offline",
+        "python -m adaptive.evaluate --generator adaptive/generator_ad2_structured.safetensors --judge ad2_hard",
+    ),
 }
 FIGURES = "figures"
 
@@ -211,7 +219,7 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
     m = study.metrics["adaptive_metrics"]
     names = {
         "snal": "SNAL (plain)",
-        "adaptive": "adaptive (generator)",
+        "adaptive": "adaptive (structured generator)" if m.get("structured") else "adaptive (generator)",
         "exposure": "exposure gain (by hand)",
         "white_balance": "white-balance shift (by hand)",
         "pgd5": "PGD, 5 steps",
@@ -259,6 +267,8 @@ SECTIONS = {
     "detection": detection_section,
     "adaptive": adaptive_section,
     "adaptive_hard": adaptive_section,
+    "adaptive_structured": adaptive_section,
+    "adaptive_structured_hard": adaptive_section,
 }
 
 
