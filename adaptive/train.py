@@ -232,7 +232,8 @@ def main(argv=None) -> int:
         victims = Victims(detector_weights(args.detector))
         pairs = load_pairs(Path(args.data))
         weights = Path(args.weights) if args.weights else default_weights(args.detector, args.structured)
-        work = writable_dir(Path(args.work or f"runs/train_adaptive_{Path(args.detector).stem}{'_structured' if args.structured else ''}"))
+        shipped = default_weights(args.detector, args.structured)  # its name says what is fitted to what
+        work = writable_dir(Path(args.work or f"runs/train_adaptive_{shipped.stem.removeprefix('generator_')}"))
         writable_dir(weights.parent)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
