@@ -2,6 +2,7 @@
 from results/ alone, and the committed page is that render."""
 
 import json
+import re
 
 import pytest
 
@@ -104,6 +105,16 @@ def test_the_committed_results_page_is_the_render_of_results():
     """docs/results.md cannot drift from results/: refresh it with `python -m reports.findings`."""
     text, _ = render(REPO / "results")
     assert (REPO / "docs" / "results.md").read_text() == text, "docs/results.md is not the render of results/: run python -m reports.findings"
+
+
+def test_the_readme_headlines_quote_only_numbers_of_the_results_page():
+    """A figure in the README's headlines is one the render of results/ shows, not one typed by hand."""
+    readme = (REPO / "README.md").read_text()
+    headlines = readme[readme.index("Headlines, all from") :].split("\n\n")[0]
+    number = r"(?<![\w.])\d+\.\d+(?![\w.])"
+    quoted = set(re.findall(number, headlines))
+    shown = set(re.findall(number, (REPO / "docs" / "results.md").read_text()))
+    assert len(quoted) >= 5 and quoted <= shown, f"not in docs/results.md: {sorted(quoted - shown)}"
 
 
 def test_a_detection_evaluation_is_published_as_is_and_rendered_with_its_tables(tmp_path):
