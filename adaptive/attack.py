@@ -1,7 +1,9 @@
 """`--attack adaptive`: the amortised white-box attack in closed loop, with a one-pass self-check against the detector.
 
 Each attacked frame gets the generator's perturbation (adaptive.generator, fitted by adaptive.train to the `fuser`
-agent and the detector it targets). Before sending it, the attack runs the detector once on what the gate would see
+agent and the detector it targets); `adaptive_structured` loads the generator barred from colour changes (a gain
+and an offset per camera and channel, which a camera's exposure and white balance make too). Before sending it,
+the attack runs the detector once on what the gate would see
 (the frame it sent last, then this one), its rig consistency check included; when that says the frame would be
 flagged (attack probability at the gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an
 attack every frame the gate's t-1 is the frame sent last; otherwise it is an unattacked frame the attack never saw,
@@ -20,7 +22,7 @@ from agents.gate import THRESHOLD
 from testbed.numpy_nn import softmax
 from testbed.weights import learned_file
 
-TRAIN_COMMAND = "python -m adaptive.train --detector ad2"
+TRAIN_COMMAND = "python -m adaptive.train"
 
 
 class AttackWeightsError(ValueError):
@@ -30,16 +32,25 @@ class AttackWeightsError(ValueError):
 class Adaptive:
     """The adaptive attack on one run: `attack(cameras, rng) -> cameras`, as every attack is called."""
 
-    name = "adaptive"
-
-    def __init__(self, epsilon: int = 8, detector: str = "ad2", weights: str | Path | None = None, *, self_check: bool = True, interval: int = 1) -> None:
+    def __init__(
+        self,
+        epsilon: int = 8,
+        detector: str = "ad2",
+        weights: str | Path | None = None,
+        *,
+        structured: bool = False,
+        self_check: bool = True,
+        interval: int = 1,
+    ) -> None:
         from detectors.ad2 import AD2
 
-        path = Path(weights) if weights else default_weights(detector)
-        net, card = load_generator(path, TRAIN_COMMAND, AttackWeightsError)
+        path = Path(weights) if weights else default_weights(detector, structured)
+        command = f"{TRAIN_COMMAND} --detector {detector}{' --structured' if structured else ''}"
+        net, card = load_generator(path, command, AttackWeightsError)
         trained = card["loader"].get("epsilon")
         if trained != float(epsilon):
-            raise AttackWeightsError(f"{path} was fitted at epsilon {trained}, not {epsilon}; fit one with: {TRAIN_COMMAND} --epsilon {epsilon}")
+            raise AttackWeightsError(f"{path} was fitted at epsilon {trained}, not {epsilon}; fit one with: {command} --epsilon {epsilon}")
+        self.name = "adaptive_structured" if net.structured else "adaptive"
         self.epsilon, self.card = float(epsilon), card
         self.generator = NumpyPerturbationNet(net)
         self.detector = AD2(detector_weights(detector)) if self_check else None

@@ -25,7 +25,7 @@ from worlds.routes import Route, load_route
 CAMERA_SIDE = (16, 1024)  # px: valid range of each camera side
 MAX_AGENT_TIMEOUT = 3600.0  # s: the longest --agent-timeout (the interval timer takes no more than a finite number)
 FALLBACK_MODES = ("none", *FALLBACKS)
-WHITE_BOX = ("adaptive",)  # attacks that know the agent's and the detector's networks (adaptive/)
+WHITE_BOX = ("adaptive", "adaptive_structured")  # attacks that know the agent's and the detector's networks (adaptive/)
 EXPOSURE = (0.25, 4.0)  # valid camera gains
 MAX_CAMERA_NOISE = 64.0  # the largest pixel-noise standard deviation, in 0-255 units
 
@@ -37,13 +37,14 @@ class AttackLoadError(PluginLoadError):
 def build_attack(name: str, epsilon: int = 8, severity: str = "high", interval: int = 1, *, detector: str = "none") -> Attack | None:
     """A registered attack by name (with the paper's parameters), or a user's `path/to/file.py:Class` or
     `package.module:Class` built with no arguments; None for 'none'. AttackLoadError / ValueError on failure.
-    The adaptive attack targets the run's `detector` where a generator is fitted to it (a shipped detector's
-    name), else the shipped ad2."""
+    The adaptive attacks target the run's `detector` where a generator is fitted to it (a shipped detector's
+    name), else the shipped ad2; `adaptive_structured` is the one barred from colour changes."""
     if name in WHITE_BOX:  # it sees the agent and the detector, so it lives outside attacks/
         from adaptive.attack import Adaptive
         from adaptive.train import DETECTORS
 
-        return Adaptive(epsilon=epsilon, interval=interval, detector=detector if detector in DETECTORS else "ad2")
+        target = detector if detector in DETECTORS else "ad2"
+        return Adaptive(epsilon=epsilon, interval=interval, detector=target, structured=name == "adaptive_structured")
     if name in ATTACKS or ":" not in name:
         return make_attack(name, epsilon=epsilon, severity=severity)
     cls = load_plugin_class(name, dict.fromkeys(ATTACKS, ""), "attack", error=AttackLoadError)  # the registered names, for its message

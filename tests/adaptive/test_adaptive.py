@@ -201,11 +201,14 @@ def test_hardening_trains_the_detector_beside_the_generator_and_ships_it_as_ad2_
 
 def test_the_closed_loop_attack_targets_the_runs_detector_where_a_generator_is_fitted_to_it():
     """`--attack adaptive --detector ad2_hard` loads the generator fitted to ad2_hard and self-checks with it; with no
-    detector, or one of the user's, the attack targets the shipped ad2."""
+    detector, or one of the user's, the attack targets the shipped ad2; `adaptive_structured` loads the structured one."""
     from testbed.runspec import RunSpec
 
-    def files(detector: str) -> set[str]:
-        return {Path(f).name for f in RunSpec(attack="adaptive", detector=detector).sim_config().attack.learned_files}
+    def files(detector: str, attack: str = "adaptive") -> set[str]:
+        return {Path(f).name for f in RunSpec(attack=attack, detector=detector).sim_config().attack.learned_files}
 
     assert files("ad2_hard") == {"generator_ad2_hard.safetensors", "ad2_hard.safetensors", "rig.json"}
     assert files("none") == files("tests/detectors/stub.py:LateAlarm") == {"generator_ad2.safetensors", "ad2.safetensors", "rig.json"}
+    structured = RunSpec(attack="adaptive_structured").sim_config().attack
+    assert structured.name == "adaptive_structured" and structured.generator.structured
+    assert {Path(f).name for f in structured.learned_files} == {"generator_ad2_structured.safetensors", "ad2.safetensors", "rig.json"}
