@@ -1,13 +1,13 @@
 """`--attack adaptive`: the amortised white-box attack in closed loop, with a one-pass self-check against the detector.
 
 Each attacked frame gets the generator's perturbation (adaptive.generator, fitted by adaptive.train to the `fuser`
-agent and the detector it targets); `adaptive_structured` loads the generator barred from colour changes (a gain
-and an offset per camera and channel, which a camera's exposure and white balance make too). Before sending it,
-the attack runs the detector once on what the gate would see
-(the frame it sent last, then this one), its rig consistency check included; when that says the frame would be
-flagged (attack probability at the gate's threshold), it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an
-attack every frame the gate's t-1 is the frame sent last; otherwise it is an unattacked frame the attack never saw,
-and the clean current frame stands in for it.
+agent and the detector it targets); `adaptive_structured` loads the generator barred from colour changes (a gain and
+an offset per camera and channel, which a camera's exposure and white balance make too). Before sending it, the
+attack runs the detector once on what the gate would see (the frame it sent last, then this one), its rig
+consistency check included; when that says the frame would be flagged (attack probability at the gate's threshold),
+it sends the frame clean instead. `stats` counts what it did, for the evasion figures. On an attack every frame the
+gate's t-1 is the frame sent last; otherwise it is an unattacked frame the attack never saw, and the clean current
+frame stands in for it.
 """
 
 from __future__ import annotations
