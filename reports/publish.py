@@ -121,6 +121,19 @@ def write_study_tables(results: list[dict], dest: Path) -> None:
         write_gate_table(results, fallback, dest)
 
 
+def read_log(log: Path) -> list[dict]:
+    """A sweep log's invocations, one JSON object a line (none where there is no log)."""
+    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+
+
+def study_invocations(kept: Path, new: Path) -> list[dict]:
+    """The study's invocations so far (its own copy of the log) and the sweep folder's not already among them, so a
+    study resumed in a fresh folder keeps its earlier commands and wall time, and one published twice counts once."""
+    invocations = read_log(kept)
+    seen = {(i.get("command"), i.get("started")) for i in invocations}
+    return invocations + [i for i in read_log(new) if (i.get("command"), i.get("started")) not in seen]
+
+
 def publish(source: Path, dest: Path, planned: int, command: str | None = None) -> dict:
     """Copy `source`'s results and tables into `dest` (replacing what it held) and write its manifest; returns the manifest.
     An offline evaluation's folder (a manifest.json and no result.json) is copied as it is."""
@@ -132,8 +145,8 @@ def publish(source: Path, dest: Path, planned: int, command: str | None = None) 
     if not runs:
         raise PublishError(f"{source} holds no finished run (result.json) and no evaluation's manifest.json")
     results = [r for _, r in runs]
-    log = source / SWEEP_LOG
-    invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+    invocations = study_invocations(dest / SWEEP_LOG, source / SWEEP_LOG)
+    logged = list(invocations)
     if command and not any(i.get("command") == command for i in invocations):  # e.g. a sweep still running, which logs when it ends
         invocations.append({"command": command, "note": "given to reports.publish"})
     info = manifest(results, invocations=invocations, planned=planned, study=dest.name)
@@ -144,6 +157,8 @@ def publish(source: Path, dest: Path, planned: int, command: str | None = None) 
             old.unlink()
     for rel, r in runs:
         atomic_write_json(dest / RUNS / rel / "result.json", r)
+    if logged:
+        atomic_write_text(dest / SWEEP_LOG, "".join(json.dumps(i) + "\n" for i in logged))
     write_study_tables(results, dest)
     atomic_write_json(dest / MANIFEST, info)
     return info

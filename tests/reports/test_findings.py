@@ -3,6 +3,7 @@ from results/ alone, and the committed page is that render."""
 
 import json
 import re
+import shutil
 
 import pytest
 
@@ -72,6 +73,19 @@ def test_publish_keeps_results_and_tables_and_says_how_they_were_made(tmp_path):
     assert info["learned_files"] == {WEIGHTS: file_digest(REPO / WEIGHTS)} and info["commits"] == ["a" * 40]
     assert (info["first_run"], info["last_run"]) == ("2026-12-20T10:00:00Z", "2026-12-20T11:00:00Z")
     assert json.loads((dest / "manifest.json").read_text()) == info
+
+
+def test_a_study_resumed_in_a_fresh_folder_keeps_its_earlier_commands_and_wall_time(tmp_path):
+    dest = tmp_path / "results" / "paper"
+    first = sweep_folder(tmp_path, [result(seed=0)])
+    (first / "sweep_log.jsonl").write_text(json.dumps({"command": "sweep seed 0", "started": "2026-12-20T10:00:00Z", "wall_seconds": 3600.0}) + "\n")
+    publish(first, dest, planned=2)
+    publish(first, dest, planned=2)  # published twice: counted once
+    second = tmp_path / "resumed"
+    shutil.copytree(first, second)  # the finished runs carried over, a log of its own
+    (second / "sweep_log.jsonl").write_text(json.dumps({"command": "sweep seed 1", "started": "2026-12-21T10:00:00Z", "wall_seconds": 600.0}) + "\n")
+    info = publish(second, dest, planned=2)
+    assert info["commands"] == ["sweep seed 0", "sweep seed 1"] and info["wall_seconds"] == 4200.0
 
 
 def test_a_study_is_not_published_onto_itself(tmp_path):
