@@ -231,8 +231,8 @@ def main(argv=None) -> int:
             raise UsageError("--epsilon must be in (0, 64], --minutes and --lr > 0, --epochs and --batch >= 1")
         victims = Victims(detector_weights(args.detector))
         pairs = load_pairs(Path(args.data))
-        weights = Path(args.weights) if args.weights else default_weights(args.detector, args.structured)
         shipped = default_weights(args.detector, args.structured)  # its name says what is fitted to what
+        weights = Path(args.weights) if args.weights else shipped
         work = writable_dir(Path(args.work or f"runs/train_adaptive_{shipped.stem.removeprefix('generator_')}"))
         writable_dir(weights.parent)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
