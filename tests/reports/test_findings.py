@@ -173,3 +173,27 @@ def test_commands_are_shown_as_typed_in_the_checkout():
     assert relative_paths("python -m testbed.sweep --out /home/me/ad2/runs/sweep_paper") == "python -m testbed.sweep --out runs/sweep_paper"
     assert relative_paths("x --data=/a/data/one,/a/data/two") == "x --data=data/one,data/two"
     assert relative_paths("/usr/bin/python x --out runs/y") == "/usr/bin/python x --out runs/y"
+
+
+def test_a_leaderboard_study_renders_one_row_per_agent_and_town_group(tmp_path):
+    src = tmp_path / "sweep"
+    routes = {"town1/route0": 1000.0, "town1/route1": 600.0, "seed1000/route0": 800.0}
+    for agent in ("fuser", "expert"):
+        for route, length in routes.items():
+            r = result(agent=agent, ds=50.0 if (agent, route) == ("fuser", "town1/route1") else 100.0)
+            r["route"], r["route_length_m"] = route, length
+            if agent == "expert":
+                r["learned_files"] = {}
+            (src / f"{agent}_{route.replace('/', '_')}").mkdir(parents=True)
+            (src / f"{agent}_{route.replace('/', '_')}" / "result.json").write_text(json.dumps(r))
+    publish(src, tmp_path / "results" / "leaderboard", planned=6)
+    assert (tmp_path / "results" / "leaderboard" / "leaderboard.csv").is_file()
+    section = render(tmp_path / "results")[0].split("## Clean driving: the leaderboard")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| Agent") and "---" not in line]
+    assert [row.split(" | ")[:4] for row in rows] == [
+        ["| expert", "town1", "2", "2"],
+        ["| fuser", "town1", "2", "2"],
+        ["| expert", "held-out", "1", "1"],
+        ["| fuser", "held-out", "1", "1"],
+    ]
+    assert "| 75.00 [50.00, 100.00] (n=2) |" in rows[1] and "| 1.3 |" in rows[1]  # fuser on town1: DS mean, km = 1.0 + 0.3
