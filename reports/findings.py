@@ -20,7 +20,7 @@ from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
 from reports.publish import MANIFEST, read_runs
-from reports.sweep import gate_rows
+from reports.sweep import gate_figure, gate_rows
 from reports.tables import markdown_table
 from testbed.record import REPO, changed_learned_files
 
@@ -168,11 +168,24 @@ def paper_section(study: Study) -> tuple[list[str], dict]:
 
 
 def gated_section(study: Study) -> tuple[list[str], dict]:
-    lines = []
+    lines = [
+        "Each configuration ran without the gate and gated by the named fallback, on the same seeds (means over them; runs: n). "
+        "Delay: frames from the first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: "
+        "bursts that raised none; withheld: attacked frames the agent did not see; evaded: attacked frames that carried a "
+        "perturbation and were not flagged.",
+        "",
+    ]
+    figures = {}
     for fallback in sorted({r.get("fallback", "none") for r in study.results} - {"none"}):
         rows = gate_rows(study.results, fallback)
-        lines += [f"### Fallback `{fallback}`", "", markdown_table(rows, list(rows[0])) if rows else "No configuration ran both ways.", ""]
-    return lines, {}
+        lines += [f"### Fallback `{fallback}`", ""]
+        if rows:
+            name = f"gate_{fallback}_ds.png"
+            lines += [f"![DS with and without the {fallback} gate]({FIGURES}/{name})", "", markdown_table(rows, list(rows[0])), ""]
+            figures[name] = lambda p, f=fallback: gate_figure(study.results, f, p)
+        else:
+            lines += ["No configuration ran both ways.", ""]
+    return lines, figures
 
 
 def leaderboard_section(study: Study) -> tuple[list[str], dict]:
