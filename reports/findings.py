@@ -17,7 +17,7 @@ import numpy as np
 
 from reports.detection import open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
-from reports.leaderboard import leaderboard_rows
+from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
 from reports.publish import MANIFEST, read_runs
 from reports.sweep import gate_figure, gate_rows
@@ -195,7 +195,9 @@ def leaderboard_section(study: Study) -> tuple[list[str], dict]:
         "",
         markdown_table(rows, list(rows[0])),
         "",
-    ], {}
+        f"![DS per route and agent]({FIGURES}/leaderboard_ds.png)",
+        "",
+    ], {"leaderboard_ds.png": lambda p: leaderboard_figure(study.results, p)}
 
 
 def detection_section(study: Study) -> tuple[list[str], dict]:

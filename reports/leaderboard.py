@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from reports.io import atomic_write_text
+from reports.io import atomic_savefig, atomic_write_text
 from reports.stats import format_ci
 from reports.tables import csv_text, markdown_table
 from testbed.infractions import Infraction
@@ -75,3 +75,40 @@ def write_leaderboard(results: list[dict], out: Path) -> Path:
     atomic_write_text(out / "leaderboard.md", head + markdown_table(rows, list(rows[0])) + "\n")
     atomic_write_text(out / "leaderboard.csv", csv_text(rows))
     return out / "leaderboard.md"
+
+
+def route_order(route: str) -> tuple:
+    """The test town's routes first, by number, then the other towns'."""
+    town, name = route.split("/")
+    return (town != TEST_TOWN, town, int(re.sub(r"\D", "", name) or 0), name)
+
+
+def leaderboard_figure(results: list[dict], path: Path) -> None:
+    """Bars of mean DS per route and agent (whiskers from the lowest to the highest seed), the test town's routes
+    first: where an agent loses points, route by route."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    routes = sorted({r["route"] for r in results}, key=route_order)
+    agents = sorted({r["agent"] for r in results})
+    width = 0.8 / len(agents)
+    fig, ax = plt.subplots(figsize=(min(11.0, 2.0 + 0.25 * len(routes) * len(agents)), 3.8))
+    x = np.arange(len(routes))
+    for i, agent in enumerate(agents):
+        scores = [[r["driving_score"] for r in results if r["agent"] == agent and r["route"] == route] for route in routes]
+        mean = [float(np.mean(s)) if s else np.nan for s in scores]
+        span = [[m - min(s) if s else 0.0 for m, s in zip(mean, scores)], [max(s) - m if s else 0.0 for m, s in zip(mean, scores)]]
+        ax.bar(x + (i - (len(agents) - 1) / 2) * width, mean, width, label=agent, yerr=span, error_kw={"lw": 0.8, "capsize": 2})
+    ax.set_xticks(x, routes, rotation=45, ha="right", fontsize=8)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("DS")
+    n = max(len({r["seed"] for r in results if r["route"] == route}) for route in routes)
+    ax.set_title(f"Clean driving: DS per route, mean over up to {n} seeds (whiskers: lowest to highest)", fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)

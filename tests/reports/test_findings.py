@@ -188,7 +188,10 @@ def test_a_leaderboard_study_renders_one_row_per_agent_and_town_group(tmp_path):
             (src / f"{agent}_{route.replace('/', '_')}" / "result.json").write_text(json.dumps(r))
     publish(src, tmp_path / "results" / "leaderboard", planned=6)
     assert (tmp_path / "results" / "leaderboard" / "leaderboard.csv").is_file()
-    section = render(tmp_path / "results")[0].split("## Clean driving: the leaderboard")[1].split("\n## ")[0]
+    text, figures = render(tmp_path / "results")
+    figures["leaderboard_ds.png"](tmp_path / "leaderboard_ds.png")
+    assert (tmp_path / "leaderboard_ds.png").read_bytes()[:4] == b"\x89PNG"
+    section = text.split("## Clean driving: the leaderboard")[1].split("\n## ")[0]
     rows = [line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| Agent") and "---" not in line]
     assert [row.split(" | ")[:4] for row in rows] == [
         ["| expert", "town1", "2", "2"],
