@@ -89,10 +89,14 @@ def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
     commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
     cpus = "; ".join(f"{(x.get('cpu') or {}).get('model') or 'an unknown CPU'}, Python {x.get('python') or '?'}" for x in m.get("machines", []))
-    hours = (m.get("wall_seconds") or 0.0) / 3600.0
-    timing = f"{hours:.1f} h of wall time" if hours else f"{(m.get('run_seconds') or 0.0) / 3600.0:.1f} h of run time (summed over workers)"
+    wall, run = ((m.get(k) or 0.0) / 3600.0 for k in ("wall_seconds", "run_seconds"))
+    times = ([f"{wall:.1f} h of wall time" + (" (of the invocations that ended)" if run else "")] if wall else []) + (
+        [f"{run:.1f} h of run time summed over workers"] if run else []
+    )
+    timing = ", ".join(times) or "no recorded time"
     cmds = "; ".join(f"`{relative_paths(c)}`" for c in m.get("commands", [])) or "-"
-    dates = f"{(m.get('first_run') or '?')[:10]} to {(m.get('last_run') or '?')[:10]}"
+    first, last = ((m.get(k) or "?")[:10] for k in ("first_run", "last_run"))
+    dates = first if first == last else f"{first} to {last}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
         f"Made by {cmds} at commit {commits}{dirty}, {dates}, {timing} on {cpus}. "
@@ -105,7 +109,9 @@ def claims_section(results: list[dict]) -> list[str]:
         "### The paper's claims",
         "",
         "Each claim is decided from 95 % percentile-bootstrap intervals that resample each cell's runs on their own; "
-        "a cell with one run gives no interval, so a claim stays unresolved until every cell it needs has two.",
+        "a cell with one run gives no interval, so a claim stays unresolved until every cell it needs has two. A claim is "
+        "supported when every comparison its rule makes (per agent, per attack) supports it, contradicted when one contradicts it, "
+        "and otherwise not resolved.",
         "",
     ]
     for c in check_claims(results):
@@ -171,8 +177,11 @@ def gated_section(study: Study) -> tuple[list[str], dict]:
     lines = [
         "Each configuration ran without the gate and gated by the named fallback, on the same seeds (means over them; runs: n). "
         "Delay: frames from the first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: "
-        "bursts that raised none; withheld: attacked frames the agent did not see; evaded: attacked frames that carried a "
-        "perturbation and were not flagged.",
+        "bursts that raised none (on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the "
+        "alarm was already on); fallback (s): time the agent did not drive on the live cameras (under `hold`, every dropped frame "
+        "counts); withheld: attacked frames the agent did not see; evaded: attacked frames that carried a perturbation and were not "
+        "flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside the other worker, "
+        "not a `python -m testbed.bench` figure.",
         "",
     ]
     figures = {}
@@ -295,7 +304,10 @@ def render(results_dir: Path) -> tuple[str, dict]:
         "Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
         "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand. Any run can be checked with "
         "`python -m testbed.rerun results/STUDY/runs/RUN/result.json`. A heading says **partial** while a study has fewer runs "
-        "than planned and **stale** when it was made with other learned files than the shipped ones.",
+        "than planned and **stale** when it was made with other learned files than the shipped ones. DS, R, P: the Leaderboard's "
+        "driving score, route completion (%) and infraction penalty ([scoring.md](scoring.md)); L_dev: lane deviation (m); d: the "
+        "attack hits every d-th frame (d = 1: continuous); epsilon: SNAL's l-infinity bound in grey levels ([attacks.md](attacks.md)); "
+        "n: runs in a cell.",
         "",
     ]
     figures: dict = {}
