@@ -95,7 +95,9 @@ def config_label(r: dict) -> str:
     """A run's attack configuration in a few characters, e.g. 'snal 8 d=4' or 'none'."""
     a = r["attack"]
     p = a.get("params", {})
-    label = "none" if a["name"] == "none" else f"{a['name']} {p.get('epsilon') or p.get('severity') or ''} d={a['interval']}".replace("  ", " ")
+    param = p.get("epsilon") or p.get("severity") or ""
+    param = f"{param:g}" if isinstance(param, float) else param  # an epsilon recorded as 8.0 reads 8, as SNAL's does
+    label = "none" if a["name"] == "none" else f"{a['name']} {param} d={a['interval']}".replace("  ", " ")
     return label + "".join(f", {v}" if k == "lighting" else f", {k.replace('_', ' ')} {v:g}" for k, v in world(r))
 
 
