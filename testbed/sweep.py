@@ -83,8 +83,8 @@ LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + [f"seed{n
 # what a preset runs unless --agents / --routes / --seeds say otherwise
 PRESET_DEFAULTS = {
     "leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"},
-    "gated": {"seeds": "0,1,2"},
-    "gated_hold": {"seeds": "0,1,2"},
+    "gated": {"seeds": "0,1"},  # the published gate study: two seeds (64 runs each) fit the two cores' days; more is --seeds
+    "gated_hold": {"seeds": "0,1"},
 }
 DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0"}
 
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=RunSpec.width, help="camera image width (a size other than 160x96 is in the run folders' names)")
     p.add_argument("--height", type=int, default=RunSpec.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="mid-grey camera images, none drawn (in the run folders' names)")
-    p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2, the gated presets 0,1)")
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="local: a process pool here; ray: one Ray task per run")
