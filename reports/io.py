@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -41,6 +42,15 @@ def atomic_write_text(path, text: str) -> None:
 def atomic_write_json(path, data) -> None:
     """JSON with an indented layout, written atomically."""
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+
+
+_LEAF = re.compile(r"([{\[])\n\s+([^{}\[\]]*?)\n\s*([}\]])")  # an object or list that holds no other
+
+
+def leaves_on_one_line(data) -> str:
+    """Indented JSON with each innermost object or list on one line: a long run's per-frame lists (its alarms)
+    read a line an entry, at about half the bytes of a fully indented layout. The same data when parsed."""
+    return _LEAF.sub(lambda m: m[1] + re.sub(r"\n\s+", " ", m[2]) + m[3], json.dumps(data, indent=2)) + "\n"
 
 
 def atomic_savefig(fig, path, **kwargs) -> None:

@@ -11,7 +11,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from reports.io import atomic_write_json, atomic_write_text
+from reports.io import atomic_write_json, atomic_write_text, leaves_on_one_line
 
 PROG = "python -m reports.publish"
 SWEEP_LOG = "sweep_log.jsonl"  # testbed.sweep appends one line per invocation
@@ -155,8 +155,8 @@ def publish(source: Path, dest: Path, planned: int, command: str | None = None) 
     for old in dest.glob("*"):
         if old.is_file() and old.suffix in (".md", ".csv", ".json"):
             old.unlink()
-    for rel, r in runs:
-        atomic_write_json(dest / RUNS / rel / "result.json", r)
+    for rel, r in runs:  # the same results, an innermost list or object a line (results/ stays small)
+        atomic_write_text(dest / RUNS / rel / "result.json", leaves_on_one_line(r))
     if logged:
         atomic_write_text(dest / SWEEP_LOG, "".join(json.dumps(i) + "\n" for i in logged))
     write_study_tables(results, dest)

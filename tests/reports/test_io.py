@@ -35,3 +35,16 @@ def test_a_markdown_table_keeps_its_columns_when_a_cell_holds_a_pipe():
     lines = markdown_table([{"|L_dev| (m)": "0.06 ± 0.08", "note": "a|b"}], ["|L_dev| (m)", "note"]).splitlines()
     cells = [len(re.findall(r"(?<!\\)\|", line)) for line in lines]  # unescaped pipes: the cell borders
     assert cells == [3, 3, 3] and "a\\|b" in lines[2]
+
+
+def test_published_json_puts_each_innermost_entry_on_one_line_and_parses_to_the_same_data():
+    import json
+
+    from reports.io import leaves_on_one_line
+
+    alarms = [{"frame": 3, "label": "snal", "score": 0.5}, {"frame": 4, "label": "a\nb", "score": None}]
+    data = {"alarms": alarms, "empty": [], "nested": {"p": [1.5, 2]}, "n": 1}
+    text = leaves_on_one_line(data)
+    assert json.loads(text) == data
+    assert '    {"frame": 3, "label": "snal", "score": 0.5},\n' in text and '    {"frame": 4, "label": "a\\nb", "score": null}\n' in text
+    assert '"p": [1.5, 2]' in text and json.loads(leaves_on_one_line({"s": ["{", "]"]})) == {"s": ["{", "]"]}  # brackets in strings stay text
