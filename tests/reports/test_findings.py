@@ -200,3 +200,9 @@ def test_a_leaderboard_study_renders_one_row_per_agent_and_town_group(tmp_path):
         ["| fuser", "held-out", "1", "1"],
     ]
     assert "| 75.00 [50.00, 100.00] (n=2) |" in rows[1] and "| 1.3 |" in rows[1]  # fuser on town1: DS mean, km = 1.0 + 0.3
+
+
+def test_the_published_studies_stay_small_enough_for_the_repository():
+    """results/ is data every clone carries: under 20 MB, as its files' bytes."""
+    size = sum(p.stat().st_size for p in (REPO / "results").rglob("*") if p.is_file())
+    assert size < 20e6, f"results/ holds {size / 1e6:.1f} MB"
