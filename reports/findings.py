@@ -214,7 +214,7 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
     left_out = "CyberDet is left out: its weights are not shipped (25 MB; `python -m detectors.train --model cyberdet` makes them)."
     lines = [] if "cyberdet" in m["metrics"] else [left_out, ""]
     lines += [
-        "### Table 5: accuracy, and AUC, TPR and FPR per class (ours / the paper's)",
+        "### Table 5: accuracy, and AUC, TPR and FPR per class, each against the rest (ours / the paper's)",
         "",
         markdown_table(rows := table5_rows(m["metrics"]), list(rows[0])),
         "",
