@@ -218,7 +218,7 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
         "",
         markdown_table(rows := table5_rows(m["metrics"]), list(rows[0])),
         "",
-        "### Table 6: size and time per instance (ours at batch 1 on one CPU core / the paper's on a GPU)",
+        "### Table 6: size and time per instance (ours at batch 1 on one CPU core, wall-clock beside what else the machine ran / the paper's on a GPU)",
         "",
         markdown_table(rows := table6_rows(m["metrics"]), list(rows[0])),
         "",
