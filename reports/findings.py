@@ -270,18 +270,27 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
     ]
     return [
         f"{m['pairs']} test pairs at epsilon {m['epsilon']:g}, fitted to `{m['detector']}` and judged by `{m.get('judge', m['detector'])}` "
-        "(the rig check included). A frame evades when it is "
-        "attacked (a mean perturbation of at least half plain SNAL's on the same frame) and the detector's attack probability stays under "
-        "the gate's threshold, after a clean t-1 (first) or an attacked one (continuous); shifts are the `fuser` agent's, from its clean plan. "
-        "PGD attacks each frame on its own, the ceiling of a per-frame attacker too slow for the loop. "
-        "A camera's own exposure and white balance change each colour channel by a gain and an offset, which a detector that lets "
-        "an unseen light through must let through too: *beyond a colour change* is the least mean |perturbation| left after a gain "
-        "and offset per camera and channel, and the structured evasion counts only frames with at least half plain SNAL's "
-        "|perturbation| left there. The two rows by hand are such changes at the budget.",
+        "(the rig check included).",
+        "",
+        ADAPTIVE_MEASURES,
         "",
         markdown_table(rows, list(rows[0])),
         "",
     ], {}
+
+
+ADAPTIVE_MEASURES = (
+    "A frame evades when it is attacked (a mean perturbation of at least half plain SNAL's on the same frame) and the detector's "
+    "attack probability stays under the gate's threshold, after a clean t-1 (first) or an attacked one (continuous); the waypoint "
+    "shift is how far the `fuser` agent's predicted waypoints move from its clean plan, the path shift how far its path does (m); "
+    "perturbations are in grey levels (0-255). PGD (projected gradient descent) attacks each frame on its own, the ceiling of a "
+    "per-frame attacker too slow for the loop; it has no continuous figure. "
+    "A camera's own exposure and white balance change each colour channel by a gain and an offset, which a detector that lets "
+    "an unseen light through must let through too: *beyond a colour change* is the least mean |perturbation| left after a gain "
+    "and offset per camera and channel, and the structured evasion counts only frames with at least half plain SNAL's "
+    "|perturbation| left there. The two rows by hand are such changes at the budget."
+)
+ADAPTIVE_MEASURES_AGAIN = "The measures are those of the first attacker's table above."
 
 
 SECTIONS = {
@@ -317,6 +326,7 @@ def render(results_dir: Path) -> tuple[str, dict]:
             lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish FOLDER results/{name} --planned N`.", ""]
             continue
         body, figs = SECTIONS[name](study)
+        body = [ADAPTIVE_MEASURES_AGAIN if line == ADAPTIVE_MEASURES and line in lines else line for line in body]  # said once
         lines += [heading(title, study), "", made_how(study.manifest), "", *body]
         figures.update(figs)
     return "\n".join(lines).rstrip() + "\n", figures
