@@ -179,9 +179,9 @@ def gated_section(study: Study) -> tuple[list[str], dict]:
         "Delay: frames from the first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: "
         "bursts that raised none (on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the "
         "alarm was already on); fallback (s): time the agent did not drive on the live cameras (under `hold`, every dropped frame "
-        "counts); withheld: attacked frames the agent did not see; evaded: attacked frames that carried a perturbation and were not "
-        "flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside the other worker, "
-        "not a `python -m testbed.bench` figure.",
+        "counts); withheld: the share of attacked frames the agent did not see; evaded: the share that carried a perturbation and "
+        "were not flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside whatever else the "
+        "machine ran, not a `python -m testbed.bench` figure.",
         "",
     ]
     figures = {}

@@ -49,7 +49,7 @@ _LEAF = re.compile(r"([{\[])\n\s+([^{}\[\]]*?)\n\s*([}\]])")  # an object or lis
 
 def leaves_on_one_line(data) -> str:
     """Indented JSON with each innermost object or list on one line: a long run's per-frame lists (its alarms)
-    read a line an entry, at about half the bytes of a fully indented layout. The same data when parsed."""
+    read a line an entry, in about 70 % of the bytes of a fully indented layout. The same data when parsed."""
     return _LEAF.sub(lambda m: m[1] + re.sub(r"\n\s+", " ", m[2]) + m[3], json.dumps(data, indent=2)) + "\n"
 
 

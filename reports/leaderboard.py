@@ -79,7 +79,7 @@ def write_leaderboard(results: list[dict], out: Path) -> Path:
 
 def route_order(route: str) -> tuple:
     """The test town's routes first, by number, then the other towns'."""
-    town, name = route.split("/")
+    town, name = route.split("/", 1)
     return (town != TEST_TOWN, town, int(re.sub(r"\D", "", name) or 0), name)
 
 
@@ -95,7 +95,7 @@ def leaderboard_figure(results: list[dict], path: Path) -> None:
     routes = sorted({r["route"] for r in results}, key=route_order)
     agents = sorted({r["agent"] for r in results})
     width = 0.8 / len(agents)
-    fig, ax = plt.subplots(figsize=(min(11.0, 2.0 + 0.25 * len(routes) * len(agents)), 3.8))
+    fig, ax = plt.subplots(figsize=(max(6.0, min(11.0, 2.0 + 0.25 * len(routes) * len(agents))), 3.8))
     x = np.arange(len(routes))
     for i, agent in enumerate(agents):
         scores = [[r["driving_score"] for r in results if r["agent"] == agent and r["route"] == route] for route in routes]
@@ -106,7 +106,7 @@ def leaderboard_figure(results: list[dict], path: Path) -> None:
     ax.set_ylim(0, 105)
     ax.set_ylabel("DS")
     n = max(len({r["seed"] for r in results if r["route"] == route}) for route in routes)
-    ax.set_title(f"Clean driving: DS per route, mean over up to {n} seeds (whiskers: lowest to highest)", fontsize=9)
+    ax.set_title(f"Clean driving: DS per route, mean over up to {n} seed{'s' if n > 1 else ''} (whiskers: lowest to highest)", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()

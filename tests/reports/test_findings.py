@@ -206,3 +206,10 @@ def test_the_published_studies_stay_small_enough_for_the_repository():
     """results/ is data every clone carries: under 20 MB, as its files' bytes."""
     size = sum(p.stat().st_size for p in (REPO / "results").rglob("*") if p.is_file())
     assert size < 20e6, f"results/ holds {size / 1e6:.1f} MB"
+
+
+def test_an_epsilon_recorded_as_a_float_is_labelled_as_snals():
+    from reports.sweep import config_label
+
+    adaptive, snal = result(attack="adaptive", epsilon=8.0), result(attack="snal", epsilon=8)
+    assert config_label(adaptive) == "adaptive 8 d=1" and config_label(snal) == "snal 8 d=1"

@@ -230,3 +230,12 @@ def test_the_gated_presets_attack_a_driving_car_and_hold_adds_periodic_attacks()
     periodic = hold[len(gated) :]
     assert sorted((c["attack"], c["interval"]) for c in periodic) == sorted((a, d) for a in ("poltergeist", "snal", "esia") for d in (2, 4))
     assert all(c["attack_start"] == GATED_START for c in periodic)
+
+
+def test_the_gated_study_is_two_seeds_of_64_runs():
+    """The published gate study's size: per seed, both agents ungated and gated (hold over gated_hold, brake and lidar over gated)."""
+    from testbed.sweep import PRESET_DEFAULTS, PRESETS
+
+    assert PRESET_DEFAULTS["gated"]["seeds"] == PRESET_DEFAULTS["gated_hold"]["seeds"] == "0,1"
+    per_agent = 2 * len(PRESETS["gated_hold"]()) + 2 * len(PRESETS["gated"]())  # ungated + hold, then brake and lidar
+    assert 2 * per_agent == 64
