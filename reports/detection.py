@@ -72,18 +72,18 @@ def table6_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
                 "Method": NAMES.get(model, model),
                 "Parameters (M)": f"{m['parameters'] / 1e6:.3f}" + (f" / {ref['parameters_m']}" if ref else ""),
                 "ms per instance": f"{m['ms_per_instance']:.2f}" + (f" / {ref['ms_per_instance']} (GPU)" if ref else ""),
-                "Input": m.get("input", ""),
+                "Input": m.get("input", "-"),
             }
         )
     return rows
 
 
 def open_set_rows(metrics: dict[str, dict]) -> list[dict[str, str]]:
-    """The open-set table: per model the benign FPR at the gate's threshold, then the TPR of each tampering family
+    """The open-set table: per model the share of benign frames flagged at the gate's threshold, then the TPR of each tampering family
     (and, where measured, over the pairs where the car moved, in brackets)."""
     rows = []
     for model, m in metrics.items():
-        row = {"Method": NAMES.get(model, model), "benign FPR": f"{m['benign_fpr']:.3f}"}
+        row = {"Method": NAMES.get(model, model), "benign flagged": f"{m['benign_fpr']:.3f}"}
         moving = m.get("tpr_moving", {})
         row.update({f"TPR {family}": f"{tpr:.3f}" + (f" ({moving[family]:.3f})" if family in moving else "") for family, tpr in m["tpr"].items()})
         rows.append(row)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reports.detection import open_set_rows, table5_rows, table6_rows
+from reports.detection import NAMES, open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
@@ -88,9 +88,10 @@ def relative_paths(command: str) -> str:
 def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
     commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
+    at = "at commits" if len(m.get("commits", [])) > 1 else "at commit"
     cpus = "; ".join(f"{(x.get('cpu') or {}).get('model') or 'an unknown CPU'}, Python {x.get('python') or '?'}" for x in m.get("machines", []))
     wall, run = ((m.get(k) or 0.0) / 3600.0 for k in ("wall_seconds", "run_seconds"))
-    times = ([f"{wall:.1f} h of wall time" + (" (of the invocations that ended)" if run else "")] if wall else []) + (
+    times = ([f"{wall:.1f} h of wall time" + (" (of the invocations that ran to their end)" if run else "")] if wall else []) + (
         [f"{run:.1f} h of run time summed over workers"] if run else []
     )
     timing = ", ".join(times) or "no recorded time"
@@ -99,7 +100,7 @@ def made_how(m: dict) -> str:
     dates = first if first == last else f"{first} to {last}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
-        f"Made by {cmds} at commit {commits}{dirty}, {dates}, {timing} on {cpus}. "
+        f"Made by {cmds} {at} {commits}{dirty}, {dates}, {timing} on {cpus}. "
         f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
     )
 
@@ -163,7 +164,9 @@ def paper_section(study: Study) -> tuple[list[str], dict]:
         *claims_section(study.results),
         "### The paper's Tables 2-4 beside ours",
         "",
-        f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's.",
+        f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's. "
+        "Parameter: SNAL's epsilon, ESIA's severity (low, med, high; [attacks.md](attacks.md)). |L_dev| (m): the paper's is its run's "
+        "mean ± standard deviation over frames, ours the mean over runs of each run's mean ± the mean of each run's standard deviation.",
         "",
         f"![DS per cell, the paper's and ours]({FIGURES}/paper_ds.png)",
         "",
@@ -174,14 +177,18 @@ def paper_section(study: Study) -> tuple[list[str], dict]:
 
 
 def gated_section(study: Study) -> tuple[list[str], dict]:
+    routes = ", ".join(sorted({r["route"] for r in study.results}))
+    starts = ", ".join(str(s) for s in sorted({r["attack"].get("start", 0) for r in study.results if r["attack"]["name"] != "none"}))
     lines = [
-        "Each configuration ran without the gate and gated by the named fallback, on the same seeds (means over them; runs: n). "
-        "Delay: frames from the first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: "
-        "bursts that raised none (on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the "
-        "alarm was already on); fallback (s): time the agent did not drive on the live cameras (under `hold`, every dropped frame "
-        "counts); withheld: the share of attacked frames the agent did not see; evaded: the share that carried a perturbation and "
-        "were not flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside whatever else the "
-        "machine ran, not a `python -m testbed.bench` figure.",
+        f"Each configuration ran on {routes} without the gate and gated by the named fallback, on the same seeds (mean ± "
+        f"standard deviation over them; runs: n); every attack starts at frame {starts}. Collisions: per run, with pedestrians, "
+        "vehicles and the layout; false alarms / km: alarm onsets on frames not attacked, per driven km. Delay: frames from the "
+        "first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: bursts that raised none "
+        "(on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the alarm was already "
+        "on); fallback (s): time the agent did not drive on the live cameras (under `hold`, every dropped frame counts); "
+        "withheld: the share of attacked frames the agent did not see; evaded: the share that carried a perturbation and were "
+        "not flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside whatever "
+        "else the machine ran, not a `python -m testbed.bench` figure.",
         "",
     ]
     figures = {}
@@ -236,6 +243,13 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
             markdown_table(rows := open_set_rows(m["tamper_metrics"]), list(rows[0])),
             "",
         ]
+        same = [r for r in rows if r["Method"] in (NAMES["ad2"], NAMES["ad2_hard"])]
+        if len(same) == 2 and {k: v for k, v in same[0].items() if k != "Method"} == {k: v for k, v in same[1].items() if k != "Method"}:
+            lines += [
+                "The two AD² rows agree: both detectors carry the same rig consistency check (`detectors/rig.json`), which flags a pair "
+                "whose cameras disagree whatever the learned head says; on these families the check, not the head, decides.",
+                "",
+            ]
     return lines, {}
 
 

@@ -114,8 +114,8 @@ def _split_diff(n_first: int):
     return lambda *cells: _mean_of_cells(*cells[:n_first]) - _mean_of_cells(*cells[n_first:])
 
 
-def _fmt(value: float, lo: float, hi: float, digits: int = 1, pct: bool = False) -> str:
-    scale, unit = (100.0, " %") if pct else (1.0, "")
+def _fmt(value: float, lo: float, hi: float, digits: int = 1, scale: float = 1.0, unit: str = "") -> str:
+    """A value and its interval, scaled (a share x 100 reads in %, a difference of shares in points)."""
     return f"{value * scale:.{digits}f}{unit} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
 
 
@@ -172,7 +172,7 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         evidence.append(
             _judged(
                 f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
-                f"{format_ci(none)}: cut {_fmt(v, lo, hi, pct=True)}",
+                f"{format_ci(none)}: cut {_fmt(v, lo, hi, scale=100.0, unit=' %')}",
                 d,
             )
         )
@@ -268,8 +268,11 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         decided = [d]
         s_kept, f_kept = kept(*arrays[: 1 + k]), kept(*arrays[1 + k :])
         evidence = [
-            f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
-            f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, pct=True)}"
+            _judged(
+                f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
+                f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, scale=100.0, unit=' points')}",
+                d,
+            )
         ]
     else:
         decided, evidence, n = [None], ["no runs of both agents with and without attack"], 0

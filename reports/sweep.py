@@ -1,4 +1,4 @@
-"""The paper's robustness tables (Tables 2-4, appendix Tables 6-8) and Figure 4 from sweep results."""
+"""The paper's robustness tables (Tables 2-4 and the appendix's infraction tables) and Figure 4 from sweep results."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tables from result dicts: the paper's appendix infraction-details layout (Tables 6-8)."""
+"""Tables from result dicts, in the layout of the paper's appendix infraction tables."""
 
 from __future__ import annotations
 

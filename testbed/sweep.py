@@ -5,7 +5,7 @@ skips finished runs and redoes missing and failed ones. A run fails when its age
 (result.json says agent_error / agent_timeout, scored as driven, and the tables mark its cell) or when
 its worker crashes (no result.json); either way error.txt in its folder holds the message, and the other
 runs go on. Runs go in parallel over local cores. At the end the
-paper's Tables 2-4 and appendix Tables 6-8 are written as Markdown and CSV, plus Figure 4, and (for
+paper's Tables 2-4 and the appendix's infraction tables are written as Markdown and CSV, plus Figure 4, and (for
 fuser and safety) paper_vs_ours.md / .csv, the paper's Tables 2-4 beside ours, and claims.md, its
 headline claims checked against our intervals (reports.paper).
 
