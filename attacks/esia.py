@@ -30,6 +30,8 @@ def bayer_bg(rgb: np.ndarray) -> np.ndarray:
 
 
 class ESIA:
+    """The ESIA camera attack: coloured strips where the Bayer mosaic is shifted one row (severity low, med, high)."""
+
     name = "esia"
 
     def __init__(self, severity: str = "high", strips: int | None = None) -> None:

@@ -12,6 +12,9 @@ import scipy.sparse as sp
 
 
 class Poltergeist:
+    """The Poltergeist camera attack: blur along each pixel's motion path (rotation theta, shift L at delta, radial
+    S)."""
+
     name = "poltergeist"
 
     def __init__(self, theta: float = 20.0, L: float = 0.0, delta: float = 0.0, S: float = 0.0) -> None:

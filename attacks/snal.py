@@ -41,6 +41,9 @@ def load_bank(path: Path = BANK) -> list[tuple[np.ndarray, np.ndarray, str]]:
 
 
 class SNAL:
+    """The SNAL camera attack: stolen ghost-object texture on a tile grid, inside an l-infinity epsilon ball (a black
+    box)."""
+
     name = "snal"
 
     def __init__(self, epsilon: int = 8, bank=None) -> None:

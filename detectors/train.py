@@ -141,6 +141,7 @@ def validation_pairs(folder: Path, meta: dict, n_pairs: int) -> int:
 
 
 def cyberdet_net() -> nn.Module:
+    """A fresh CyberDet network (imported here so training AD² alone does not load it)."""
     from detectors.cyberdet import CyberDetNet
 
     return CyberDetNet()

@@ -106,6 +106,7 @@ def made_how(m: dict) -> str:
 
 
 def claims_section(results: list[dict]) -> list[str]:
+    """The paper's claims (a)-(d), each with its rule, verdict and evidence, as Markdown lines."""
     lines = [
         "### The paper's claims",
         "",
@@ -160,6 +161,7 @@ def paper_ds_png(path: Path, results: list[dict]) -> None:
 
 
 def paper_section(study: Study) -> tuple[list[str], dict]:
+    """The paper sweep's section: its claims and Tables 2-4 beside ours, with the DS figure."""
     lines = [
         *claims_section(study.results),
         "### The paper's Tables 2-4 beside ours",
@@ -177,6 +179,7 @@ def paper_section(study: Study) -> tuple[list[str], dict]:
 
 
 def gated_section(study: Study) -> tuple[list[str], dict]:
+    """The gate study's section: per fallback, the gated and ungated runs side by side, with a DS figure each."""
     routes = ", ".join(sorted({r["route"] for r in study.results}))
     starts = ", ".join(str(s) for s in sorted({r["attack"].get("start", 0) for r in study.results if r["attack"]["name"] != "none"}))
     lines = [
@@ -205,6 +208,8 @@ def gated_section(study: Study) -> tuple[list[str], dict]:
 
 
 def leaderboard_section(study: Study) -> tuple[list[str], dict]:
+    """The clean leaderboard's section: per agent and town group, the Leaderboard's aggregates, with the per-route
+    figure."""
     rows = leaderboard_rows(study.results)
     return [
         "DS, R, P: mean over runs (routes x seeds) [95 % bootstrap interval] (n). Infractions: events per driven km.",
@@ -217,6 +222,7 @@ def leaderboard_section(study: Study) -> tuple[list[str], dict]:
 
 
 def detection_section(study: Study) -> tuple[list[str], dict]:
+    """The offline detection study's section: Tables 5 and 6, unseen attack settings and camera tampering."""
     m = study.metrics
     left_out = "CyberDet is left out: its weights are not shipped (25 MB; `python -m detectors.train --model cyberdet` makes them)."
     lines = [] if "cyberdet" in m["metrics"] else [left_out, ""]
@@ -254,6 +260,7 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
 
 
 def adaptive_section(study: Study) -> tuple[list[str], dict]:
+    """An adaptive attacker's offline evaluation: evasion, harm and perturbation per attack, as one table."""
     m = study.metrics["adaptive_metrics"]
     names = {
         "snal": "SNAL (plain)",

@@ -28,6 +28,8 @@ def world(r: dict) -> tuple:
 
 
 def config_key(r: dict) -> tuple:
+    """What makes runs one cell of a table: agent, attack and its parameters, interval and world options (not the
+    seed)."""
     a = r["attack"]
     p = a.get("params", {})
     return (r["agent"], a["name"], p.get("epsilon"), p.get("severity"), a.get("interval"), world(r))

@@ -14,6 +14,9 @@ from worlds.town import LANE_WIDTH, Town
 
 @dataclass
 class ScriptedEvent:
+    """A scripted hazard of a route (a pedestrian crossing, a lead car braking, cross traffic), fired when the ego
+    reaches its route distance."""
+
     kind: str  # pedestrian_crossing, lead_brake, cross_traffic
     trigger_s: float  # route distance of the ego that triggers it
     params: dict = field(default_factory=dict)

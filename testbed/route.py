@@ -27,6 +27,7 @@ PROG = "python -m testbed.route"
 
 
 def parser() -> Parser:
+    """The command line of `python -m testbed.route`."""
     p = Parser(prog=PROG, description="Drive an agent along routes in closed loop and score it like the CARLA Leaderboard 1.0.")
     add_run_arguments(p, multi_route=True)
     p.add_argument("--out", default=None, help="output folder (default: a new folder under runs/)")
@@ -91,6 +92,8 @@ def write_run(out: Path, log: RunLog) -> None:
 
 
 def summary_lines(r: dict) -> list[str]:
+    """A run's result as the few lines `testbed.route` prints: route, outcome, scores, infractions, lane deviation,
+    alarms."""
     inf = r["infractions"]
     counts = ", ".join(f"{k} {len(v)}" for k, v in inf.items())
     ld = r["lane_deviation"]

@@ -31,6 +31,9 @@ WALKER_FREEZE = 5.0  # s a pedestrian the ego hits stands still (once per contac
 
 @dataclass(frozen=True)
 class SimConfig:
+    """What a simulation is built with besides its route and seed: sensors, GNSS noise, traffic, vehicle, and the camera
+    attack with its schedule."""
+
     camera: CameraConfig = CameraConfig()
     lidar: LidarConfig = LidarConfig()
     gnss_sigma: float = 0.1

@@ -11,6 +11,8 @@ DT = 0.05  # s, fixed 20 Hz step
 
 @dataclass(frozen=True)
 class VehicleParams:
+    """The kinematic bicycle model's size and limits (metres, radians, m/s²)."""
+
     wheelbase: float = 2.9
     length: float = 4.9
     width: float = 2.1
@@ -25,6 +27,8 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class VehicleState:
+    """A vehicle's pose and motion at one tick (metres, radians, m/s)."""
+
     x: float
     y: float
     yaw: float

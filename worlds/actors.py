@@ -13,6 +13,8 @@ WALKER_HEIGHT = 1.72
 
 @dataclass(frozen=True)
 class VehicleKind:
+    """An NPC vehicle's body: its name and box size (metres)."""
+
     name: str
     length: float
     width: float

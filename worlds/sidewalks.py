@@ -35,6 +35,8 @@ class WalkEdge:
 
 @dataclass
 class WalkGraph:
+    """The sidewalks and crossings pedestrians walk, as a graph of points and edges."""
+
     nodes: np.ndarray  # (N, 2)
     edges: list[WalkEdge]
     node_edges: list[list[int]]

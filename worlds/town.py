@@ -69,6 +69,8 @@ class StopSign:
 
 @dataclass
 class Junction:
+    """Where roads meet: a signalised or stop-sign junction and its lanes in and out."""
+
     id: int
     pos: np.ndarray
     kind: str  # "signal" or "stop"
@@ -79,6 +81,8 @@ class Junction:
 
 @dataclass
 class Building:
+    """A box building beside the road, with its facade's atlas index."""
+
     x: float
     y: float
     yaw: float
@@ -101,6 +105,8 @@ class Prop:
 
 @dataclass
 class Road:
+    """A two-way road between two junctions: its centre line and its two lanes."""
+
     id: int
     centre: np.ndarray  # (M, 2) centre line between the two directions, junction to junction
     junctions: tuple[int, int]
@@ -109,6 +115,8 @@ class Road:
 
 @dataclass
 class Town:
+    """A whole procedurally built town: lanes, roads, junctions, lights, stop signs, buildings, props and its bounds."""
+
     name: str
     seed: int
     lanes: list[Lane]

@@ -51,6 +51,9 @@ class BEVEncoder(nn.Module):
 
 
 class FuserNet(nn.Module):
+    """The TransFuser-style network: one camera encoder over the three cameras and a LiDAR BEV encoder, fused with the
+    measurements; two GRUs roll out the waypoints and the path (with extra_heads, also the safety agent's heads)."""
+
     def __init__(self, extra_heads: bool = False, hidden: int = 256) -> None:
         super().__init__()
         self.extra_heads = extra_heads

@@ -22,6 +22,9 @@ NEAR_SPEED = 1.0  # m/s: the waypoints slow to below this near the stop line
 
 
 class Safety(Fuser):
+    """The InterFuser-style agent: the network's waypoints, rule state and object density, then InterFuser's safety
+    controller on them."""
+
     name = "safety"
     train_command = "python -m agents.safety.train"
     extra_heads = True

@@ -15,6 +15,8 @@ from testbed.contracts import Control, Observation, WorldView
 
 
 class SafetyOracle(Safety):
+    """`safety` with its safety controller reading the true object map (a privileged research probe)."""
+
     name = "safety_oracle"
     privileged = True
 
