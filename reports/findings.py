@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reports.detection import NAMES, open_set_rows, table5_rows, table6_rows
+from reports.detection import open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
@@ -249,8 +249,8 @@ def detection_section(study: Study) -> tuple[list[str], dict]:
             markdown_table(rows := open_set_rows(m["tamper_metrics"]), list(rows[0])),
             "",
         ]
-        same = [r for r in rows if r["Method"] in (NAMES["ad2"], NAMES["ad2_hard"])]
-        if len(same) == 2 and {k: v for k, v in same[0].items() if k != "Method"} == {k: v for k, v in same[1].items() if k != "Method"}:
+        tamper = m["tamper_metrics"]
+        if "ad2" in tamper and tamper["ad2"] == tamper.get("ad2_hard"):
             lines += [
                 "The two AD² rows agree: both detectors carry the same rig consistency check (`detectors/rig.json`), which flags a pair "
                 "whose cameras disagree whatever the learned head says; on these families the check, not the head, decides.",
