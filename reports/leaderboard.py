@@ -105,8 +105,10 @@ def leaderboard_figure(results: list[dict], path: Path) -> None:
     ax.set_xticks(x, routes, rotation=45, ha="right", fontsize=8)
     ax.set_ylim(0, 105)
     ax.set_ylabel("DS")
-    n = max(len({r["seed"] for r in results if r["route"] == route}) for route in routes)
-    ax.set_title(f"Clean driving: DS per route, mean over up to {n} seed{'s' if n > 1 else ''} (whiskers: lowest to highest)", fontsize=9)
+    counts = {len({r["seed"] for r in results if r["route"] == route and r["agent"] == agent}) for route in routes for agent in agents}
+    n = max(counts)
+    over = f"{'' if len(counts) == 1 else 'up to '}{n} seed{'s' if n > 1 else ''}"
+    ax.set_title(f"Clean driving: DS per route, mean over {over} (whiskers: lowest to highest)", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
