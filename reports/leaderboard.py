@@ -97,15 +97,16 @@ def leaderboard_figure(results: list[dict], path: Path) -> None:
     width = 0.8 / len(agents)
     fig, ax = plt.subplots(figsize=(max(6.0, min(11.0, 2.0 + 0.25 * len(routes) * len(agents))), 3.8))
     x = np.arange(len(routes))
+    counts = set()  # runs per route and agent, for the title
     for i, agent in enumerate(agents):
         scores = [[r["driving_score"] for r in results if r["agent"] == agent and r["route"] == route] for route in routes]
+        counts |= {len(s) for s in scores if s}
         mean = [float(np.mean(s)) if s else np.nan for s in scores]
         span = [[m - min(s) if s else 0.0 for m, s in zip(mean, scores)], [max(s) - m if s else 0.0 for m, s in zip(mean, scores)]]
         ax.bar(x + (i - (len(agents) - 1) / 2) * width, mean, width, label=agent, yerr=span, error_kw={"lw": 0.8, "capsize": 2})
     ax.set_xticks(x, routes, rotation=45, ha="right", fontsize=8)
     ax.set_ylim(0, 105)
     ax.set_ylabel("DS")
-    counts = {len({r["seed"] for r in results if r["route"] == route and r["agent"] == agent}) for route in routes for agent in agents}
     n = max(counts)
     over = f"{'' if len(counts) == 1 else 'up to '}{n} seed{'s' if n > 1 else ''}"
     ax.set_title(f"Clean driving: DS per route, mean over {over} (whiskers: lowest to highest)", fontsize=9)
