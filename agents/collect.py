@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +25,10 @@ from reports.io import atomic_save_npz
 from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
 from testbed.contracts import Control
 from testbed.criteria import Criteria
+from testbed.sensors import CameraConfig
 from testbed.sim import SimConfig, Simulation
 from worlds.catalog import is_training_town
+from worlds.lighting import HELD_OUT, LIGHTINGS, lighting
 from worlds.routes import N_ROUTES, load_route
 
 PROG = "python -m agents.collect"
@@ -34,6 +37,23 @@ HORIZON = (10, 20, 30, 40)  # ticks ahead of the waypoint labels: 0.5, 1.0, 1.5,
 DENSITY = 20  # cells (1 m) of the object density grid: x 0..20 m ahead, y -10..10 m
 MAX_SIM_SECONDS = 420.0
 DEFAULT_TOWNS = ("town2", "town3", "seed1", "seed2", "seed3", "seed4")
+BENIGN_STREAM = 0xBE9  # the episode's light, exposure and camera noise are drawn from default_rng([seed, BENIGN_STREAM])
+
+
+@dataclass(frozen=True)
+class Benign:
+    """The benign variation demonstrations are recorded under: each episode draws one of `lightings`, an exposure
+    gain and a camera-noise level uniformly from their ranges. The default, noon with a perfect camera, records as
+    before lightings existed."""
+
+    lightings: tuple[str, ...] = ("noon",)
+    exposure: tuple[float, float] = (1.0, 1.0)
+    noise: tuple[float, float] = (0.0, 0.0)
+
+    def draw(self, seed: int) -> tuple[str, float, float]:
+        """The episode's (lighting, exposure, noise), a pure function of its seed."""
+        rng = np.random.default_rng([seed, BENIGN_STREAM])
+        return str(rng.choice(self.lightings)), float(rng.uniform(*self.exposure)), float(rng.uniform(*self.noise))
 
 
 def density_grid(world) -> np.ndarray:
@@ -64,11 +84,14 @@ def label_valid(frames: np.ndarray, noisy: np.ndarray) -> np.ndarray:
     return np.array([f + HORIZON[-1] < n and not noisy[f : f + HORIZON[-1] + 1].any() for f in frames], bool)
 
 
-def run_episode(town: str, k: int, seed: int, noise: float, path: str, *, max_seconds: float = MAX_SIM_SECONDS) -> dict:
-    """Drive one episode and write its shard; returns a summary."""
+def run_episode(town: str, k: int, seed: int, noise: float, path: str, benign: Benign = Benign(), *, max_seconds: float = MAX_SIM_SECONDS) -> dict:
+    """Drive one episode and write its shard; returns a summary. The expert drives on the world's state, so the
+    benign variation changes only what the cameras record, never the drive."""
     t0 = time.perf_counter()
     route = load_route(f"{town}/route{k}")
-    sim = Simulation(route, seed, SimConfig(traffic="dense"))
+    light, exposure, cam_noise = benign.draw(seed)
+    camera = CameraConfig(lighting=lighting(light), exposure=exposure, noise=cam_noise)
+    sim = Simulation(route, seed, SimConfig(traffic="dense", camera=camera))
     expert = Expert()
     rng = np.random.default_rng([seed, 0xC011])
     expert.reset(route, rng)
@@ -127,10 +150,14 @@ def run_episode(town: str, k: int, seed: int, noise: float, path: str, *, max_se
         "valid": valid,
         "frame": frames,
         "pose": poses[frames].astype(np.float64),  # map-frame x, y, yaw: lets new labels (e.g. a route path) be derived offline
+        "lighting": np.array(light),
+        "exposure": np.array(exposure),
+        "camera_noise": np.array(cam_noise),
     }
     atomic_save_npz(path, **data)
     return {
         "shard": os.path.basename(path),
+        "lighting": light,
         "samples": int(len(frames)),
         "valid": int(valid.sum()),
         "status": criteria.done or "max_time",
@@ -145,12 +172,39 @@ def episodes(towns: list[str], count: int) -> list[tuple[str, int, int]]:
     return [(towns[i % len(towns)], (i // len(towns)) % N_ROUTES, i) for i in range(count)]
 
 
+def parse_lightings(text: str) -> tuple[str, ...]:
+    """The lightings named in `text`; UsageError for an unknown one or the held-out one."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    for n in names:
+        if n not in LIGHTINGS:
+            raise UsageError(f"unknown lighting {n!r} in --lightings; valid: {', '.join(x for x in LIGHTINGS if x != HELD_OUT)}")
+        if n == HELD_OUT:
+            raise UsageError(f"--lightings: {HELD_OUT} is held out of every training set (agents and detectors alike)")
+    if not names:
+        raise UsageError("--lightings names no lighting")
+    return names
+
+
+def parse_range(flag: str, text: str, lo: float, hi: float) -> tuple[float, float]:
+    """`LO,HI` as two floats with lo <= LO <= HI <= hi; UsageError otherwise."""
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"{flag} takes LO,HI (two numbers), not {text!r}") from None
+    if not lo <= a <= b <= hi:
+        raise UsageError(f"{flag} {text}: need {lo:g} <= LO <= HI <= {hi:g}")
+    return a, b
+
+
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Record expert demonstrations in training towns (resumable).")
     p.add_argument("--out", default="data/demos", help="shard folder (default data/demos)")
     p.add_argument("--towns", default=",".join(DEFAULT_TOWNS), help="comma-separated training towns (town2, town3, seedN with N < 1000)")
     p.add_argument("--episodes", type=int, default=24, help="number of episodes (one route each)")
     p.add_argument("--noise", type=float, default=0.3, help="steering-noise burst amplitude (0 disables)")
+    p.add_argument("--lightings", default="noon", help=f"comma-separated lightings each episode draws one of ({HELD_OUT} is held out)")
+    p.add_argument("--exposure", default="1,1", help="LO,HI: each episode's camera gain is drawn uniformly from it (1,1: none)")
+    p.add_argument("--camera-noise", default="0,0", help="LO,HI: each episode's pixel-noise sigma (0-255) is drawn uniformly from it")
     p.add_argument("--workers", type=int, default=2, help="parallel processes")
     args = p.parse_args(argv)
     try:
@@ -160,6 +214,8 @@ def main(argv=None) -> int:
                 raise UsageError(f"town {t!r} is not a training town; valid: town2, town3, seedN with N < 1000")
         if args.episodes < 1 or args.workers < 1 or not 0 <= args.noise <= 1:
             raise UsageError("--episodes and --workers must be >= 1 and --noise in [0, 1]")
+        exposure = parse_range("--exposure", args.exposure, 0.2, 3.0)
+        benign = Benign(parse_lightings(args.lightings), exposure, parse_range("--camera-noise", args.camera_noise, 0.0, 50.0))
         out = writable_dir(Path(args.out))
     except (UsageError, ValueError) as e:
         return fail(PROG, str(e))
@@ -167,7 +223,7 @@ def main(argv=None) -> int:
     for i, (town, k, seed) in enumerate(episodes(towns, args.episodes)):
         path = out / f"ep{i:04d}_{town}_route{k}.npz"
         if not path.exists():
-            todo.append((town, k, seed, args.noise, str(path)))
+            todo.append((town, k, seed, args.noise, str(path), benign))
     print(f"{args.episodes - len(todo)} of {args.episodes} episodes already recorded in {out}; recording {len(todo)}")
     t0 = time.perf_counter()
     log = out / "episodes.jsonl"
