@@ -100,12 +100,24 @@ def crossing(density: np.ndarray) -> np.ndarray:
     return ((near[:, 0] > 0.5) & towards).any(axis=(1, 2))
 
 
+AUGMENT = "exposure x0.5-1.3 (log-uniform), colour balance 0.85-1.15 a channel, contrast 0.8-1.2 and brightness +-0.06 a view, pixel noise 0-4 grey levels"
+
+
 def augment(cams: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
-    """Photometric jitter per sample and view (contrast 0.8-1.2, brightness +-0.06): against overfitting to one town's look."""
+    """Photometric jitter of normalised cameras (B, views, 3, H, W): per sample an exposure gain, a colour balance and
+    a pixel-noise level, per view a contrast and brightness (AUGMENT). Benign camera change the world options do not
+    span, so the network does not learn one light's look; dusk itself stays out of the data."""
     b, v = cams.shape[:2]
-    gain = torch.from_numpy(rng.uniform(0.8, 1.2, (b, v, 1, 1, 1)).astype(np.float32))
-    bias = torch.from_numpy(rng.uniform(-0.06, 0.06, (b, v, 1, 1, 1)).astype(np.float32))
-    return torch.clamp(cams * gain + bias, -0.5, 0.5)
+    gain = np.exp(rng.uniform(np.log(0.5), np.log(1.3), (b, 1, 1, 1, 1)))
+    colour = rng.uniform(0.85, 1.15, (b, 1, 3, 1, 1))
+    contrast = rng.uniform(0.8, 1.2, (b, v, 1, 1, 1))
+    bias = rng.uniform(-0.06, 0.06, (b, v, 1, 1, 1))
+    sigma = rng.uniform(0.0, 4.0 / 255.0, (b, 1, 1, 1, 1))
+    noise = torch.randn(cams.shape, generator=torch.Generator().manual_seed(int(rng.integers(2**62))))
+    gain, colour, contrast, bias, sigma = (torch.from_numpy(a.astype(np.float32)) for a in (gain, colour, contrast, bias, sigma))
+    x = (cams + 0.5) * (gain * colour) - 0.5
+    x = x * contrast + bias + noise * sigma
+    return torch.clamp(x, -0.5, 0.5)
 
 
 def batch_tensors(data: dict, idx: np.ndarray, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
@@ -348,7 +360,7 @@ def run_training(settings: TrainSettings) -> dict:
                     "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
                     "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0,
                     "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
-                    "augment": None if density_only else "contrast 0.8-1.2, brightness +-0.06",
+                    "augment": None if density_only else AUGMENT,
                 },
                 "train_minutes": round(state["elapsed"] / 60, 2),
                 "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
