@@ -21,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.expert import Expert
-from attacks.snal import BANK
+from attacks.snal import BANK, checked_bank
 from reports.io import atomic_save_npz
 from testbed.cli import Parser, fail
 from testbed.criteria import Criteria
@@ -147,6 +147,10 @@ def main(argv=None) -> int:
     arrays = {"count": np.array(len(flat)), "classes": np.array([k for _, _, k in flat])}
     for i, (c, m, _) in enumerate(flat):
         arrays[f"rgb{i}"], arrays[f"mask{i}"] = c, m.astype(np.uint8)
+    try:
+        checked_bank(arrays)  # what SNAL's loader checks: a bank it would refuse is never written
+    except ValueError as e:
+        return fail(PROG, f"the stolen ghosts do not make a bank SNAL can load: {e}")
     out = Path(args.out)
     atomic_save_npz(out, **arrays)
     print(

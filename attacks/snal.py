@@ -14,12 +14,15 @@ max |x_adv - x| <= eps exactly. No model of the attacked agent is used: a black 
 from __future__ import annotations
 
 import hashlib
+import zipfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 BANK = Path(__file__).with_name("ghost_bank.npz")
+BUILD_COMMAND = "python -m agents.ghost_bank"
+GHOST_CLASSES = ("vehicle", "pedestrian", "light", "sign")  # what agents.ghost_bank steals
 EPSILONS = (4, 8)  # the paper's l-inf bounds
 TILE_ROWS = 5  # the reference's num_grid over the image height: tile side = H // 5
 KEEP = 0.5  # share of tiles that carry ghost texture
@@ -29,14 +32,42 @@ FLIP = 0.2  # chance each copy is mirrored (the reference's random flip)
 BORDER = 1  # pixels left free around each part (the reference's tile boundary)
 
 
+class GhostBankError(ValueError):
+    """A ghost bank file that is damaged or not a bank (one line, naming the command that rebuilds it)."""
+
+
 def load_bank(path: Path = BANK) -> list[tuple[np.ndarray, np.ndarray, str]]:
-    """Ghosts as (rgb uint8 (h, w, 3), mask bool (h, w), class)."""
+    """Ghosts as (rgb uint8 (h, w, 3), mask bool (h, w), class); GhostBankError with one line when the file is
+    not a whole bank of that shape (a truncated or edited file), FileNotFoundError when there is none."""
     if not Path(path).is_file():
-        raise FileNotFoundError(f"ghost bank {path} not found; build it with: python -m agents.ghost_bank")
-    with np.load(path) as z:
-        out = []
-        for k in range(int(z["count"])):
-            out.append((z[f"rgb{k}"], z[f"mask{k}"].astype(bool), str(z["classes"][k])))
+        raise FileNotFoundError(f"ghost bank {path} not found; build it with: {BUILD_COMMAND}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return checked_bank({k: z[k] for k in z.files})
+    except GhostBankError as e:
+        raise GhostBankError(f"ghost bank {path} is damaged: {e}; rebuild it with: {BUILD_COMMAND}") from None
+    except (OSError, ValueError, EOFError, KeyError, AttributeError, zipfile.BadZipFile) as e:  # AttributeError: an .npy, not an archive
+        reason = str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+        raise GhostBankError(f"ghost bank {path} cannot be read ({reason}); rebuild it with: {BUILD_COMMAND}") from None
+
+
+def checked_bank(arrays: dict[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """The ghosts of a bank's arrays (`count`, `classes`, `rgbK` and `maskK`), each checked for its shape, type and
+    class; GhostBankError naming the first that is not."""
+    count, classes = arrays.get("count"), arrays.get("classes")
+    if count is None or count.shape != () or count.dtype.kind not in "iu" or int(count) < 1:
+        raise GhostBankError("its 'count' is not a positive integer")
+    n = int(count)
+    if classes is None or classes.shape != (n,) or classes.dtype.kind != "U" or not set(classes.tolist()) <= set(GHOST_CLASSES):
+        raise GhostBankError(f"its 'classes' is not {n} names of {', '.join(GHOST_CLASSES)}")
+    out = []
+    for k in range(n):
+        rgb, mask = arrays.get(f"rgb{k}"), arrays.get(f"mask{k}")
+        if rgb is None or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3 or min(rgb.shape[:2]) < 1:
+            raise GhostBankError(f"its rgb{k} is not a uint8 (h, w, 3) image")
+        if mask is None or mask.shape != rgb.shape[:2] or mask.dtype != np.uint8 or mask.max() > 1 or not mask.any():
+            raise GhostBankError(f"its mask{k} is not a 0/1 uint8 mask of its image's {rgb.shape[:2]} pixels with one set")
+        out.append((rgb, mask.astype(bool), str(classes[k])))
     return out
 
 
@@ -50,7 +81,7 @@ class SNAL:
         if not (isinstance(epsilon, (int, np.integer)) and 0 < epsilon <= 255):
             raise ValueError(f"SNAL epsilon must be an integer in 1..255, got {epsilon!r}")
         self.epsilon = int(epsilon)
-        self.bank = load_bank() if bank is None else bank
+        self.bank = load_bank(BANK) if bank is None else bank
         self.learned_files = {str(BANK): hashlib.sha256(BANK.read_bytes()).hexdigest()} if bank is None else {}  # what result.json records
         if not self.bank:
             raise ValueError("SNAL needs a non-empty ghost bank")

@@ -196,6 +196,7 @@ def main(argv=None) -> int:
         missing = [m for m in models if m in LEARNED and not (Path(args.weights_dir) / f"{m}.safetensors").exists()]
         if missing:
             raise UsageError(f"no weights for {missing[0]} in {args.weights_dir} ({train_command(missing[0])} makes them); or leave it out of --models")
+        snal = SNAL()  # its ghost bank is checked here, before the evaluation's work
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them
@@ -236,7 +237,7 @@ def main(argv=None) -> int:
         tsne_png(out / "tsne_kpca.png", feats, labels[pick], "t-SNE of CoP's KPCA features of frames t (Figure 6)")
     if args.unseen:
         prev, cur, _ = read_pairs(Path(args.data))
-        bank = SNAL().bank
+        bank = snal.bank
         unseen = build_samples(prev, cur, meta["seed"] + 1, attack_fn=lambda i: unseen_attacks(i, bank))
         unseen_metrics = {name: detection_metrics(unseen.labels, m.scores(unseen)) for name, m in built.items()}
         written += write_tables(out, "unseen_table", unseen_metrics, with_paper=False)
@@ -256,7 +257,7 @@ def main(argv=None) -> int:
     atomic_write_json(out / "metrics.json", metrics)
     from reports.publish import MANIFEST, evaluation_manifest
 
-    plugins = [m.detector for m in built.values() if isinstance(m, PairModel)] + [SNAL()]
+    plugins = [m.detector for m in built.values() if isinstance(m, PairModel)] + [snal]
     if {"cop", "corp"} & set(built):
         from agents.fuser.agent import WEIGHTS as FUSER_WEIGHTS
         from testbed.weights import learned_file

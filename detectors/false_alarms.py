@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import sys
+import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +20,18 @@ import numpy as np
 from agents.gate import CONFIRM, THRESHOLD, WINDOW
 from detectors.alarm_rule import onsets
 from testbed.alarms import window_alarms
+from testbed.cli import Parser, UsageError, fail
 
 PROG = "python -m detectors.false_alarms"
+
+
+@dataclass(frozen=True)
+class Run:
+    """One unattacked, watched run folder as read and checked: its result.json and its trace's attack probability."""
+
+    folder: Path
+    result: dict
+    attack_p: np.ndarray
 
 
 def run_false_alarms(result: dict, attack_p: np.ndarray) -> dict:
@@ -29,31 +41,98 @@ def run_false_alarms(result: dict, attack_p: np.ndarray) -> dict:
     return {"route": result["route"], "seed": result["seed"], "km": round(km, 3), "onsets": onsets(alarmed), "alarmed_frames": int(alarmed.sum())}
 
 
+def is_number(value) -> bool:
+    """A JSON number (not a bool), finite."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+
+
+RESULT_KEYS = {  # what the count reads of a result.json: what each must be, and the check
+    "route": ("a route name", lambda v: isinstance(v, str)),
+    "seed": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "route_completion": ("a percentage", lambda v: is_number(v) and 0 <= v <= 100),
+    "route_length_m": ("a length in m", lambda v: is_number(v) and v > 0),
+}
+
+
+def checked_result(result, folder: Path) -> dict:
+    """result.json of an unattacked run without a fallback, with the keys the count reads of the types it needs;
+    UsageError naming the first problem."""
+    if not isinstance(result, dict):
+        raise UsageError(f"{folder}/result.json is not a run's result (a JSON object), got {type(result).__name__}")
+    for key, (want, ok) in RESULT_KEYS.items():
+        if key not in result or not ok(result[key]):
+            raise UsageError(f"{folder}/result.json has no valid {key!r} ({want}), got {result.get(key)!r:.60}")
+    attack, spec = result.get("attack", {}), result.get("spec", {})
+    if not isinstance(attack, dict) or not isinstance(spec, dict):
+        raise UsageError(f"{folder}/result.json's 'attack' and 'spec' must be JSON objects")
+    if attack.get("name", "none") != "none":
+        raise UsageError(f"{folder} is an attacked run; false alarms are counted on unattacked drives")
+    if result.get("fallback", "none") != "none":
+        raise UsageError(f"{folder} was gated (fallback {result['fallback']}): its alarms changed the drive; watch without a fallback")
+    return result
+
+
+def checked_attack_p(trace: dict, folder: Path) -> np.ndarray:
+    """The trace's attack probability per frame: one float per row (NaN where the detector never saw the frame),
+    each in 0..1; UsageError naming the first problem."""
+    if "attack_p" not in trace:
+        raise UsageError(f"{folder} has no detector's attack probability in its trace: drive it with --detector")
+    p = trace["attack_p"]
+    if p.ndim != 1 or p.dtype.kind != "f":
+        raise UsageError(f"{folder}/trace.npz's attack_p must be one float per frame, got {p.dtype} of shape {p.shape}")
+    if "frame" in trace and len(trace["frame"]) != len(p):
+        raise UsageError(f"{folder}/trace.npz's attack_p has {len(p)} values for {len(trace['frame'])} frames")
+    seen = p[~np.isnan(p)]
+    if not ((seen >= 0) & (seen <= 1)).all():
+        raise UsageError(f"{folder}/trace.npz's attack_p holds values outside 0..1 (a probability per frame)")
+    return p
+
+
+def read_trace(path: Path) -> dict[str, np.ndarray]:
+    """The trace.npz columns the count reads (attack_p and frame); ValueError or OSError if it is no trace."""
+    z = np.load(path, allow_pickle=False)
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError("trace.npz is a single array, not a trace")
+    with z:
+        return {k: z[k] for k in z.files if k in ("attack_p", "frame")}
+
+
+def read_run(folder: Path) -> Run:
+    """A run folder's result.json and trace.npz, checked (UsageError with one line on any problem)."""
+    try:
+        result = json.loads((folder / "result.json").read_text())
+        trace = read_trace(folder / "trace.npz")
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        reason = str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+        raise UsageError(f"{folder} is not a finished run folder ({reason})") from None
+    return Run(folder, checked_result(result, folder), checked_attack_p(trace, folder))
+
+
+def read_runs(folders: list[Path]) -> list[Run]:
+    """Every folder read and checked, once each: a run given twice (the same result.json, under any path or link)
+    would count its km and alarms twice."""
+    runs, seen = [], {}
+    for folder in folders:
+        run = read_run(folder)
+        st = (folder / "result.json").stat()
+        if (st.st_dev, st.st_ino) in seen:
+            raise UsageError(f"{folder} is the run {seen[st.st_dev, st.st_ino]} again ({folder.resolve()}): each run counts once")
+        seen[st.st_dev, st.st_ino] = folder
+        runs.append(run)
+    return runs
+
+
 def main(argv=None) -> int:
     from reports.tables import markdown_table
-    from testbed.cli import Parser, UsageError, fail
 
     p = Parser(prog=PROG, description="The gate's false-alarm onsets per km on unattacked drives with a detector watching.")
     p.add_argument("runs", nargs="+", help="run folders (result.json and trace.npz with attack_p)")
     args = p.parse_args(argv)
-    rows = []
     try:
-        for folder in map(Path, args.runs):
-            try:
-                result = json.loads((folder / "result.json").read_text())
-                with np.load(folder / "trace.npz") as z:
-                    attack_p = z["attack_p"] if "attack_p" in z.files else None
-            except (OSError, ValueError) as e:
-                raise UsageError(f"{folder} is not a finished run folder ({e})") from None
-            if result.get("attack", {}).get("name", "none") != "none":
-                raise UsageError(f"{folder} is an attacked run; false alarms are counted on unattacked drives")
-            if result.get("fallback", "none") != "none":
-                raise UsageError(f"{folder} was gated (fallback {result['fallback']}): its alarms changed the drive; watch without a fallback")
-            if attack_p is None:
-                raise UsageError(f"{folder} has no detector's attack probability in its trace: drive it with --detector")
-            rows.append({**run_false_alarms(result, attack_p), "lighting": result.get("spec", {}).get("lighting", "noon")})
+        runs = read_runs([Path(f) for f in args.runs])
     except UsageError as e:
         return fail(PROG, str(e))
+    rows = [{**run_false_alarms(r.result, r.attack_p), "lighting": r.result.get("spec", {}).get("lighting", "noon")} for r in runs]
     km, n = sum(r["km"] for r in rows), sum(r["onsets"] for r in rows)
     table = [{k: str(v) for k, v in r.items()} for r in rows]
     print(markdown_table(table, list(table[0])))

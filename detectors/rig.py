@@ -169,13 +169,37 @@ class RigCheck:
 
     @classmethod
     def load(cls, path: Path = CHECK_FILE) -> RigCheck:
-        """The check fitted by FIT_COMMAND; ValueError with that command when the file is missing or not this
-        version's."""
+        """The check fitted by FIT_COMMAND; ValueError with that command when the file is missing, not this
+        version's, or its arrays are not one finite value per feature (a cut `offset` would flag clean frames)."""
         try:
             d = json.loads(Path(path).read_text())
         except (OSError, ValueError) as e:
             raise ValueError(f"rig check {path} cannot be read ({e}); refit with: {FIT_COMMAND}") from None
-        if d.get("features") != list(FEATURES):
+        if not isinstance(d, dict) or d.get("features") != list(FEATURES):
             raise ValueError(f"rig check {path} has other features than this version's; refit with: {FIT_COMMAND}")
+        problem = fitted_problem(d)
+        if problem:
+            raise ValueError(f"rig check {path} is damaged: {problem}; refit with: {FIT_COMMAND}")
         card = {k: v for k, v in d.items() if k not in ("features", "offset", "scale", "threshold")}
         return cls(np.array(d["offset"], np.float64), np.array(d["scale"], np.float64), {g: float(d["threshold"][g]) for g in GROUPS}, card)
+
+
+def finite_numbers(values) -> bool:
+    """Whether `values` is a list of finite JSON numbers (no bools, no strings, no NaN)."""
+    return isinstance(values, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in values)
+
+
+def fitted_problem(d: dict) -> str | None:
+    """What is wrong with a rig check file's fitted values, or None: `offset` and `scale` must hold one finite
+    number per feature (scales above 0) and `threshold` one finite number above 0 per group."""
+    n = len(FEATURES)
+    for key in ("offset", "scale"):
+        values = d.get(key)
+        if not finite_numbers(values) or len(values) != n:
+            return f"its {key!r} is not {n} finite numbers (one per feature)"
+    if min(d["scale"]) <= 0:
+        return "its 'scale' holds a value <= 0"
+    threshold = d.get("threshold")
+    if not isinstance(threshold, dict) or sorted(threshold) != sorted(GROUPS) or not finite_numbers(list(threshold.values())) or min(threshold.values()) <= 0:
+        return f"its 'threshold' is not one finite number above 0 for each of {', '.join(GROUPS)}"
+    return None

@@ -3,6 +3,7 @@ so a reader (or a resumed job) sees either the old file or the whole new one, ne
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -65,3 +66,12 @@ def atomic_save_npz(path, **arrays) -> None:
 
     with atomic_path(path, ".npz") as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **arrays)
+
+
+def file_sha256(path: Path | str) -> str:
+    """sha256 of a file's bytes, hex, read in blocks (weights and textures are megabytes)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

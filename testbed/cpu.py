@@ -17,10 +17,7 @@ in OpenBLAS's Haswell kernels; torch is left to training and the detectors.
 from __future__ import annotations
 
 import os
-import platform
 import sys
-import warnings
-from pathlib import Path
 
 AVX512_NUMPY = "X86_V4 AVX512_ICL AVX512_SPR"  # numpy 2.4's dispatch targets above x86-64-v3
 SKX = {"avx512f", "avx512cd", "avx512bw", "avx512dq", "avx512vl"}
@@ -49,15 +46,25 @@ AVX512_PINS = {  # only where the CPU has AVX-512: elsewhere those kernels never
 
 
 def cpu_flags() -> set[str]:
-    """The CPU's feature flags from /proc/cpuinfo (empty where there is none, e.g. macOS)."""
+    """The CPU's feature flags from /proc/cpuinfo (empty where there is none, e.g. macOS): the first CPU's line, read
+    without the rest (the file holds one entry per core, slow to generate whole on a large machine at every start)."""
     try:
-        text = Path("/proc/cpuinfo").read_text()
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
     except OSError:
-        return set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            return set(line.split(":", 1)[1].split())
+        pass
     return set()
+
+
+def machine() -> str:
+    """The CPU architecture as platform.machine() names it, without importing platform (milliseconds at every start)."""
+    if hasattr(os, "uname"):
+        return os.uname().machine
+    import platform  # Windows
+
+    return platform.machine()
 
 
 def pins_for(machine: str, flags: set[str]) -> dict[str, str]:
@@ -74,16 +81,20 @@ def pins_for(machine: str, flags: set[str]) -> dict[str, str]:
 
 def pin() -> None:
     """Set pins_for(this machine) before the libraries load; warn where there are none on x86-64 or they come too late."""
-    flags = cpu_flags()
-    pins = pins_for(platform.machine(), flags)
+    flags, arch = cpu_flags(), machine()
+    pins = pins_for(arch, flags)
     if not pins:
-        if platform.machine().lower() in ("x86_64", "amd64") and flags:
+        if arch.lower() in ("x86_64", "amd64") and flags:
+            import warnings
+
             warnings.warn("this CPU lacks AVX2 or FMA: its kernels are unpinned, so runs differ from other machines'", RuntimeWarning, stacklevel=3)
         return  # ARM machines (Apple silicon) run other kernels anyway
     inherited = all(os.environ.get(k) == v for k, v in pins.items())  # e.g. a subprocess of a pinned run
     os.environ.update(pins)
     late = [m for m in ("numpy", "torch", "cv2") if m in sys.modules]
     if late and not inherited:
+        import warnings
+
         warnings.warn(
             f"{', '.join(late)} imported before testbed: its CPU kernels are already chosen, so results may differ from other machines; import testbed first",
             RuntimeWarning,

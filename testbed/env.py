@@ -29,10 +29,14 @@ runs, so an agent trained here is scored here exactly as there.
   `reset()` runs the constructor's `seed` first when one is given, then seeds drawn from the env's generator
   (seeded by `reset(seed=...)`, else from the operating system: unseeded copies in a vector env differ).
   `reset(options={"route": "town1/route1"})` switches the route.
+- Checks: an action that is not of the action space's shape or not finite, a seed that is not a non-negative int,
+  and options other than a route of the env's town raise ValueError saying what was expected; a refused reset
+  changes nothing (everything is checked before the env changes).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 from itertools import count
 
@@ -60,6 +64,7 @@ BEV_CELLS = 64  # the bird's-eye lidar image is BEV_CELLS x BEV_CELLS cells over
 GROUND_Z = 0.1  # m: lidar hits below this are the road, above it something in the way
 TERMINAL = ("completed", "route_deviation", "blocked")  # the Leaderboard's route outcomes; "timeout" truncates
 COST_M = {kind: 100.0 * (1.0 - PENALTY[kind]) for kind in Infraction}  # reward cost of one infraction, in metres
+RESET_OPTIONS = ("route",)  # what reset(options=...) takes
 MARGIN_M = 100.0  # gnss may stray this far past the town's edge before the route-deviation rule ends the episode
 
 
@@ -210,16 +215,13 @@ class TownDrive(gym.Env):
 
     # ---- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        switch = self.checked_reset(seed, options)  # before anything changes: a refused reset leaves the env as it was
         super().reset(seed=seed)
         if seed is None:
             seed = self.next_seed if self.next_seed is not None else int(self.np_random.integers(2**31 - 1))
         self.next_seed = None
-        route = (options or {}).get("route")
-        if route is not None and route != self.route.name:
-            if town_of(route) != town_of(self.route.name):
-                raise ValueError(f"route {route!r} is in another town than {self.route.name!r}: make a new env (the bounds of gnss are the town's)")
-            self.spec_run = replace(self.spec_run, route=route)
-            self.route = self.spec_run.routes()[0]
+        if switch is not None:
+            self.spec_run, self.route = switch
             self.max_steps = timeout_steps(self.route)  # the env truncates here; the spec (wrappers cache it) keeps the first route's
         self.close()  # a world is built for one seed (its vehicles' kinds and paints, the pedestrians' shirts): about 1 s
         self.sim = Simulation(self.route, seed, self.config)
@@ -229,10 +231,36 @@ class TownDrive(gym.Env):
         self.status: str | None = None
         return self.observe(self.obs), self.info()
 
+    def checked_reset(self, seed, options) -> tuple[RunSpec, Route] | None:
+        """The run spec and route that `options` switch to (None: keep this route), once the seed and options are
+        known to be valid; ValueError naming what a reset takes otherwise."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+            raise ValueError(f"reset's seed must be None or a non-negative int, got {seed!r:.60}")
+        if options is None:
+            return None
+        if not isinstance(options, Mapping):
+            raise ValueError(f"reset's options must be None or a dict, got {type(options).__name__}")
+        unknown = sorted(map(str, set(options) - set(RESET_OPTIONS)))
+        if unknown:
+            raise ValueError(f"reset's options has unknown keys {', '.join(unknown)}; valid: {', '.join(RESET_OPTIONS)}")
+        name = options.get("route")
+        if name is not None and not isinstance(name, str):
+            raise ValueError(f"reset's options['route'] must be a route name such as 'town1/route1', got {type(name).__name__} {name!r:.60}")
+        if name is None or name == self.route.name:
+            return None
+        if town_of(name) != town_of(self.route.name):
+            raise ValueError(f"route {name!r} is in another town than {self.route.name!r}: make a new env (the bounds of gnss are the town's)")
+        spec = replace(self.spec_run, route=name)
+        routes = spec.routes()  # ValueError on an unknown route
+        if len(routes) != 1:
+            raise ValueError(f"reset's options['route'] must name one route, got {name!r}")
+        return spec, routes[0]
+
     def step(self, action):
+        control = self.control(action)  # ValueError on an action outside the action space's shape or not finite
         if self.sim is None or self.obs is None:
             raise RuntimeError("call reset() before step()")
-        self.obs = self.sim.step(self.control(action))
+        self.obs = self.sim.step(control)
         new_events = self.criteria.update(self.sim.tick())
         metres = self.criteria.completion.percentage / 100.0 * float(self.route.accum[-1])
         reward = metres - self.metres - sum(COST_M[Infraction(kind)] for kind in new_events)
@@ -256,7 +284,7 @@ class TownDrive(gym.Env):
     # ---- conversions ------------------------------------------------------------------------------
     def control(self, action) -> Control:
         """The action in this env's layout as the contract's Control."""
-        a = np.asarray(action, np.float64).reshape(-1)
+        a = checked_action(action, self.action_space.shape, self.action_layout)
         if self.action_layout == "steer_accel":
             car = self.config.vehicle
             return Control(float(a[0]), max(float(a[1]), 0.0), max(-float(a[1]), 0.0) * car.max_accel / car.max_brake)
@@ -335,6 +363,21 @@ class CameraAttack(gym.ObservationWrapper):
             hit = checked_cameras(call_plugin("attack", self.attack, cams, self.rng), cams)
             observation = {**observation, "cameras": side_by_side(hit) if apart else hit}
         return observation
+
+
+def checked_action(action, shape: tuple[int, ...], layout: str) -> np.ndarray:
+    """An action as float64 numbers of the action space's `shape`, all finite; ValueError naming the expected
+    shape otherwise (a wrong length would index past the action or silently drop its extra values)."""
+    want = f"an action of shape {shape} ({layout.replace('_', ', ')}) of finite numbers"
+    try:
+        a = np.asarray(action, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected {want}, got {type(action).__name__} {action!r:.60}") from None
+    if a.shape != shape:
+        raise ValueError(f"expected {want}, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"expected {want}, got {a.tolist()}")
+    return a
 
 
 def town_of(route: str) -> str:

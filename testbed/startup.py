@@ -7,15 +7,29 @@ kernels pinned (testbed/cpu.py) and finds `ad2testbed/TownDrive-v0` in gymnasium
 `testbed`. It imports nothing but the standard library at start, and it does not import the `testbed` package (a
 second clone run from its own folder still gets its own code); gymnasium imports `testbed.env` only when an env is
 made. After editing this file, rerun the set-up so the copy in site-packages follows.
+
+The pins run the installed project's own testbed/cpu.py, found by file path, never by searching sys.path: a
+`testbed/cpu.py` in a PYTHONPATH folder or the current directory is not run at every start. An editable install
+(`pip install -e .`, the set-up's) finds it in the folder its path file in site-packages names; a wheel install
+finds it beside this copy.
+
+The pins apply to the whole environment, not only to the testbed: every Python program of it (pip, a notebook,
+another project's scripts) starts with them, and they overwrite what the shell set, e.g. OPENBLAS_NUM_THREADS=1
+(one BLAS thread), OPENBLAS_CORETYPE=Haswell, MKL_ENABLE_INSTRUCTIONS=AVX2, ONEDNN_MAX_CPU_ISA=AVX2 and, on AVX-512
+CPUs, NPY_DISABLE_CPU_FEATURES and OPENCV_CPU_DISABLE (testbed/cpu.py lists them all). Numerical code of other
+projects in the same environment then runs single-threaded BLAS and AVX2 kernels; give them an environment of
+their own where that matters.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import os
 import sys
 
 ENV_ID = "ad2testbed/TownDrive-v0"
 ENTRY_POINT = "testbed.env:TownDrive"
+PATH_FILE = "_ad2_testbed.pth"  # written beside this copy by an editable install: the project's folder, one line
+CPU_MODULE = "_ad2_testbed_cpu"  # the private name testbed/cpu.py runs under at start
 
 
 def register(gymnasium) -> None:
@@ -30,6 +44,8 @@ class RegisterOnImport:
     def find_spec(self, name, path=None, target=None):
         if name != "gymnasium":
             return None
+        import importlib.util  # here, not at start: it costs milliseconds that most programs never need
+
         sys.meta_path.remove(self)  # find the real gymnasium with the finders after this one; one registration is enough
         spec = importlib.util.find_spec(name)
         if spec is None or spec.loader is None:
@@ -52,15 +68,33 @@ def register_env() -> None:
         sys.meta_path.insert(0, RegisterOnImport())
 
 
+def project_cpu(site: str) -> str | None:
+    """The installed project's testbed/cpu.py, for this copy in the folder `site`: in the project folder the editable
+    install's path file names, else beside this copy (a wheel install); None where neither holds one."""
+    folders = []
+    try:
+        with open(os.path.join(site, PATH_FILE)) as f:
+            folders = [line.strip() for line in f if line.strip() and not line.startswith(("#", "import"))]
+    except OSError:
+        pass
+    for folder in [*folders, site]:
+        path = os.path.join(folder, "testbed", "cpu.py")
+        if os.path.isfile(path):
+            return path
+    return None
+
+
 def pin_cpu() -> None:
-    """Run testbed/cpu.py (its import sets the pins) from wherever the project is installed, under a private name."""
-    package = importlib.util.find_spec("testbed")
-    if package is None or not package.submodule_search_locations:
+    """Run the installed project's testbed/cpu.py (its import sets the pins), by its file path, under a private name."""
+    path = project_cpu(os.path.dirname(os.path.abspath(__file__)))
+    if path is None:
         return
-    spec = importlib.util.spec_from_file_location("_ad2_testbed_cpu", f"{package.submodule_search_locations[0]}/cpu.py")
-    if spec is None or spec.loader is None:
-        return
-    spec.loader.exec_module(importlib.util.module_from_spec(spec))
+    from importlib.machinery import SourceFileLoader  # cheap: the import system's own, already loaded
+
+    loader = SourceFileLoader(CPU_MODULE, path)
+    module = type(sys)(CPU_MODULE)
+    module.__file__, module.__loader__ = path, loader
+    loader.exec_module(module)
 
 
 def start() -> None:

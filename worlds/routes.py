@@ -13,6 +13,7 @@ from worlds.catalog import load_town, town_seed
 from worlds.geometry import arc_lengths, resample
 from worlds.town import Town
 
+PROG = "python -m worlds.routes"
 N_ROUTES = 10
 PLAN_SPACING = 50.0  # m between sparse global-plan points (as CARLA's downsampled plan)
 
@@ -158,13 +159,13 @@ def route_names(town_name: str) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m worlds.routes", description="List a town's routes.")
+    ap = argparse.ArgumentParser(prog=PROG, description="List a town's routes.")
     ap.add_argument("town", help="town1, town2, town3 or seedN")
     args = ap.parse_args(argv)
     try:
         town_seed(args.town)
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)  # the line every CLI prints (testbed.cli.fail; worlds imports no testbed)
         return 2
     print(f"{'route':<16}{'length m':>10}{'junctions':>11}{'turns':>7}  signals/stops")
     for name in route_names(args.town):

@@ -7,21 +7,32 @@ only what stands on it. Every static thing (buildings, trees, poles, signs, ligh
 into a few textured meshes sharing one atlas. Traffic-light lamps and actors are separate bodies,
 created once and moved (never removed: removeBody leaks shapes). Lidar ray casts use a second client
 with collision shapes only, because TinyRenderer draws collision shapes of bodies without visuals.
+
+The ground image and the atlas are generated once per town into a cache folder (`cache_dir()`), with a digest file
+written beside them; each process checks the cache against it before use and rebuilds a cache that does not match,
+saying so in one line on stderr (`texture_cache_digest` gives the digest a run's provenance can record).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-from functools import lru_cache
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from reports.io import atomic_path
+from reports.io import atomic_path, atomic_write_json, file_sha256
 from worlds.bullet import pb
+from worlds.catalog import load_town
 from worlds.generate import N_FACADES
 from worlds.texture import (
+    ATLAS_SHAPE,
     CELL_GREY,
     CELL_HOUSING,
     CELL_LEAF,
@@ -33,10 +44,19 @@ from worlds.texture import (
     atlas_image,
     cell_uv,
     ground_image,
+    ground_shape,
 )
 from worlds.town import Town
 
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks; parallel first builds then just build twice
+    fcntl = None
+
 TEXTURE_VERSION = "v6"  # bump when town geometry or textures change: caches are keyed on it (v6: the trim fix)
+GROUND, ATLAS = "ground.png", "atlas.png"  # the cached images
+DIGEST_FILE = "digest.json"  # beside them: each image's file and pixel digests, written last when the cache is built
+NOT_BUILT = "not built"
 MAX_VERTS = 6000  # vertices per merged mesh body
 CHUNK = 40.0  # m, side of the cells static geometry is merged in (the unit of view culling)
 LAMP_COLOURS = {"red": (1.0, 0.08, 0.05, 1.0), "yellow": (1.0, 0.8, 0.05, 1.0), "green": (0.1, 1.0, 0.25, 1.0)}
@@ -49,9 +69,149 @@ def cache_dir() -> Path:
     return Path(base)
 
 
-def _write_png(path: Path, rgb: np.ndarray) -> None:
+@dataclass(frozen=True)
+class TextureCache:
+    """A town's cached textures, checked: the ground image (read-only: every scene of the town shares it), the
+    atlas file PyBullet loads by path, and the digest of both images' pixels."""
+
+    folder: Path
+    ground: np.ndarray
+    atlas: Path
+    digest: str
+
+
+def cache_folder(town: Town) -> Path:
+    """The folder of a town's texture cache (keyed on the texture version)."""
+    return cache_dir() / f"{town.name}-{town.seed}-{TEXTURE_VERSION}"
+
+
+def pixel_digest(rgb: np.ndarray) -> str:
+    """sha256 of an image's shape and pixels, hex: the same for the same pixels, whatever PNG encoder stored them."""
+    return hashlib.sha256(f"{rgb.shape}".encode() + np.ascontiguousarray(rgb).tobytes()).hexdigest()
+
+
+def cache_digest(images: dict[str, str]) -> str:
+    """The digest of a whole cache from its images' pixel digests (sha256 of `name digest` lines, in name order)."""
+    return hashlib.sha256("".join(f"{name} {images[name]}\n" for name in sorted(images)).encode()).hexdigest()
+
+
+def fresh_textures(town: Town) -> dict[str, np.ndarray]:
+    """The town's textures as generated from its seed (RGB): what a cache must hold."""
+    ground, _ = ground_image(town, np.random.default_rng([town.seed, 0x6E0]))
+    return {GROUND: ground, ATLAS: atlas_image(np.random.default_rng([town.seed, 0xA71]), N_FACADES)}
+
+
+def read_png(path: Path) -> np.ndarray | None:
+    """An RGB image file, read-only; None if it cannot be decoded."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None
+    rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+    rgb.flags.writeable = False
+    return rgb
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """An RGB image as a PNG file, written atomically."""
     with atomic_path(path, ".png") as tmp:
-        cv2.imwrite(tmp, rgb[:, :, ::-1])
+        if not cv2.imwrite(tmp, rgb[:, :, ::-1]):
+            raise OSError(f"cannot write {path}")
+
+
+def read_cache(folder: Path, town: Town) -> TextureCache | str:
+    """The town's cache in `folder` if each image is the file its digest file recorded when the cache was built
+    (checked before decoding: a damaged PNG is never handed to the decoder) and decodes to the shape the town's
+    textures have; else the reason it is not (NOT_BUILT when there is nothing)."""
+    if not any((folder / name).exists() for name in (GROUND, ATLAS, DIGEST_FILE)):
+        return NOT_BUILT
+    if not (folder / DIGEST_FILE).exists():
+        return f"it has no {DIGEST_FILE} (it was made before caches were checked)"
+    try:
+        recorded = json.loads((folder / DIGEST_FILE).read_text())
+    except (OSError, ValueError) as e:
+        return f"its {DIGEST_FILE} cannot be read ({type(e).__name__})"
+    images, digests = {}, {}
+    for name, shape in ((GROUND, ground_shape(town)), (ATLAS, ATLAS_SHAPE)):
+        entry = recorded.get(name) if isinstance(recorded, dict) else None
+        if not (isinstance(entry, dict) and isinstance(entry.get("file"), str) and isinstance(entry.get("pixels"), str)):
+            return f"its {DIGEST_FILE} records no digests of {name}"
+        if not (folder / name).is_file():
+            return f"{name} is missing"
+        if file_sha256(folder / name) != entry["file"]:
+            return f"{name} is not the file {DIGEST_FILE} recorded (sha256 differs)"
+        rgb = read_png(folder / name)
+        if rgb is None or rgb.shape != shape:
+            return f"{name} does not decode to the town's {shape[1]} x {shape[0]} px"
+        images[name], digests[name] = rgb, entry["pixels"]
+    return TextureCache(folder, images[GROUND], folder / ATLAS, cache_digest(digests))
+
+
+def build_cache(folder: Path, town: Town) -> TextureCache:
+    """Generate the town's textures into `folder`: the images first, then the digest file that vouches for them
+    (each image's file and pixel digests)."""
+    images = fresh_textures(town)
+    recorded = {}
+    for name, rgb in images.items():
+        write_png(folder / name, rgb)
+        rgb.flags.writeable = False
+        recorded[name] = {"file": file_sha256(folder / name), "pixels": pixel_digest(rgb)}
+    atomic_write_json(folder / DIGEST_FILE, recorded)
+    return TextureCache(folder, images[GROUND], folder / ATLAS, cache_digest({name: d["pixels"] for name, d in recorded.items()}))
+
+
+@contextmanager
+def build_lock(folder: Path) -> Iterator[None]:
+    """Hold the cache folder's lock file: processes that start together (a sweep's workers) build a missing cache
+    once, and none reads a half-built one as bad (no lock where the platform has no fcntl)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "a") as f:
+        if fcntl is not None:
+            fcntl.flock(f, fcntl.LOCK_EX)
+        yield  # closing the file releases the lock
+
+
+def file_stamp(folder: Path) -> tuple:
+    """What changes when a cache file is replaced or edited: each file's inode, size and modification time."""
+    stamp = []
+    for name in (GROUND, ATLAS, DIGEST_FILE):
+        try:
+            st = (folder / name).stat()
+            stamp.append((st.st_ino, st.st_size, st.st_mtime_ns))
+        except OSError:
+            stamp.append(None)
+    return tuple(stamp)
+
+
+_CHECKED: dict[Path, tuple[tuple, TextureCache]] = {}  # per process: a checked cache is not decoded again until it changes
+KEEP_CHECKED = 2  # towns whose ground images a process keeps decoded (each is tens of MB)
+
+
+def texture_cache(town: Town) -> TextureCache:
+    """The town's texture cache, checked (shapes and pixel digests) and built, or rebuilt, where it is missing or
+    bad: a rebuild logs one line on stderr and gives the same files as a fresh build."""
+    folder = cache_folder(town)
+    known = _CHECKED.get(folder)
+    if known is not None and known[0] == file_stamp(folder):
+        return known[1]
+    cache = read_cache(folder, town)
+    if not isinstance(cache, TextureCache):
+        with build_lock(folder):
+            cache = read_cache(folder, town)  # another process may have built it while this one waited
+            if not isinstance(cache, TextureCache):
+                if cache != NOT_BUILT:
+                    print(f"rebuilt the texture cache at {folder}: {cache}", file=sys.stderr)
+                cache = build_cache(folder, town)
+    _CHECKED.pop(folder, None)
+    while len(_CHECKED) >= KEEP_CHECKED:
+        _CHECKED.pop(next(iter(_CHECKED)))
+    _CHECKED[folder] = (file_stamp(folder), cache)
+    return cache
+
+
+def texture_cache_digest(town: str | Town) -> str:
+    """The digest of a town's textures (its ground and atlas pixels), from its checked cache: what a run's
+    provenance records so that two runs can be shown to have seen the same world."""
+    return texture_cache(load_town(town) if isinstance(town, str) else town).digest
 
 
 class MeshBuilder:
@@ -102,25 +262,18 @@ class MeshBuilder:
         return ids
 
 
-@lru_cache(maxsize=2)
-def read_ground(path: str) -> np.ndarray:
-    """A cached ground image, decoded once per process (a quarter of a second each time a world is built, as an
-    env's every reset does); read-only, as every scene of the town shares it."""
-    ground = np.ascontiguousarray(cv2.imread(path, cv2.IMREAD_COLOR)[:, :, ::-1])
-    ground.flags.writeable = False
-    return ground
-
-
 class Scene:
     """A town loaded into its own PyBullet DIRECT client."""
 
     def __init__(self, town: Town) -> None:
         self.town = town
+        textures = texture_cache(town)  # first: a cache that cannot be written leaves no PyBullet client open
         self.client = pb.connect(pb.DIRECT)  # what the cameras see
         self.ray_client = pb.connect(pb.DIRECT)  # collision shapes only, for lidar ray casts
-        folder = cache_dir() / f"{town.name}-{town.seed}-{TEXTURE_VERSION}"
-        self._ground(folder)
-        self._static(folder)
+        self.ground = textures.ground  # the ground image (roads, sidewalks, markings); cameras project it, TinyRenderer never draws it
+        self.ground_origin = np.array(town.bounds[:2], dtype=float)
+        self.ground_res = RES
+        self._static(textures.atlas)
         self._colliders()
         self._lamps()
         self.actor_bodies: list[tuple[int, int]] = []  # (render body, ray body)
@@ -132,22 +285,8 @@ class Scene:
         self._actor_pose: list[tuple | None] = []
 
     # ---- static world -------------------------------------------------------------------
-    def _ground(self, folder: Path) -> None:
-        """The ground image (roads, sidewalks, markings); cameras project it, TinyRenderer never draws it."""
-        path = folder / "ground.png"
-        if path.exists():
-            self.ground = read_ground(str(path))
-        else:
-            self.ground, _ = ground_image(self.town, np.random.default_rng([self.town.seed, 0x6E0]))
-            _write_png(path, self.ground)
-        self.ground_origin = np.array(self.town.bounds[:2], dtype=float)
-        self.ground_res = RES
-
-    def _static(self, folder: Path) -> None:
+    def _static(self, atlas: Path) -> None:
         """Merge static geometry into one textured mesh per CHUNK x CHUNK metre cell (for culling)."""
-        atlas = folder / "atlas.png"
-        if not atlas.exists():
-            _write_png(atlas, atlas_image(np.random.default_rng([self.town.seed, 0xA71]), N_FACADES))
         tex = pb.loadTexture(str(atlas), physicsClientId=self.client)
         self.atlas_texture = tex
         cells: dict[tuple[int, int], MeshBuilder] = {}

@@ -9,6 +9,8 @@ from worlds.geometry import arc_lengths, offset
 from worlds.town import JUNCTION_RADIUS, LANE_WIDTH, SIDEWALK_WIDTH, Town
 
 RES = 0.125  # metres per ground-texture pixel
+ATLAS_CELL = 64  # px: the side of each of the atlas's 8 x 8 cells
+ATLAS_SHAPE = (8 * ATLAS_CELL, 8 * ATLAS_CELL, 3)
 JUNCTION_DISC = 9.5  # asphalt radius of a junction
 SHIFT = 3  # OpenCV fixed-point bits for sub-pixel drawing
 
@@ -47,11 +49,16 @@ def _portion(pts, lo, hi):
     return pts[keep]
 
 
+def ground_shape(town: Town) -> tuple[int, int, int]:
+    """(rows, columns, 3) of the town's ground image: its extent at RES m/px."""
+    xmin, ymin, xmax, ymax = town.bounds
+    return int(np.ceil((ymax - ymin) / RES)), int(np.ceil((xmax - xmin) / RES)), 3
+
+
 def ground_image(town: Town, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """RGB image of the whole town's ground at RES m/px (row index grows with +y), and its origin."""
-    xmin, ymin, xmax, ymax = town.bounds
-    w = int(np.ceil((xmax - xmin) / RES))
-    h = int(np.ceil((ymax - ymin) / RES))
+    xmin, ymin = town.bounds[:2]
+    h, w, _ = ground_shape(town)
     origin = np.array([xmin, ymin])
     noise = rng.normal(0.0, 6.0, (h // 8, w // 8, 1)).astype(np.float32)
     noise = cv2.resize(noise, (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
@@ -97,8 +104,8 @@ def ground_image(town: Town, rng: np.random.Generator) -> tuple[np.ndarray, np.n
 
 def atlas_image(rng: np.random.Generator, n_facades: int) -> np.ndarray:
     """Texture atlas (8x8 cells of 64 px): facades with windows, then flat colours for props."""
-    cell = 64
-    img = np.zeros((8 * cell, 8 * cell, 3), np.uint8)
+    cell = ATLAS_CELL
+    img = np.zeros(ATLAS_SHAPE, np.uint8)
     hues = [
         (196, 180, 150),
         (170, 90, 70),

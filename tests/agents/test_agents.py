@@ -1,5 +1,6 @@
 """Learned agents: one training step works, weights load from safetensors only, bad weights fail clearly."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -342,3 +343,59 @@ def test_validation_reports_the_corridor_recall_of_the_density_head(shards):
     assert full["corridor_recall"] == 1.0 and np.isclose(full["corridor_precision"], there.mean())
     assert empty["corridor_recall"] == 0.0 and "corridor" in empty and np.isfinite(empty["total"])
     assert full["near_recall"] == 1.0 and np.isclose(full["near_precision"], near.mean()) and empty["near_recall"] == 0.0
+
+
+def test_the_shipped_ghost_bank_passes_its_checks():
+    from attacks.snal import GHOST_CLASSES, load_bank
+
+    bank = load_bank()
+    assert len(bank) == 160 and {kind for *_, kind in bank} == set(GHOST_CLASSES)
+    assert all(rgb.dtype == np.uint8 and rgb.shape[:2] == mask.shape and mask.any() for rgb, mask, _ in bank)
+
+
+def damaged_banks(tmp_path) -> list[tuple[Path, str]]:
+    """Copies of the shipped ghost bank, each damaged one way, with what the refusal says."""
+    from attacks.snal import BANK
+
+    whole = BANK.read_bytes()
+    with np.load(BANK) as z:
+        arrays = {k: z[k] for k in z.files}
+    cases = {
+        "truncated": (whole[: len(whole) // 2], "cannot be read (File is not a zip file)"),
+        "no_rgb7": ({k: v for k, v in arrays.items() if k != "rgb7"}, "its rgb7 is not a uint8 (h, w, 3) image"),
+        "cut_mask": ({**arrays, "mask3": arrays["mask3"][:2]}, "its mask3 is not a 0/1 uint8 mask"),
+        "grey": ({**arrays, "rgb0": arrays["rgb0"][..., 0]}, "its rgb0 is not a uint8 (h, w, 3) image"),
+        "no_count": ({k: v for k, v in arrays.items() if k != "count"}, "its 'count' is not a positive integer"),
+        "bad_class": ({**arrays, "classes": np.array(["tree"] * len(arrays["classes"]))}, "its 'classes' is not 160 names of vehicle"),
+    }
+    out = []
+    for name, (content, mentions) in cases.items():
+        path = tmp_path / f"{name}.npz"
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            np.savez(path, **content)
+        out.append((path, mentions))
+    return out
+
+
+def test_a_damaged_ghost_bank_is_one_line_naming_its_rebuild_command(tmp_path):
+    from attacks.snal import GhostBankError, load_bank
+
+    for path, mentions in damaged_banks(tmp_path):
+        with pytest.raises(GhostBankError, match=re.escape(mentions)) as e:
+            load_bank(path)
+        assert str(e.value).startswith(f"ghost bank {path} ") and str(e.value).endswith("rebuild it with: python -m agents.ghost_bank")
+
+
+def test_a_truncated_ghost_bank_stops_a_snal_run_with_one_line_exit_2(tmp_path, monkeypatch, capsys):
+    import attacks.snal
+    from testbed import route
+
+    path, _ = damaged_banks(tmp_path)[0]
+    monkeypatch.setattr(attacks.snal, "BANK", path)
+    status = route.main(["--route", "town1/smoke", "--traffic", "none", "--attack", "snal", "--out", str(tmp_path / "run")])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    reason = "cannot be read (File is not a zip file); rebuild it with: python -m agents.ghost_bank"
+    assert status == 2 and lines == [f"python -m testbed.route: error: ghost bank {path} {reason}"]
+    assert not (tmp_path / "run" / "result.json").exists()

@@ -1,6 +1,9 @@
 """The rig consistency check: its geometry is the simulator's rig, a rendered frame's overlaps agree, tampering
 with one camera breaks them, and a flagged frame's P(benign) falls past the gate's threshold."""
 
+import json
+import re
+
 import numpy as np
 import pytest
 
@@ -64,7 +67,7 @@ def test_the_fit_flags_the_benign_tail_and_tampering_and_round_trips(frames, tmp
     sticker = Sticker(1, size=0.5)
     assert check.margin(features(prev[None], sticker(cur, rng)[None]))[0] > 1
     path = tmp_path / "rig.json"
-    path.write_text(__import__("json").dumps(check.to_json()))
+    path.write_text(json.dumps(check.to_json()))
     again = RigCheck.load(path)
     assert np.array_equal(again.margin(benign), check.margin(benign))
 
@@ -116,3 +119,54 @@ def test_a_far_walker_seen_by_one_view_of_a_standing_car_is_not_a_frozen_camera(
     frozen[2] = prev[2]
     moving = pair_features(prev, frozen)
     assert moving[FEATURES.index("right_motion")] >= 0.05 and moving[FEATURES.index("left_motion")] == 0.0
+
+
+def test_the_shipped_rig_check_passes_its_load_checks():
+    check = RigCheck.load()
+    assert check.offset.shape == check.scale.shape == (len(FEATURES),) and set(check.threshold) == set(GROUPS)
+
+
+@pytest.mark.parametrize(
+    "damage, mentions",
+    [
+        (lambda d: d.update(offset=d["offset"][:1]), "'offset' is not 38 finite numbers"),  # once: 4 false alarms on a clean drive
+        (lambda d: d.update(scale=d["scale"] + [1.0]), "'scale' is not 38 finite numbers"),
+        (lambda d: d["offset"].__setitem__(3, float("nan")), "'offset' is not 38 finite numbers"),
+        (lambda d: d["offset"].__setitem__(3, "1.0"), "'offset' is not 38 finite numbers"),
+        (lambda d: d["scale"].__setitem__(0, 0.0), "'scale' holds a value <= 0"),
+        (lambda d: d["threshold"].pop("motion"), "'threshold' is not one finite number above 0 for each of mean, block, motion"),
+        (lambda d: d["threshold"].update(mean=-1.0), "'threshold' is not one finite number above 0"),
+        (lambda d: d.update(threshold=[1.0, 1.0, 1.0]), "'threshold' is not one finite number above 0"),
+    ],
+)
+def test_a_damaged_rig_check_is_refused_with_its_refit_command(tmp_path, damage, mentions):
+    from detectors.rig import CHECK_FILE, FIT_COMMAND
+
+    d = json.loads(CHECK_FILE.read_text())
+    damage(d)
+    path = tmp_path / "rig.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=re.escape(mentions)) as e:
+        RigCheck.load(path)
+    assert str(e.value).endswith(f"refit with: {FIT_COMMAND}") and "\n" not in str(e.value)
+
+
+def test_a_rig_check_that_is_not_an_object_is_refused(tmp_path):
+    path = tmp_path / "rig.json"
+    path.write_text("[1]")
+    with pytest.raises(ValueError, match="has other features than this version's"):
+        RigCheck.load(path)
+
+
+def test_ad2_with_a_cut_rig_check_does_not_load(tmp_path):
+    """The detector refuses the cut file (one line, a DetectorLoadError every CLI reports with exit 2) instead of
+    flagging clean frames with it."""
+    from detectors import DetectorLoadError
+    from detectors.ad2 import AD2
+    from detectors.rig import CHECK_FILE
+
+    d = json.loads(CHECK_FILE.read_text())
+    path = tmp_path / "rig.json"
+    path.write_text(json.dumps({**d, "offset": d["offset"][:1]}))
+    with pytest.raises(DetectorLoadError, match="is damaged: its 'offset' is not 38 finite numbers"):
+        AD2(rig=path)

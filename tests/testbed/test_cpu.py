@@ -1,5 +1,6 @@
 """The project pins every library's CPU code path to AVX2 before they load (the same seed, the same run on any machine)."""
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -56,3 +57,52 @@ def test_no_pins_where_the_kernels_cannot_run():
     zen4 = avx2 | SKX | {"avx512ifma", "avx512vbmi", "avx512_vnni", "avx512_vbmi2", "avx512_bitalg", "avx512_vpopcntdq"}
     assert pins_for("x86_64", zen4)["OPENCV_CPU_DISABLE"] == "AVX512F,AVX512-COMMON,AVX512-SKX,AVX512-CLX,AVX512-CNL,AVX512-ICL"
     assert pins_for("x86_64", zen4 | {"avx_vnni"})["OPENCV_CPU_DISABLE"].endswith("AVX512-ICL,AVX_VNNI")  # Sapphire Rapids
+
+
+installed = pytest.mark.skipif(
+    importlib.util.find_spec("_ad2_testbed_startup") is None, reason="the project is not installed (pip install -r requirements.txt)"
+)
+
+
+def unpinned_env(**extra) -> dict[str, str]:
+    """This process's environment without the pins (a shell that never ran the project), plus `extra`."""
+    return {**{k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS and k != "OPENCV_CPU_DISABLE"}, **extra}
+
+
+@installed
+def test_the_start_up_hook_runs_the_projects_cpu_py_not_one_on_pythonpath(tmp_path):
+    """A folder on PYTHONPATH with its own testbed/cpu.py once had that file run at every Python start, pip's
+    included; the hook runs the installed project's file by its path, so the pins still come from it."""
+    (tmp_path / "testbed").mkdir()
+    (tmp_path / "testbed" / "cpu.py").write_text("print('the other testbed/cpu.py ran')\n")
+    code = "import os; print(os.environ.get('OPENBLAS_CORETYPE'))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=unpinned_env(PYTHONPATH=str(tmp_path)), cwd=tmp_path)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    pinned = "avx2" in cpu_flags() and "fma" in cpu_flags()
+    assert out.stdout.split() == ["Haswell" if pinned else "None"]
+
+
+@installed
+def test_the_start_up_hook_loads_no_heavy_module():
+    """Every Python start of the environment pays for the hook: it imports no platform, pathlib, re or importlib.util
+    (together about 15 ms a start)."""
+    code = "import sys; print(sorted(m for m in ('platform', 'pathlib', 're', 'importlib.util') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=unpinned_env())
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_the_projects_cpu_py_is_found_from_the_installed_copys_folder(tmp_path):
+    """An editable install's path file names the project folder; a wheel install has the package beside the copy."""
+    from testbed.startup import PATH_FILE, project_cpu
+
+    site, project = tmp_path / "site-packages", tmp_path / "project"
+    (project / "testbed").mkdir(parents=True)
+    (project / "testbed" / "cpu.py").write_text("")
+    site.mkdir()
+    assert project_cpu(str(site)) is None
+    (site / PATH_FILE).write_text(f"{project}\n")
+    assert project_cpu(str(site)) == str(project / "testbed" / "cpu.py")
+    (site / PATH_FILE).unlink()
+    (site / "testbed").mkdir()
+    (site / "testbed" / "cpu.py").write_text("")
+    assert project_cpu(str(site)) == str(site / "testbed" / "cpu.py")

@@ -1,5 +1,6 @@
 """The Gymnasium environment: Gymnasium's own checker, vectorised copies, and scores equal to testbed.route's."""
 
+import re
 import warnings
 
 import gymnasium as gym
@@ -209,3 +210,66 @@ def test_stable_baselines3_checker_passes_on_the_image_layout():
         assert not [str(w.message) for w in caught]
     finally:
         env.close()
+
+
+@pytest.fixture(scope="module")
+def small_env():
+    """An env that is never reset (so none of its checks can be hidden by a world): actions and resets are checked first."""
+    from testbed.env import TownDrive
+
+    return TownDrive(route="town1/smoke", traffic="none", width=64, height=48)
+
+
+@pytest.mark.parametrize(
+    "action, mentions",
+    [
+        (np.zeros(2), "got shape (2,)"),
+        (np.zeros(5), "got shape (5,)"),  # its extra values were once dropped without a word
+        (np.zeros((1, 3)), "got shape (1, 3)"),
+        ([0.0, 0.5, float("nan")], "got [0.0, 0.5, nan]"),
+        ([0.0, float("inf"), 0.0], "got [0.0, inf, 0.0]"),
+        ("abc", "got str 'abc'"),
+        ({"steer": 0.0}, "got dict"),
+    ],
+)
+def test_an_action_off_the_action_space_is_a_value_error_naming_its_shape(small_env, action, mentions):
+    with pytest.raises(ValueError, match=r"expected an action of shape \(3,\) \(steer, throttle, brake\) of finite numbers") as e:
+        small_env.step(action)
+    assert mentions in str(e.value)
+
+
+def test_a_steer_accel_action_must_have_two_values():
+    from testbed.env import TownDrive
+
+    env = TownDrive(route="town1/smoke", traffic="none", width=64, height=48, actions="steer_accel")
+    with pytest.raises(ValueError, match=r"shape \(2,\) \(steer, accel\).*got shape \(3,\)"):
+        env.step(np.zeros(3))
+    with pytest.raises(RuntimeError, match="call reset"):  # a valid action on an env never reset
+        env.step(np.zeros(2, np.float32))
+
+
+def env_state(env) -> tuple:
+    """What a reset may change before it builds a world: the route, its spec and time limit, the seeds."""
+    rng = env._np_random
+    return (env.route.name, env.spec_run, env.max_steps, env.next_seed, env.sim, None if rng is None else rng.bit_generator.state)
+
+
+@pytest.mark.parametrize(
+    "kwargs, mentions",
+    [
+        ({"options": {"route": 123}}, "options['route'] must be a route name"),
+        ({"options": {"route": "town1/nope"}}, "unknown route 'town1/nope'"),
+        ({"options": {"route": "town2/route0"}}, "is in another town"),
+        ({"options": {"route": "town1/route1,town1/route2"}}, "must name one route"),
+        ({"options": {"route": "town1/route1", "lighting": "dusk"}}, "unknown keys lighting; valid: route"),
+        ({"options": ["town1/route1"]}, "options must be None or a dict, got list"),
+        ({"seed": -1, "options": {"route": "town1/route1"}}, "seed must be None or a non-negative int, got -1"),
+        ({"seed": 2.5}, "seed must be None or a non-negative int, got 2.5"),
+    ],
+)
+def test_a_refused_reset_changes_nothing(small_env, kwargs, mentions):
+    """Every seed and option is checked before the env changes: a refused reset leaves no half-switched route."""
+    before = env_state(small_env)
+    with pytest.raises(ValueError, match=re.escape(mentions)):
+        small_env.reset(**kwargs)
+    assert env_state(small_env) == before

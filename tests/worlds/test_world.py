@@ -1,4 +1,6 @@
-"""Town and route generation: determinism, the named routes' targets, waypoint spacing."""
+"""Town and route generation: determinism, the named routes' targets, waypoint spacing; the texture cache."""
+
+import json
 
 import numpy as np
 import pytest
@@ -116,3 +118,111 @@ def test_no_sign_post_or_light_mast_stands_on_a_lane(name):
     pts = np.concatenate([lane.points for lane in town.lanes])
     posts = [p for p in town.props if p.kind in ("sign", "mast")]
     assert posts and min(float(np.min(np.hypot(pts[:, 0] - p.x, pts[:, 1] - p.y))) for p in posts) >= 2.5
+
+
+@pytest.fixture
+def tiny_textures(tmp_path, monkeypatch):
+    """A cache folder of its own (AD2_CACHE) holding small stand-in textures, so each rebuild is instant."""
+    from worlds import scene
+
+    rng = np.random.default_rng(0)
+    images = {scene.GROUND: rng.integers(0, 256, (24, 40, 3), dtype=np.uint8), scene.ATLAS: rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)}
+    monkeypatch.setenv("AD2_CACHE", str(tmp_path))
+    monkeypatch.setattr(scene, "fresh_textures", lambda town: {k: v.copy() for k, v in images.items()})
+    monkeypatch.setattr(scene, "ground_shape", lambda town: images[scene.GROUND].shape)
+    monkeypatch.setattr(scene, "ATLAS_SHAPE", images[scene.ATLAS].shape)
+    monkeypatch.setattr(scene, "_CHECKED", {})
+    return scene
+
+
+def resize(path, size=(10, 6)):
+    import cv2
+
+    cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), size))
+
+
+def repaint(path):
+    import cv2
+
+    im = cv2.imread(str(path))
+    im[0, 0] ^= 255
+    cv2.imwrite(str(path), im)
+
+
+@pytest.mark.parametrize(
+    "damage, reason",
+    [
+        (lambda f: resize(f / "ground.png"), "ground.png is not the file digest.json recorded"),
+        (lambda f: (f / "ground.png").write_bytes((f / "ground.png").read_bytes()[:200]), "ground.png is not the file digest.json recorded"),
+        (lambda f: repaint(f / "atlas.png"), "atlas.png is not the file digest.json recorded"),
+        (lambda f: (f / "atlas.png").unlink(), "atlas.png is missing"),
+        (lambda f: (f / "digest.json").unlink(), "it has no digest.json (it was made before caches were checked)"),
+        (lambda f: (f / "digest.json").write_text("{"), "its digest.json cannot be read"),
+        (lambda f: (f / "digest.json").write_text("{}"), "its digest.json records no digests of ground.png"),
+    ],
+)
+def test_a_damaged_texture_cache_is_rebuilt_with_one_line(tiny_textures, town1, capsys, damage, reason):
+    scene = tiny_textures
+    first = scene.texture_cache(town1)
+    assert capsys.readouterr().err == ""  # a first build is silent
+    files = {p.name: p.read_bytes() for p in first.folder.iterdir() if not p.name.startswith(".")}
+    damage(first.folder)
+    again = scene.texture_cache(town1)
+    err = capsys.readouterr().err
+    assert err.startswith(f"rebuilt the texture cache at {first.folder}: {reason}") and err.count("\n") == 1, err
+    assert {p.name: p.read_bytes() for p in first.folder.iterdir() if not p.name.startswith(".")} == files
+    assert again.digest == first.digest and np.array_equal(again.ground, first.ground)
+    scene._CHECKED.clear()  # a new process: the rebuilt cache passes its checks as it is
+    assert scene.texture_cache(town1).digest == first.digest and capsys.readouterr().err == ""
+
+
+def test_a_wrong_size_texture_with_a_matching_digest_file_is_rebuilt(tiny_textures, town1, capsys):
+    """The decoded shape is checked too: a digest file rewritten for a resized image does not vouch for it."""
+    scene = tiny_textures
+    folder = scene.texture_cache(town1).folder
+    resize(folder / "ground.png")
+    recorded = json.loads((folder / "digest.json").read_text())
+    recorded["ground.png"]["file"] = scene.file_sha256(folder / "ground.png")
+    (folder / "digest.json").write_text(json.dumps(recorded))
+    scene.texture_cache(town1)
+    assert capsys.readouterr().err.endswith("ground.png does not decode to the town's 40 x 24 px\n")
+
+
+def test_the_texture_digest_is_of_the_pixels_and_names_the_town(tiny_textures, town1, monkeypatch):
+    scene = tiny_textures
+    digest = scene.texture_cache_digest("town1")
+    assert digest == scene.texture_cache_digest(town1) and len(digest) == 64
+    monkeypatch.setattr(scene, "_CHECKED", {})
+    (scene.cache_folder(town1) / "digest.json").unlink()
+    original = scene.fresh_textures
+    monkeypatch.setattr(scene, "fresh_textures", lambda town: {k: v ^ 1 for k, v in original(town).items()})
+    assert scene.texture_cache_digest("town1") != digest  # other pixels, another digest
+
+
+def test_a_rebuilt_town_cache_is_byte_identical_to_a_fresh_build(tmp_path, monkeypatch, town1, capsys):
+    """The real town1 textures: a copy of the machine's cache (built fresh where there is none, as any scene of town1
+    would) with its ground cut to another size is rebuilt to the same files, digest and pixels."""
+    from worlds import scene
+
+    fresh = scene.texture_cache(town1)
+    files = {name: (fresh.folder / name).read_bytes() for name in (scene.GROUND, scene.ATLAS, scene.DIGEST_FILE)}
+    monkeypatch.setenv("AD2_CACHE", str(tmp_path))
+    monkeypatch.setattr(scene, "_CHECKED", {})
+    folder = scene.cache_folder(town1)
+    folder.mkdir(parents=True)
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    resize(folder / scene.GROUND, (400, 300))
+    capsys.readouterr()
+    rebuilt = scene.texture_cache(town1)
+    assert capsys.readouterr().err.startswith(f"rebuilt the texture cache at {folder}: ground.png is not the file")
+    assert {name: (folder / name).read_bytes() for name in files} == files
+    assert rebuilt.digest == fresh.digest and np.array_equal(rebuilt.ground, fresh.ground)
+    assert rebuilt.ground.shape == scene.ground_shape(town1) and not rebuilt.ground.flags.writeable
+
+
+def test_the_routes_cli_prefixes_its_error_with_its_name(capsys):
+    from worlds.routes import PROG, main
+
+    assert main(["nope"]) == 2
+    assert capsys.readouterr().err == f"{PROG}: error: unknown town 'nope'; valid: town1, town2, town3, seedN (N a non-negative integer)\n"
