@@ -9,6 +9,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+WRITE_FAILED = 3  # exit status: a run was driven (its summary printed) but its outputs could not all be written
+RESULT_FILES = ("result.json", "summary.json")  # what a finished run leaves in its folder
+
 
 class UsageError(ValueError):
     """Bad input: reported as one line on stderr with exit status 2 (a ValueError to library callers, e.g. the Gymnasium env)."""
@@ -58,3 +61,29 @@ def writable_dir(path: Path) -> Path:
     except OSError as e:
         raise UsageError(f"output folder {str(path)!r} is not writable ({e.strerror or e})") from None
     return path
+
+
+def check_fresh(folder: Path, *subfolders: str) -> None:
+    """UsageError if `folder` (or one of its `subfolders`) already holds a finished run's results: a new run never
+    overwrites one."""
+    for where in (folder, *(folder / sub for sub in subfolders)):
+        for name in RESULT_FILES:
+            if (where / name).exists():
+                raise UsageError(f"{str(where)!r} already holds a run ({name}); give a new --out folder (nothing was overwritten)")
+
+
+def new_dir(path: Path) -> Path:
+    """Create a new, writable folder at `path`, or at path-2, path-3, ... where that is taken; each is created
+    exclusively, so two runs started in the same second never share a folder. UsageError if none can be made."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for k in range(1, 1000):
+            candidate = path if k == 1 else path.with_name(f"{path.name}-{k}")
+            try:
+                candidate.mkdir()
+            except FileExistsError:
+                continue
+            return writable_dir(candidate)
+    except OSError as e:
+        raise UsageError(f"output folder {str(path)!r} cannot be made ({e.strerror or e})") from None
+    raise UsageError(f"output folder {str(path)!r} and 998 more with its name are taken; give --out")

@@ -1,6 +1,8 @@
 """`python -m testbed.rerun PATH/result.json [--out DIR]`: drive a run again from its record alone and say whether
 the new result equals the old one (minus wall-clock and provenance keys). Exit 0 identical, 1 different (naming the
-first key that differs), 2 bad input. This is how a reader checks a published number against the code."""
+first key that differs), 2 bad input, 3 the new run's outputs could not be written. This is how a reader checks a
+published number against the code. A record may come from anyone: it is checked whole before anything runs, and
+names registered plugins only, unless the user passes --trust-plugins."""
 
 from __future__ import annotations
 
@@ -9,27 +11,31 @@ import sys
 import time
 from pathlib import Path
 
-from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
 from testbed.plugins import PluginLoadError
-from testbed.record import changed_learned_files
+from testbed.record import Record, changed_learned_files, check_record
 from testbed.runner import run_route, without_wall_clock
-from testbed.runspec import RunSpec
 from testbed.sweep import run_name
 
 PROG = "python -m testbed.rerun"
 
 
-def read_record(path: Path) -> dict:
-    """A result.json as a dict with a run spec; UsageError naming what is wrong."""
+def read_record(path: Path, *, trust_plugins: bool = False) -> Record:
+    """A result.json, checked (testbed.record.check_record); UsageError naming the file and what is wrong with it."""
     try:
-        record = json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except OSError as e:
         raise UsageError(f"cannot read {str(path)!r} ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{str(path)!r} is not valid JSON (it is not UTF-8 text)") from None
+    except RecursionError:
+        raise UsageError(f"{str(path)!r} is nested too deep to be a result.json") from None
     except ValueError as e:
         raise UsageError(f"{str(path)!r} is not valid JSON ({e})") from None
-    if not isinstance(record, dict) or "spec" not in record:
-        raise UsageError(f"{str(path)!r} records no run spec: it is not a result.json, or it was written before results recorded their spec")
-    return record
+    try:
+        return check_record(data, trust_plugins=trust_plugins)
+    except UsageError as e:
+        raise UsageError(f"{str(path)!r}: {e}") from None
 
 
 def changed_files(recorded: dict) -> list[str]:
@@ -82,36 +88,51 @@ def value_at(result, path: tuple):
 def main(argv=None) -> int:
     p = Parser(prog=PROG, description="Rerun a run from its result.json and say whether the new result is identical.")
     p.add_argument("record", help="a result.json written by testbed.route or testbed.sweep")
-    p.add_argument("--out", default=None, help="folder for the new run (default: a new folder under runs/)")
+    p.add_argument("--out", default=None, help="new folder for the new run (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument(
+        "--trust-plugins",
+        action="store_true",
+        help="let the record name a user's agent, attack or detector (path/to/file.py:Class, package.module:Class): "
+        "its code is imported and run, so only for a record you trust",
+    )
     args = p.parse_args(argv)
     try:
-        old = read_record(Path(args.record))
-        spec = RunSpec.from_record(old["spec"])
+        old = read_record(Path(args.record), trust_plugins=args.trust_plugins)
+        if args.out:
+            check_fresh(Path(args.out))
+        spec = old.spec
         route = spec.routes()[0]
         agent = spec.make_agent()
         detector = spec.make_detector()
         config = spec.sim_config()
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = writable_dir(Path(args.out) if args.out else Path("runs") / f"rerun-{stamp}-{run_name(spec, agent.name)}")
+        out = writable_dir(Path(args.out)) if args.out else new_dir(Path("runs") / f"rerun-{stamp}-{run_name(spec, agent.name)}")
     except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:
         return fail(PROG, str(e))
-    for line in changed_files(old.get("learned_files", {})):
+    for line in changed_files(old.learned_files):
         print(f"{PROG}: note: {line}: the rerun loads the file here, so it will likely differ", file=sys.stderr)
-    from testbed.route import write_run
+    from testbed.route import interrupt_status, write_run
 
     log = run_route(
         agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout, spec=spec.record(route.name)
     )
-    write_run(out, log)
+    try:
+        write_run(out, log)
+    except OSError as e:
+        print(f"{PROG}: error: the run was driven but its outputs could not be written to {out} ({e.strerror or e}); nothing compared", file=sys.stderr)
+        return WRITE_FAILED
     new = json.loads((out / "result.json").read_text())  # as written, so numbers compare as JSON, not numpy scalars
     if new["status"] == "interrupted":
-        print(f"{PROG}: interrupted at frame {new['frames']}; nothing compared", file=sys.stderr)
-        return 130
-    added = [k for k in new if k not in old]
+        print(f"{PROG}: interrupted at frame {new['frames']}; the new run was written to {out}; nothing compared", file=sys.stderr)
+        return interrupt_status(log)
+    added = [k for k in new if k not in old.result]
     if added:  # a newer version records more; every number the record holds must still come out the same
         print(f"{PROG}: note: the new result also has {', '.join(added)}, which the record predates; those are not compared", file=sys.stderr)
-    key = first_difference(without_wall_clock(old), without_wall_clock(new))
+    seen = old.result.get("provenance", {}).get("texture_cache") if isinstance(old.result.get("provenance"), dict) else None
+    if seen is not None and seen != new["provenance"]["texture_cache"]:
+        print(f"{PROG}: note: the town's textures differ from the record's (texture_cache digest), so the images differ", file=sys.stderr)
+    key = first_difference(without_wall_clock(old.result), without_wall_clock(new))
     r = new
     print(
         f"{r['agent']} on {r['route']} seed {r['seed']}: DS {r['driving_score']:.2f}, R {r['route_completion']:.2f}, "
@@ -120,7 +141,7 @@ def main(argv=None) -> int:
     if key is None:
         print(f"identical to {args.record} (every key but wall-clock and provenance)")
         return 0
-    print(f"differs from {args.record}: first at {key_name(key)} (recorded {value_at(old, key)!r:.200}, now {value_at(new, key)!r:.200})")
+    print(f"differs from {args.record}: first at {key_name(key)} (recorded {value_at(old.result, key)!r:.200}, now {value_at(new, key)!r:.200})")
     return 1
 
 

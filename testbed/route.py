@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from contextlib import nullcontext
@@ -13,11 +14,13 @@ from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
 from reports.video import RunVideo, VideoError, check_encoder
-from testbed.cli import Parser, UsageError, fail, writable_dir
+from testbed.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
+from testbed.criteria import route_timeout
 from testbed.plugins import PluginLoadError
 from testbed.runner import RunLog, run_route
-from testbed.runspec import add_run_arguments, slug, spec_from_args
+from testbed.runspec import RunSpec, add_run_arguments, slug, spec_from_args
 from testbed.scoring import aggregate
+from testbed.vehicle import DT
 from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import load_route
@@ -43,7 +46,8 @@ def add_video_arguments(p: Parser) -> None:
 
 
 def check_video_arguments(args, folder: Path) -> None:
-    """UsageError or VideoError (one line) before any run when --video cannot work."""
+    """UsageError or VideoError (one line) before any run when --video cannot work (`folder`: where to try the
+    encoder; an existing folder, so the check makes none)."""
     if args.video_every < 1:
         raise UsageError(f"--video-every must be >= 1, got {args.video_every}")
     if args.video:
@@ -64,7 +68,8 @@ def run_video(folder: Path, route_name: str, *, camera_shape: tuple[int, int], e
 
 
 def write_run(out: Path, log: RunLog) -> None:
-    """result.json, trace.npz and the three PNGs of one route run (each written atomically)."""
+    """result.json, trace.npz and the three PNGs of one route run, in that order, each written atomically (OSError
+    when one cannot be: the files before it are complete)."""
     r = log.result
     atk = "" if r["attack"]["name"] == "none" else f", {r['attack']['name']} d={r['attack']['interval']}"
     ended = f" ({r['status']} at frame {r['frames']})" if r["status"] in FAULT_STATUSES else ""
@@ -73,6 +78,7 @@ def write_run(out: Path, log: RunLog) -> None:
         f"{r['agent']}{gate} on {r['route']} (seed {r['seed']}, traffic {r['traffic']}{atk}): "
         f"DS {r['driving_score']:.1f}, R {r['route_completion']:.1f}, P {r['infraction_penalty']:.3f}{ended}"
     )
+    atomic_write_json(out / "result.json", r)  # first: the drive's numbers survive a figure that cannot be written
     atomic_save_npz(out / "trace.npz", **log.trace)
     lane_deviation_png(
         out / "lane_deviation.png",
@@ -88,7 +94,6 @@ def write_run(out: Path, log: RunLog) -> None:
     driven = np.stack([log.trace["x"], log.trace["y"]], axis=1)
     trajectory_png(out / "trajectory.png", lanes, buildings, route=waypoints, driven=driven, title=title, infractions=r["infractions"])
     cameras_png(out / "cameras.png", log.snapshots, f"{r['agent']}{gate} on {r['route']}")
-    atomic_write_json(out / "result.json", r)  # last: its presence means the run is complete
 
 
 def summary_lines(r: dict) -> list[str]:
@@ -163,23 +168,60 @@ def fault_line(log: RunLog, spec) -> str:
     )
 
 
+def existing_ancestor(path: Path) -> Path:
+    """The nearest folder of `path` and its parents that exists (where a check can write a probe without making one)."""
+    path = path.absolute()
+    while not path.is_dir() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_attack_start(spec: RunSpec, routes: list) -> None:
+    """UsageError when the attack would start past the last frame a route can last (its timeout): no frame would be attacked."""
+    if spec.attack == "none":
+        return
+    for route in routes:
+        last = int(route_timeout(route) / DT)
+        if spec.attack_start > last:
+            raise UsageError(f"--attack-start {spec.attack_start} is past the end of {route.name}: it times out by frame {last}, so no frame would be attacked")
+
+
+def interrupt_line(log: RunLog, folder: Path) -> str:
+    """The line for a route a Ctrl-C or SIGTERM ended."""
+    by = "Ctrl-C" if log.interrupted_by in (None, signal.SIGINT) else signal.Signals(log.interrupted_by).name
+    r = log.result
+    return f"{PROG}: interrupted at frame {r['frames']} on {r['route']} by {by}; the route was scored as driven so far and written to {folder}"
+
+
+def interrupt_status(log: RunLog) -> int:
+    """The exit status of a run a signal ended: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)."""
+    return 128 + int(log.interrupted_by or signal.SIGINT)
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     spec = spec_from_args(args)
     try:
         routes = spec.routes()
+        spec.check()
+        check_attack_start(spec, routes)
+        folders = [route.name.replace("/", "_") for route in routes] if len(routes) > 1 else []
+        if args.out:
+            check_fresh(Path(args.out), *folders)
+        check_video_arguments(args, existing_ancestor(Path(args.out or "runs")))
         agent = spec.make_agent()
         detector = spec.make_detector()
         config = spec.sim_config()
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = Path(args.out) if args.out else Path("runs") / slug(f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}")
-        writable_dir(out)
-        check_video_arguments(args, out)
+        name = slug(f"{stamp}-{agent.name}-{spec.route_names()[0].replace('/', '_')}-s{spec.seed}")
+        out = writable_dir(Path(args.out)) if args.out else new_dir(Path("runs") / name)
+        for sub in folders:
+            writable_dir(out / sub)
     except (ValueError, UsageError, PluginLoadError, FileNotFoundError, VideoError) as e:
         return fail(PROG, str(e))
     results, status = [], 0
     for route in routes:
-        folder = out if len(routes) == 1 else writable_dir(out / route.name.replace("/", "_"))
+        folder = out / route.name.replace("/", "_") if folders else out
         with run_video(folder, route.name, camera_shape=(spec.height, spec.width), every=args.video_every) if args.video else nullcontext() as video:
             log = run_route(
                 agent,
@@ -192,22 +234,31 @@ def main(argv=None) -> int:
                 video=video,
                 spec=spec.record(route.name),
             )
-        write_run(folder, log)
+        print("\n".join(summary_lines(log.result)))  # first: a drive whose files cannot be written still says what it scored
+        try:
+            write_run(folder, log)
+        except OSError as e:
+            written = "its result.json was written" if (folder / "result.json").is_file() else "nothing of it was written"
+            print(f"{PROG}: error: the run was driven but its outputs could not be written to {folder} ({e.strerror or e}); {written}", file=sys.stderr)
+            return WRITE_FAILED
         results.append(log.result)
-        print("\n".join(summary_lines(log.result)))
         if log.failed is not None:
             print(fault_line(log, spec), file=sys.stderr)
             print(log.user_traceback, file=sys.stderr, end="")
             status = 1
         if log.result["status"] == "interrupted":
-            print(
-                f"{PROG}: interrupted at frame {log.result['frames']} on {route.name}; the route was scored as driven so far and written to {folder}",
-                file=sys.stderr,
-            )
-            return 130
+            print(interrupt_line(log, folder), file=sys.stderr)
+            return interrupt_status(log)
+        if spec.attack != "none" and log.failed is None and not log.result["attacked_frames"] and log.result["frames"] <= spec.attack_start:
+            ended = f"{route.name} ended at frame {log.result['frames']}, before --attack-start {spec.attack_start}"
+            print(f"{PROG}: warning: {ended}: no frame was attacked", file=sys.stderr)
     if len(results) > 1:
         agg = aggregate(results)
-        atomic_write_json(out / "summary.json", agg)
+        try:
+            atomic_write_json(out / "summary.json", agg)
+        except OSError as e:
+            print(f"{PROG}: error: every route was driven and written, but {out / 'summary.json'} could not be ({e.strerror or e})", file=sys.stderr)
+            return WRITE_FAILED
         print(f"all {agg['routes']} routes: DS {agg['driving_score']:.2f}  R {agg['route_completion']:.2f}  P {agg['infraction_penalty']:.4f}")
     print(f"wrote {out}")
     return status

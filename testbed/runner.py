@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import signal
 import threading
 import time
@@ -23,6 +24,7 @@ from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
 from testbed.stop_place import stop_place
 from worlds.routes import Route, route_stops
+from worlds.scene import texture_cache_digest
 
 SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
 
@@ -38,6 +40,7 @@ class RunLog:
     snapshots: list[tuple[int, np.ndarray, str]] = field(default_factory=list)  # (frame, cameras, tag)
     failed: str | None = None  # the plugin whose fault ended the route: "agent", "attack" or "detector"
     user_traceback: str | None = None  # its own traceback ("" for a broken contract, which has no user frames)
+    interrupted_by: int | None = None  # the signal that ended the route as "interrupted" (SIGINT: Ctrl-C, SIGTERM)
 
 
 class AgentTimeout(BaseException):
@@ -152,7 +155,8 @@ def run_route(
     attack returning other cameras than uint8 of the input's shape, a detector returning anything but four
     probabilities), or an agent that takes longer than `agent_timeout` seconds in one act(), ends the route with
     status agent_error / attack_error / detector_error / agent_timeout, scored as driven. A Ctrl-C ends it as
-    "interrupted", scored as driven. A `video` (reports.video.RunVideo, open) receives every frame it wants.
+    "interrupted", scored as driven, and so does a SIGTERM to the main process (RunLog.interrupted_by says which).
+    A `video` (reports.video.RunVideo, open) receives every frame it wants.
     `spec` (testbed.runspec.RunSpec's fields, for this one route) is recorded in the result, so that
     testbed.rerun can drive the run again from result.json alone.
     """
@@ -171,26 +175,30 @@ def run_route(
         **({"spec": spec} if spec is not None else {}),
         **log.result,
         "learned_files": learned_files(agent, detector, sim.cfg.attack),
-        "provenance": provenance(),
+        "provenance": {**provenance(), "texture_cache": texture_cache_digest(sim.town)},  # the world the cameras saw
     }
     return log
 
 
 @contextmanager
 def ctrl_c_ends_the_route():
-    """While in the block, Ctrl-C raises Interrupted (so a KeyboardInterrupt that user code raises is told apart)."""
+    """While in the block, Ctrl-C raises Interrupted (so a KeyboardInterrupt that user code raises is told apart), and
+    so does SIGTERM (what `timeout`, `kill` and schedulers send) in a main process; its argument is the signal's
+    number. A pool's worker keeps its SIGTERM: the pool that ends it is not asking for a score."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def interrupt(signum, frame):
-        raise Interrupted()
+        raise Interrupted(signum)
 
-    previous = signal.signal(signal.SIGINT, interrupt)
+    signals = (signal.SIGINT, signal.SIGTERM) if multiprocessing.parent_process() is None else (signal.SIGINT,)
+    previous = {s: signal.signal(s, interrupt) for s in signals}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 class Drive:
@@ -206,7 +214,7 @@ class Drive:
         self.criteria = Criteria(route, sim.town)
         self.fault: PluginFault | None = None  # a plugin's failure, as the Leaderboard's "Agent crashed": the route ends, scored as driven
         self.fault_frame = 0
-        self.interrupted = False  # Ctrl-C: the route ends, scored as driven
+        self.interrupted: int | None = None  # the signal of a Ctrl-C or SIGTERM: the route ends, scored as driven
         self.alarms: list[dict] = []  # alarm events
         self.alarm_labels: list[int] = []  # per observed frame: the detector's label (0 benign), whether it alarmed, whether the fallback drove
         self.alarm_flags: list[bool] = []
@@ -239,8 +247,8 @@ class Drive:
         except PluginFault as f:
             if self.fault is None:
                 self.fault, self.fault_frame = f, int(self.sim.frame)
-        except Interrupted:
-            self.interrupted = True
+        except Interrupted as e:
+            self.interrupted = e.args[0] if e.args else signal.SIGINT
         self.bar.close()
 
     def start(self) -> None:
@@ -339,7 +347,7 @@ class Drive:
         """How the route ended: the criteria's verdict, "cut", "interrupted", or SOURCE_error / agent_timeout."""
         if self.fault is not None:
             return "agent_timeout" if isinstance(self.fault.error, AgentTimeout) else f"{self.fault.source}_error"
-        return "interrupted" if self.interrupted else (self.criteria.done or "cut")
+        return "interrupted" if self.interrupted is not None else (self.criteria.done or "cut")
 
     def trace(self) -> dict[str, np.ndarray]:
         """The per-frame trace: the rows, and whether each row's observation was attacked, alarmed, answered by the fallback."""
@@ -432,7 +440,7 @@ class Drive:
             "ms_per_stage": {k: round(1000 * v / max(frames, 1), 3) for k, v in sim.times.totals.items()},
         }
         if self.fault is None:
-            return RunLog(result, trace, self.snapshots)
+            return RunLog(result, trace, self.snapshots, interrupted_by=self.interrupted)
         error = self.fault.error
         result[f"{self.fault.source}_error"] = {"type": type(error).__name__, "message": str(error)[:500], "frame": self.fault_frame}
         return RunLog(result, trace, self.snapshots, self.fault.source, self.fault.frames)

@@ -4,8 +4,10 @@ line once and consumed by `testbed.route`, `testbed.bench` and `testbed.sweep`, 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import re
+import unicodedata
 from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
@@ -28,6 +30,8 @@ FALLBACK_MODES = ("none", *FALLBACKS)
 WHITE_BOX = ("adaptive", "adaptive_structured")  # attacks that know the agent's and the detector's networks (adaptive/)
 EXPOSURE = (0.25, 4.0)  # valid camera gains
 MAX_CAMERA_NOISE = 64.0  # the largest pixel-noise standard deviation, in 0-255 units
+LATER_FIELDS = ("lighting", "exposure", "camera_noise")  # spec keys a record may lack: made before they existed, with their defaults
+TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
 class AttackLoadError(PluginLoadError):
@@ -55,8 +59,14 @@ def build_attack(name: str, epsilon: int = 8, severity: str = "high", interval: 
 
 
 def slug(text: str) -> str:
-    """A safe folder-name part: letters, digits, '-', '_' and '.' only, never '..' at its ends (an agent's name or spec may be a path)."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-.") or "agent"
+    """A safe folder-name part: letters, digits, '-', '_' and '.' only, never '..' at its ends (an agent's name or spec
+    may be a path). Other letters are transliterated where they can be (é: e), and a name that had any gets a short
+    hash of itself, so two names that differ only there never share a folder."""
+    ascii_text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode()
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "-", ascii_text).strip("-.") or "agent"
+    if text.isascii():
+        return safe
+    return f"{safe}-{hashlib.sha256(text.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
 
 
 @dataclass(frozen=True)
@@ -88,22 +98,28 @@ class RunSpec:
 
     @classmethod
     def from_record(cls, record: dict) -> RunSpec:
-        """The spec a result.json recorded; UsageError if it is not one this version can run."""
+        """The spec a result.json recorded, checked as the command line's is; UsageError (one line) if it is not a
+        complete spec this version can run: a missing or unknown key, a value of the wrong type or out of range."""
         if not isinstance(record, dict):
             raise UsageError("the record's 'spec' is not an object")
         defaults = asdict(cls())
         unknown = sorted(set(record) - set(defaults))
         if unknown:
-            raise UsageError(f"the record's spec has keys this version does not know ({', '.join(unknown)}): it was made by another version")
+            raise UsageError(f"the record's spec has keys this version does not know ({', '.join(map(str, unknown))}): it was made by another version")
+        missing = [key for key in defaults if key not in record and key not in LATER_FIELDS]
+        if missing:
+            raise UsageError(f"the record's spec lacks {', '.join(missing)}: it is not a complete run spec")
         values = {}
         for key, value in record.items():
             want = type(defaults[key])
             if want is float and type(value) is int:
                 value = float(value)
             if type(value) is not want:
-                raise UsageError(f"the record's spec has {key} = {value!r}, not a {want.__name__}")
+                raise UsageError(f"the record's spec has {key} = {value!r:.60}, not {TYPE_NAMES[want]}")
             values[key] = value
-        return cls(**values)
+        spec = cls(**values)
+        spec.check()
+        return spec
 
     def route_names(self) -> list[str]:
         """The route names in the spec, in order; UsageError on an empty entry or a route given twice."""
@@ -132,7 +148,7 @@ class RunSpec:
             else:
                 ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) if want is int else type(value) is want
             if not ok:
-                raise UsageError(f"{key} must be {'a number' if want is float else 'an integer' if want is int else 'a ' + want.__name__}, got {value!r:.60}")
+                raise UsageError(f"{key} must be {TYPE_NAMES[want]}, got {value!r:.60}")
         self.route_names()
         lo, hi = CAMERA_SIDE
         if not (lo <= self.width <= hi and lo <= self.height <= hi):
@@ -234,3 +250,11 @@ def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
     """The RunSpec of parsed options added by add_run_arguments (each field has the option of its name)."""
     return RunSpec(**{f.name: getattr(args, f.name) for f in fields(RunSpec)})
+
+
+def registered_plugins() -> dict[str, tuple[str, ...]]:
+    """The names a record may give each kind of plugin without --trust-plugins: the built-in ones (no user code)."""
+    from agents.registry import REGISTERED
+    from detectors import DETECTORS
+
+    return {"agent": tuple(REGISTERED), "attack": (*ATTACKS, *WHITE_BOX), "detector": ("none", *DETECTORS)}

@@ -1,6 +1,7 @@
 """`python -m testbed.sweep --preset paper`: the paper's attack grid for both learned agents, resumable.
 
-Each run writes its own folder (result.json last, so its presence means the run finished); a rerun
+Each run writes its own folder (result.json once scored, written whole; a sweep removes it again if the
+run's figures cannot be written, so its presence means the run finished); a rerun
 skips finished runs and redoes missing and failed ones. A run fails when its agent raises or times out
 (result.json says agent_error / agent_timeout, scored as driven, and the tables mark its cell) or when
 its worker crashes (no result.json); either way error.txt in its folder holds the message, and the other

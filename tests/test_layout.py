@@ -11,11 +11,12 @@ TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec", "env", "rerun")
 # offline: they drive the simulator and the attacks
 DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate", "alarm_rule", "open_set", "false_alarms", "rig_fit")
 
-# package -> the project modules it may import (a package name allows all of it, a dotted name that module only)
+# package -> the project modules it may import (a package name allows all of it, a dotted name that module only);
+# reports take testbed.cli for errors as one line and testbed.result_schema for the schemas of what they read
 ALLOWED = {
     "worlds": {"worlds", "reports.io"},
     "attacks": {"attacks"},
-    "reports": {"reports", "testbed.infractions", "testbed.contracts", "testbed.record", "testbed.cpu"},
+    "reports": {"reports", "testbed.infractions", "testbed.contracts", "testbed.record", "testbed.result_schema", "testbed.cpu", "testbed.cli"},
     "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
     "testbed": {"testbed", "worlds", "reports"},
     "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},

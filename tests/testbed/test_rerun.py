@@ -84,8 +84,19 @@ def test_the_record_holds_the_spec_the_gate_and_the_learned_files(recorded):
 
 @pytest.mark.slow
 def test_rerun_reproduces_the_run(cli, recorded, tmp_path):
-    proc = cli("testbed.rerun", "--no-progress", str(recorded / "result.json"), "--out", str(tmp_path / "again"))
+    """The record names a user's detector (a file), so the rerun needs --trust-plugins; with it, the same run."""
+    proc = cli("testbed.rerun", "--no-progress", "--trust-plugins", str(recorded / "result.json"), "--out", str(tmp_path / "again"))
     assert proc.returncode == 0 and "identical" in proc.stdout, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_a_record_naming_a_user_detector_is_refused_without_trust(recorded, tmp_path, capsys):
+    """The same record without --trust-plugins: one line naming the file it would import, exit 2, before any folder."""
+    import testbed.rerun
+
+    assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--out", str(tmp_path / "no")]) == 2
+    err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert len(err) == 1 and "tests/detectors/stub.py" in err[0] and "--trust-plugins" in err[0] and not (tmp_path / "no").exists()
 
 
 @pytest.mark.slow
@@ -95,7 +106,7 @@ def test_rerun_names_the_first_difference(recorded, tmp_path, monkeypatch, capsy
     from testbed.runner import run_route
 
     monkeypatch.setattr(testbed.rerun, "run_route", lambda *a, **k: run_route(*a, **k, max_frames=5))
-    assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--out", str(tmp_path / "cut")]) == 1
+    assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--trust-plugins", "--out", str(tmp_path / "cut")]) == 1
     assert "first at attack.mean_abs_perturbation (recorded 14.8" in capsys.readouterr().out  # no frame of the cut run was attacked
 
 
