@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths before numpy loads)
 
-import argparse  # isort: skip
-import json
+import html  # isort: skip
 import re
 import sys
 from dataclasses import dataclass
@@ -19,10 +18,12 @@ from reports.detection import open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
-from reports.publish import MANIFEST, read_runs
+from reports.publish import MANIFEST, read_json, read_manifest, read_runs
 from reports.sweep import gate_figure, gate_rows
 from reports.tables import markdown_table
+from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import REPO, changed_learned_files
+from testbed.result_schema import OBJECT
 
 PROG = "python -m reports.findings"
 STUDIES = {  # folder under results/ -> heading, and the command that makes it when it is missing
@@ -55,11 +56,27 @@ class Study:
 
 
 def load_study(folder: Path) -> Study | None:
-    """The study in `folder` (None if it has no manifest)."""
-    if not (folder / MANIFEST).is_file():
+    """The study in `folder` (None if it has no manifest), every file of it read and checked first; PublishError
+    naming the first file that is unreadable or malformed, so a damaged study is never rendered as a smaller one."""
+    if not (folder / MANIFEST).exists():
         return None
-    metrics = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*metrics.json"))}
-    return Study(folder.name, json.loads((folder / MANIFEST).read_text()), [r for _, r in read_runs(folder)], metrics)
+    manifest = read_manifest(folder / MANIFEST)
+    metrics = {p.stem: read_json(p, OBJECT) for p in sorted(folder.glob("*metrics.json"))}
+    return Study(folder.name, manifest, [run.result for run in read_runs(folder)], metrics)
+
+
+def code(text: str) -> str:
+    """`text` as a Markdown code span shown as typed: fenced by one backtick more than its longest run of them, on
+    one line (a code span shows HTML as text)."""
+    text = re.sub(r"[\r\n]+", " ", str(text))
+    fence = "`" * (max(map(len, re.findall("`+", text)), default=0) + 1)
+    pad = " " if text[:1] == "`" or text[-1:] == "`" or (text[:1] == text[-1:] == " " and text.strip()) else ""
+    return f"{fence}{pad}{text}{pad}{fence}"
+
+
+def plain(text: str) -> str:
+    """`text` as Markdown text shown as typed: its HTML and the marks of emphasis, links and code escaped, on one line."""
+    return re.sub(r"([\\`*_\[\]])", r"\\\1", html.escape(re.sub(r"[\r\n]+", " ", str(text)), quote=False))
 
 
 def stale_files(manifest: dict) -> list[str]:
@@ -75,7 +92,7 @@ def heading(title: str, study: Study) -> str:
         marks.append(f"partial: {len(study.results)} of {planned} runs")
     stale = stale_files(study.manifest)
     if stale:
-        marks.append(f"stale: made with other {', '.join(stale)} than the shipped")
+        marks.append(f"stale: made with other {', '.join(map(plain, stale))} than the shipped")
     return f"## {title}" + "".join(f" ({m})" for m in marks)
 
 
@@ -87,21 +104,21 @@ def relative_paths(command: str) -> str:
 
 def made_how(m: dict) -> str:
     """A paragraph on how a study was made, from its manifest."""
-    commits = ", ".join(f"`{c[:10]}`" for c in m.get("commits", []))
+    commits = ", ".join(code(c[:10]) for c in m.get("commits", []))
     at = "at commits" if len(m.get("commits", [])) > 1 else "at commit"
-    cpus = "; ".join(f"{(x.get('cpu') or {}).get('model') or 'an unknown CPU'}, Python {x.get('python') or '?'}" for x in m.get("machines", []))
+    cpus = "; ".join(f"{plain((x.get('cpu') or {}).get('model') or 'an unknown CPU')}, Python {plain(x.get('python') or '?')}" for x in m.get("machines", []))
     wall, run = ((m.get(k) or 0.0) / 3600.0 for k in ("wall_seconds", "run_seconds"))
     times = ([f"{wall:.1f} h of wall time" + (" (of the invocations that ran to their end)" if run else "")] if wall else []) + (
         [f"{run:.1f} h of run time summed over workers"] if run else []
     )
     timing = ", ".join(times) or "no recorded time"
-    cmds = "; ".join(f"`{relative_paths(c)}`" for c in m.get("commands", [])) or "-"
-    first, last = ((m.get(k) or "?")[:10] for k in ("first_run", "last_run"))
+    cmds = "; ".join(code(relative_paths(c)) for c in m.get("commands", [])) or "-"
+    first, last = (plain((m.get(k) or "?")[:10]) for k in ("first_run", "last_run"))
     dates = first if first == last else f"{first} to {last}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
         f"Made by {cmds} {at} {commits}{dirty}, {dates}, {timing} on {cpus}. "
-        f"Learned files: {', '.join(f'`{k}` ({v[:12]})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
+        f"Learned files: {', '.join(f'{code(k)} ({plain(v[:12])})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
     )
 
 
@@ -290,7 +307,7 @@ def adaptive_section(study: Study) -> tuple[list[str], dict]:
         for name, a in m["attacks"].items()
     ]
     return [
-        f"{m['pairs']} test pairs at epsilon {m['epsilon']:g}, fitted to `{m['detector']}` and judged by `{m.get('judge', m['detector'])}` "
+        f"{m['pairs']} test pairs at epsilon {m['epsilon']:g}, fitted to {code(m['detector'])} and judged by {code(m.get('judge', m['detector']))} "
         "(the rig check included).",
         "",
         ADAPTIVE_MEASURES,
@@ -354,18 +371,27 @@ def render(results_dir: Path) -> tuple[str, dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description="Render docs/results.md and its figures from results/.")
+    """The command line: every study read and checked, then the page and its figures written; one line and exit
+    status 2 on a bad study or an output folder that cannot be written."""
+    p = Parser(prog=PROG, description="Render docs/results.md and its figures from results/.")
     p.add_argument("--results", default=str(REPO / "results"), help="the studies' folder")
     p.add_argument("--out", default=str(REPO / "docs"), help="where results.md and figures/ go")
     args = p.parse_args(argv)
-    if not Path(args.results).is_dir():
-        print(f"{PROG}: error: {args.results} is not a folder", file=sys.stderr)
-        return 2
-    text, figures = render(Path(args.results))
     out = Path(args.out)
-    for name, write in figures.items():
-        write(out / FIGURES / name)
-    atomic_write_text(out / "results.md", text)
+    try:
+        if not Path(args.results).is_dir():
+            raise UsageError(f"{args.results} is not a folder")
+        text, figures = render(Path(args.results))
+        writable_dir(out)
+        if figures:
+            writable_dir(out / FIGURES)
+        for name, write in figures.items():
+            write(out / FIGURES / name)
+        atomic_write_text(out / "results.md", text)
+    except UsageError as e:
+        return fail(PROG, str(e))
+    except OSError as e:
+        return fail(PROG, f"could not write into {out} ({e.strerror or e})")
     print(f"wrote {out / 'results.md'} and {len(figures)} figures")
     return 0
 

@@ -24,6 +24,7 @@ def result(agent="fuser", attack="none", interval=1, seed=0, ds=100.0, weights=N
         "attack": {"name": attack, "interval": interval if attack != "none" else None, "params": params},
         "driving_score": ds,
         "route_completion": ds,
+        "route_length_m": 1000.0,
         "infraction_penalty": 1.0,
         "status": "completed",
         "lane_deviation": {"mean_abs": 0.2, "std_abs": 0.1},
