@@ -24,14 +24,15 @@ import numpy as np
 
 from agents.fallback import COMFORT_DECEL, Brake
 from agents.lidar import LidarDriver, no_stop_zones
+from testbed.alarms import GATE_RULE
 from testbed.contracts import Control, Observation
 from testbed.faults import call_plugin, checked_scores
 
 FALLBACKS = ("brake", "hold", "lidar")
-# The rule was chosen on training-town validation drives by `python -m detectors.alarm_rule` (docs/gate.md):
-THRESHOLD = 0.999  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
-CONFIRM = 2  # suspect frames among the last WINDOW that raise an alarm
-WINDOW = 5  # frames: an attack on every d-th frame alarms by its CONFIRM-th frame while (CONFIRM - 1) * d < WINDOW
+# The rule (testbed.alarms.GATE_RULE, which a watched run's result.json applies over its frames too):
+THRESHOLD = GATE_RULE.threshold  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
+CONFIRM = GATE_RULE.confirm  # suspect frames among the last WINDOW that raise an alarm
+WINDOW = GATE_RULE.window  # frames: an attack on every d-th frame alarms by its CONFIRM-th frame while (CONFIRM - 1) * d < WINDOW
 RELEASE = 10  # frames in a row without an alarm (0.5 s) before control returns to the agent
 HOLD_FRAMES = 40  # hold: longest drive on the last clean frame (2 s) before braking
 

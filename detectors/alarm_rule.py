@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from reports.io import atomic_write_json
-from testbed.alarms import window_alarms
+from testbed.alarms import AlarmRule, onset_rows
 
 CLEAN_ROUTES = ("seed2/route3", "town2/route3", "seed17/route0", "seed18/route0")  # the agents' validation routes
 ATTACK_ROUTE = "town2/route3"
@@ -96,11 +96,6 @@ def onset_delay(attacked: np.ndarray, alarmed: np.ndarray) -> int | None:
     return int(hits[0]) if len(hits) else None
 
 
-def onsets(alarmed: np.ndarray) -> int:
-    """Alarm onsets: alarmed frames after a frame without one."""
-    return int((alarmed & ~np.concatenate([[False], alarmed[:-1]])).sum())
-
-
 def score_rules(out: Path) -> list[dict]:
     """Every rule's false alarms per km (unattacked drives) and delays per attack and d (attacked drives)."""
     runs = []
@@ -115,10 +110,9 @@ def score_rules(out: Path) -> list[dict]:
         for confirm, window in RULES:
             row = {"threshold": threshold, "confirm": confirm, "window": window, "false_alarms": 0, "delays": {}}
             for d, _, t in runs:
-                p = np.nan_to_num(t["attack_p"], nan=0.0)
-                alarmed = window_alarms(p >= threshold, confirm, window)
+                alarmed = AlarmRule(threshold, confirm, window).alarmed(t["attack_p"])
                 if d.attack == "none":
-                    row["false_alarms"] += onsets(alarmed)
+                    row["false_alarms"] += len(onset_rows(alarmed))
                 else:
                     row["delays"][f"{d.attack} d={d.interval}"] = onset_delay(t["attacked"], alarmed)
             row["false_alarms_per_km"] = round(row["false_alarms"] / km, 3)

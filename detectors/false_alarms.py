@@ -4,7 +4,8 @@ Each run folder is an unattacked drive with a detector watching (`testbed.route 
 an alarm cannot change the drive); its trace holds the detector's attack probability per frame. The gate's alarm
 rule (agents.gate: a frame is suspect at THRESHOLD, CONFIRM suspect frames among the last WINDOW raise an alarm)
 is applied to it, and the alarm onsets are counted per driven km, per run and in all. This is how false alarms are
-measured under benign variation the detector never saw, e.g. the held-out lighting (`--lighting dusk`).
+measured under benign variation the detector never saw, e.g. the held-out lighting (`--lighting dusk`). A watched
+run's result.json holds the same count under `watch`, so a published study (no traces) keeps it.
 """
 
 from __future__ import annotations
@@ -17,9 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.gate import CONFIRM, THRESHOLD, WINDOW
-from detectors.alarm_rule import onsets
-from testbed.alarms import window_alarms
+from testbed.alarms import GATE_RULE, onset_rows
 from testbed.cli import Parser, UsageError, fail
 
 PROG = "python -m detectors.false_alarms"
@@ -35,10 +34,11 @@ class Run:
 
 
 def run_false_alarms(result: dict, attack_p: np.ndarray) -> dict:
-    """One unattacked run's driven km and the gate's alarm onsets on it."""
+    """One unattacked run's driven km and the gate's alarm onsets on it (the rule a watched run's result.json applies
+    to the same frames)."""
     km = result["route_completion"] / 100.0 * result["route_length_m"] / 1000.0
-    alarmed = window_alarms(np.nan_to_num(attack_p, nan=0.0) >= THRESHOLD, CONFIRM, WINDOW)
-    return {"route": result["route"], "seed": result["seed"], "km": round(km, 3), "onsets": onsets(alarmed), "alarmed_frames": int(alarmed.sum())}
+    alarmed = GATE_RULE.alarmed(attack_p)
+    return {"route": result["route"], "seed": result["seed"], "km": round(km, 3), "onsets": len(onset_rows(alarmed)), "alarmed_frames": int(alarmed.sum())}
 
 
 def is_number(value) -> bool:
@@ -136,7 +136,8 @@ def main(argv=None) -> int:
     km, n = sum(r["km"] for r in rows), sum(r["onsets"] for r in rows)
     table = [{k: str(v) for k, v in r.items()} for r in rows]
     print(markdown_table(table, list(table[0])))
-    print(f"\n{n} alarm onsets over {km:.2f} km: {n / max(km, 1e-9):.3f} per km (the gate's rule: {CONFIRM} of {WINDOW} at {THRESHOLD})")
+    rule = GATE_RULE
+    print(f"\n{n} alarm onsets over {km:.2f} km: {n / max(km, 1e-9):.3f} per km (the gate's rule: {rule.confirm} of {rule.window} at {rule.threshold})")
     return 0
 
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from reports.benign import COLUMNS as BENIGN_COLUMNS
+from reports.benign import benign_figure, benign_rows, explanation
 from reports.detection import open_set_rows, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
@@ -30,6 +32,7 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
     "paper": ("The paper's attack grid (Tables 2-4 and claims a-d)", "python -m testbed.sweep --preset paper --seeds 0,1,2"),
     "gated": ("The detector gate under the paper's attacks", "python -m testbed.sweep --preset gated_hold --detector ad2 --fallback hold"),
     "leaderboard": ("Clean driving: the leaderboard", "python -m testbed.sweep --preset leaderboard"),
+    "benign": ("Benign shift: clean driving and false alarms under other light", "python -m testbed.sweep --preset benign --detector ad2"),
     "detection": ("Detection offline: Tables 5 and 6, unseen settings, camera tampering", "python -m detectors.evaluate --unseen --tamper"),
     "adaptive": ("An attacker that knows the detector, offline", "python -m adaptive.evaluate"),
     "adaptive_hard": ("The hardened detector against an attacker fitted afresh to it, offline", "python -m adaptive.evaluate --detector ad2_hard"),
@@ -42,6 +45,7 @@ STUDIES = {  # folder under results/ -> heading, and the command that makes it w
         "python -m adaptive.evaluate --generator adaptive/generator_ad2_structured.safetensors --judge ad2_hard",
     ),
 }
+OPTIONAL = {"benign"}  # studies the page leaves out, heading and all, until they are published
 FIGURES = "figures"
 
 
@@ -53,6 +57,7 @@ class Study:
     manifest: dict
     results: list[dict]
     metrics: dict[str, dict]  # an offline evaluation's metrics files by stem (e.g. "metrics"), empty for a sweep
+    tables: frozenset[str] = frozenset()  # the names of the study's published tables (e.g. "benign.csv")
 
 
 def load_study(folder: Path) -> Study | None:
@@ -62,7 +67,8 @@ def load_study(folder: Path) -> Study | None:
         return None
     manifest = read_manifest(folder / MANIFEST)
     metrics = {p.stem: read_json(p, OBJECT) for p in sorted(folder.glob("*metrics.json"))}
-    return Study(folder.name, manifest, [run.result for run in read_runs(folder)], metrics)
+    tables = frozenset(p.name for p in folder.iterdir() if p.suffix in (".md", ".csv") and p.is_file())
+    return Study(folder.name, manifest, [run.result for run in read_runs(folder)], metrics, tables)
 
 
 def code(text: str) -> str:
@@ -238,6 +244,24 @@ def leaderboard_section(study: Study) -> tuple[list[str], dict]:
     ], {"leaderboard_ds.png": lambda p: leaderboard_figure(study.results, p)}
 
 
+def benign_section(study: Study) -> tuple[list[str], dict]:
+    """The benign-shift study's section: per agent, town group and lighting, the driving and the gate's false alarms,
+    each shifted light beside noon, with the CSV and the DS figure."""
+    rows = benign_rows(study.results)
+    if not rows:
+        return ["No unattacked run without a fallback.", ""], {}
+    csv = [f"The table as CSV: [benign.csv](../results/{study.name}/benign.csv).", ""] if "benign.csv" in study.tables else []
+    return [
+        explanation(study.results),
+        "",
+        markdown_table(rows, BENIGN_COLUMNS),
+        "",
+        *csv,
+        f"![DS per agent and lighting]({FIGURES}/benign_ds.png)",
+        "",
+    ], {"benign_ds.png": lambda p: benign_figure(study.results, p)}
+
+
 def detection_section(study: Study) -> tuple[list[str], dict]:
     """The offline detection study's section: Tables 5 and 6, unseen attack settings and camera tampering."""
     m = study.metrics
@@ -335,6 +359,7 @@ SECTIONS = {
     "paper": paper_section,
     "gated": gated_section,
     "leaderboard": leaderboard_section,
+    "benign": benign_section,
     "detection": detection_section,
     "adaptive": adaptive_section,
     "adaptive_hard": adaptive_section,
@@ -360,6 +385,8 @@ def render(results_dir: Path) -> tuple[str, dict]:
     figures: dict = {}
     for name, (title, command) in STUDIES.items():
         study = load_study(results_dir / name)
+        if study is None and name in OPTIONAL:
+            continue
         if study is None or not (study.results or study.metrics):
             lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish FOLDER results/{name} --planned N`.", ""]
             continue

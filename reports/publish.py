@@ -1,5 +1,6 @@
 """`python -m reports.publish SOURCE results/STUDY --planned N`: a sweep folder (or a detection evaluation folder) as a
-published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV, made again over all its runs), and a manifest.json
+published study: its result.json files (no traces, videos or PNGs), its tables (Markdown and CSV, made again over all its runs: the
+benign-shift table for runs under other light than noon), and a manifest.json
 saying how it was made (the commands, the commit, the learned files' digests, the dates, the wall time, the machines).
 A partial study may be published too (`--planned` says how many runs it is meant to have; the render shows n).
 
@@ -178,14 +179,18 @@ def evaluation_manifest(*, study: str, command: str, learned_files: dict[str, st
 
 def write_study_tables(results: list[dict], dest: Path) -> None:
     """The study's tables over all its runs (a sweep folder's own tables cover its last invocation only): the
-    leaderboard where the plain runs span several routes, the attack tables and the paper's comparison where they
-    hold attacks (the comparison where some ran in the paper's light), a with/without table per fallback."""
+    benign-shift table where unattacked runs drove under another light than noon, else the leaderboard where the plain
+    runs span several routes, the attack tables and the paper's comparison where they hold attacks (the comparison
+    where some ran in the paper's light), a with/without table per fallback."""
+    from reports.benign import BASE, benign_runs, lighting_of, write_benign
     from reports.leaderboard import write_leaderboard
     from reports.paper import group_cells, write_paper_comparison
     from reports.sweep import write_gate_table, write_tables
 
     plain = [r for r in results if r.get("fallback", "none") == "none"]
-    if len({r["route"] for r in plain}) > 1:
+    if any(lighting_of(r) != BASE for r in benign_runs(plain)):  # a leaderboard would pool the lights
+        write_benign(plain, dest)
+    elif len({r["route"] for r in plain}) > 1:
         write_leaderboard(plain, dest)
     if any(r["attack"]["name"] != "none" for r in plain):
         write_tables(plain, dest)

@@ -3,6 +3,8 @@ per km. Pure functions of two per-frame flags."""
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
 
@@ -13,6 +15,36 @@ def window_alarms(suspect: np.ndarray, confirm: int, window: int) -> np.ndarray:
     s = np.concatenate([[0], np.cumsum(np.asarray(suspect, bool), dtype=np.int64)])
     t = np.arange(1, len(s))
     return (s[t] - s[np.maximum(t - window, 0)]) >= confirm
+
+
+@dataclass(frozen=True)
+class AlarmRule:
+    """An alarm rule over a run's frames: a frame is suspect when the detector's attack probability reaches `threshold`,
+    and `confirm` suspect frames among the last `window` raise an alarm. The one batch form of the gate's rule, applied
+    to a recorded run (its result.json's `watch`, detectors.false_alarms on its trace)."""
+
+    threshold: float
+    confirm: int
+    window: int
+
+    def alarmed(self, attack_p: np.ndarray) -> np.ndarray:
+        """Per frame, whether the rule alarms; a frame the detector never saw (NaN) is not suspect."""
+        p = np.nan_to_num(np.asarray(attack_p, np.float64), nan=0.0)
+        return window_alarms(p >= self.threshold, self.confirm, self.window)
+
+    def record(self) -> dict:
+        """The rule as result.json records it: threshold, confirm, window."""
+        return asdict(self)
+
+
+# The gate's rule (agents.gate), chosen on training-town validation drives by `python -m detectors.alarm_rule` (docs/gate.md)
+GATE_RULE = AlarmRule(threshold=0.999, confirm=2, window=5)
+
+
+def onset_rows(alarmed: np.ndarray) -> np.ndarray:
+    """Indices of the alarm onsets: alarmed frames after a frame without one (or first)."""
+    alarmed = np.asarray(alarmed, bool)
+    return np.flatnonzero(alarmed & ~np.concatenate([[False], alarmed[:-1]]))
 
 
 def bursts(attacked: np.ndarray) -> list[tuple[int, int]]:

@@ -67,6 +67,19 @@ RESULT = {  # every result.json: the keys every reader needs, and the kind of ea
         "route_timeout": BOOLEAN,
         "spec": {"type": ["object", "null"], "properties": {"lighting": STRING, "exposure": NUMBER, "camera_noise": NUMBER}},
         "fallback": NAME,  # it becomes part of a table's file name
+        "watch": {  # a run a detector watched without a gate: the gate's rule over its frames (reports.benign reads it)
+            "type": "object",
+            "required": ["rule", "onsets", "onsets_per_km"],
+            "properties": {
+                "rule": {
+                    "type": "object",
+                    "required": ["threshold", "confirm", "window"],
+                    "properties": {"threshold": NUMBER, "confirm": INTEGER, "window": INTEGER},
+                },
+                "onsets": {"type": "array", "items": INTEGER},
+                "onsets_per_km": nullable("number"),
+            },
+        },
         "learned_files": OBJECT,  # {file: sha256}: testbed.record checks each name and digest before a rerun reads one
         "provenance": {"type": "object", "properties": {"commit": nullable("string"), "date": nullable("string"), **MACHINE}},
         "wall_seconds": NUMBER,

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from reports.tables import criteria_row
 from reports.video import RunVideo, VideoFrame
-from testbed.alarms import detection_delays, false_alarms
+from testbed.alarms import GATE_RULE, AlarmRule, detection_delays, false_alarms, onset_rows
 from testbed.contracts import DETECTOR_LABELS, Control, Detector
 from testbed.criteria import Criteria
 from testbed.faults import Interrupted, PluginFault, call_plugin, checked_scores
@@ -99,6 +99,15 @@ def alarm_summary(attacked: list[bool], alarmed: list[bool], *, fallback: list[b
     return out
 
 
+def watch_summary(attack_p: np.ndarray, frames: np.ndarray, *, driven_m: float, rule: AlarmRule = GATE_RULE) -> dict:
+    """result.json's `watch` of a run a detector watched without a gate: the gate's rule applied to the trace's frames
+    (as detectors.false_alarms applies it), the frames where its alarms would begin, and those per driven km (null
+    when the car drove none), so a published study, which keeps no traces, still has the gate's false alarms."""
+    first = np.asarray(frames)[onset_rows(rule.alarmed(attack_p))]
+    km = driven_m / 1000.0
+    return {"rule": rule.record(), "onsets": [int(f) for f in first], "onsets_per_km": round(len(first) / km, 3) if km > 0 else None}
+
+
 def perturbation_summary(attacked: list[bool], perturbation: list[float]) -> dict:
     """The attack's perturbation as sent: its mean |attacked - clean| (grey levels) over the attacked frames, and how
     many of them it sent unchanged (an adaptive attack may send a frame clean where the detector would flag it)."""
@@ -150,7 +159,8 @@ def run_route(
     """Drive `agent` along `route` until it is completed, deviates, is blocked or times out.
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
-    every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm.
+    every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm, and
+    result.json's `watch` holds where the gate's rule (testbed.alarms.GATE_RULE) would have alarmed on its scores.
     A plugin that raises, exits or breaks its contract (an agent returning something other than a Control, an
     attack returning other cameras than uint8 of the input's shape, a detector returning anything but four
     probabilities), or an agent that takes longer than `agent_timeout` seconds in one act(), ends the route with
@@ -367,6 +377,10 @@ class Drive:
             trace["fallback"] = np.array(held + [False] * (len(rows) - len(held)), bool)
         return trace
 
+    def watch(self, trace: dict[str, np.ndarray], driven_m: float) -> dict:
+        """A watched run's `watch`: the gate's rule over the trace's frames (no attack_p where the detector saw none)."""
+        return watch_summary(trace.get("attack_p", np.full(len(trace["frame"]), np.nan)), trace["frame"], driven_m=driven_m)
+
     def log(self, wall0: float) -> RunLog:
         """The run's result.json dict, trace and snapshots."""
         sim, criteria, gate = self.sim, self.criteria, self.gate
@@ -388,6 +402,7 @@ class Drive:
         frames = int(sim.frame)
         driver = self.agent if gate is None else gate.agent
         attack = sim.cfg.attack
+        driven_m = self.route.length_m * R / 100.0
         result = {
             "agent": getattr(driver, "name", type(driver).__name__),  # a gated agent: the agent it wraps (detector, fallback below)
             "route": self.route.name,
@@ -426,11 +441,8 @@ class Drive:
             "criteria_table": criteria_row_of(infractions, R=R, outside=outside, status=status),
             "attacked_frames": int(sum(sim.attacked[: len(self.rows)])),  # attacked observations the agent answered (not the last, unanswered one)
             "alarms": self.alarms,
-            **(
-                alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=self.route.length_m * R / 100.0)
-                if watched
-                else {}
-            ),
+            **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=driven_m) if watched else {}),
+            **({"watch": self.watch(trace, driven_m)} if self.detector is not None else {}),
             **({"fallback_stops": self.fallback_stops} if gate is not None else {}),
             **(unflagged_summary(sim, self.attack_p, gate.threshold) if gate is not None and attack is not None and hasattr(gate, "threshold") else {}),
             "control_clipped": sim.control_clipped,

@@ -13,6 +13,8 @@ headline claims checked against our intervals (reports.paper).
 With `--detector ad2 --fallback brake|hold|lidar` every configuration is also run gated, and
 gate_FALLBACK.md / .csv put DS, P, R and collisions without the gate beside those with it, with a
 bar chart gate_FALLBACK_ds.png; the ungated runs already in the folder are reused, not rerun.
+`--preset benign` drives the agents unattacked under four lightings with AD² watching (no fallback) and writes
+benign.md / .csv and benign_ds.png (reports.benign): each shifted light beside noon, with the gate's false alarms.
 `--video` records run.mp4 in the folder of every run the sweep runs (finished runs are not redone for it).
 """
 
@@ -79,15 +81,33 @@ def gated_hold_grid() -> list[dict]:
     return grid + [{**c, "interval": d} for d in (2, 4) for c in periodic]
 
 
-PRESETS = {"paper": paper_grid, "mini": mini_grid, "clean": clean_grid, "leaderboard": clean_grid, "gated": gated_grid, "gated_hold": gated_hold_grid}
-LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + [f"seed{n}/route0" for n in (1000, 1001, 1002)])
+def benign_grid() -> list[dict]:
+    """The benign-shift study: no attack, under noon, morning, overcast and dusk (the light no detector trained on)."""
+    from reports.benign import LIGHTINGS
+
+    return [{"attack": "none", "interval": 1, "lighting": name} for name in LIGHTINGS]
+
+
+PRESETS = {
+    "paper": paper_grid,
+    "mini": mini_grid,
+    "clean": clean_grid,
+    "leaderboard": clean_grid,
+    "benign": benign_grid,
+    "gated": gated_grid,
+    "gated_hold": gated_hold_grid,
+}
+HELD_OUT_ROUTES = [f"seed{n}/route0" for n in (1000, 1001, 1002)]
+LEADERBOARD_ROUTES = ",".join([f"town1/route{k}" for k in range(10)] + HELD_OUT_ROUTES)
 # what a preset runs unless --agents / --routes / --seeds say otherwise
 PRESET_DEFAULTS = {
     "leaderboard": {"agents": "fuser,safety,expert", "routes": LEADERBOARD_ROUTES, "seeds": "0,1,2"},
+    # watched by AD² without a fallback (the drive is the agent's own): 3 agents x 4 routes x 4 lightings x 3 seeds = 144 runs
+    "benign": {"agents": "expert,fuser,safety", "routes": ",".join(["town1/route0", *HELD_OUT_ROUTES]), "seeds": "0,1,2", "detector": "ad2"},
     "gated": {"seeds": "0,1"},  # the published gate study: two seeds (64 runs each) fit the two cores' days; more is --seeds
     "gated_hold": {"seeds": "0,1"},
 }
-DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0"}
+DEFAULTS = {"agents": "fuser,safety", "routes": "town1/route0", "seeds": "0", "detector": "none"}
 
 
 def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
@@ -338,25 +358,29 @@ def main(argv=None) -> int:
         "in the presets' keys (attack, interval, attack_start, epsilon, severity) or the world's (lighting, exposure, camera_noise); "
         "attack may be path/to/file.py:Class",
     )
-    p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard preset adds expert)")
+    p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard and benign presets add expert)")
     p.add_argument(
         "--routes",
         "--route",
         dest="routes",
         default=None,
         help="comma-separated routes, e.g. town1/route0,town1/route1 (default town1/route0; the leaderboard preset: town1/route0-9 "
-        "and route0 of the held-out towns seed1000-1002); tables aggregate over routes and seeds",
+        "and route0 of the held-out towns seed1000-1002; the benign preset: town1/route0 and those three); tables aggregate over routes and seeds",
     )
     p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
     p.add_argument("--width", type=int, default=RunSpec.width, help="camera image width (a size other than 160x96 is in the run folders' names)")
     p.add_argument("--height", type=int, default=RunSpec.height, help="camera image height")
     p.add_argument("--blank-cameras", action="store_true", help="mid-grey camera images, none drawn (in the run folders' names)")
-    p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard preset 0,1,2, the gated presets 0,1)")
+    p.add_argument(
+        "--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard and benign presets 0,1,2, the gated presets 0,1)"
+    )
     p.add_argument("--intervals", default=None, help="run only the attacks at these intervals d, e.g. 1 or 4,11 (the no-attack run is kept)")
     p.add_argument("--workers", type=int, default=2, help="local processes (the local backend)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="local: a process pool here; ray: one Ray task per run")
     p.add_argument("--address", default=None, help="with --backend ray: the cluster to join, e.g. HEAD_IP:6379 (default: a local instance)")
-    p.add_argument("--detector", default="none", help="attack detector: none, ad2 or path/to/file.py:Class (alone it only watches)")
+    p.add_argument(
+        "--detector", default=None, help="attack detector: none, ad2 or path/to/file.py:Class (alone it only watches; default none, the benign preset ad2)"
+    )
     p.add_argument(
         "--fallback",
         default="none",
@@ -458,6 +482,7 @@ def main(argv=None) -> int:
         if trace.is_file():  # a run copied back from a published study has no trace (Figure 4 leaves it out)
             with np.load(trace) as z:
                 with_traces.append((r, {k: z[k] for k in z.files}))
+    from reports.benign import benign_figure, write_benign
     from reports.leaderboard import write_leaderboard
     from reports.paper import write_paper_comparison
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
@@ -469,6 +494,10 @@ def main(argv=None) -> int:
     plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # those with traces, for Figure 4
     if args.preset == "leaderboard" and not args.grid:
         written = [write_leaderboard(plain_results, out)] if plain_results else []
+    elif args.preset == "benign" and not args.grid:
+        written = [write_benign(plain_results, out), out / "benign.csv", out / "benign_ds.png"] if plain_results else []
+        if plain_results:
+            benign_figure(plain_results, out / "benign_ds.png")
     else:
         written = write_tables(plain_results, out) if plain_results else []
         if plain:
