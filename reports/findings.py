@@ -1,6 +1,7 @@
 """`python -m reports.findings`: docs/results.md and its figures, rendered from the published studies in results/
-alone (a test keeps the committed page equal to the render). A study whose manifest names learned files other than
-the shipped ones is marked stale in its own heading; one with fewer runs than planned is marked partial."""
+alone (a test keeps the committed page equal to the render). The page opens with its findings, each computed from a
+study, then gives each study its section. A study whose manifest names learned files other than the shipped ones is
+marked stale in its own heading and findings; one with fewer runs than planned is marked partial."""
 
 from __future__ import annotations
 
@@ -9,19 +10,22 @@ import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths befor
 import html  # isort: skip
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from reports.benign import BASE as NOON
 from reports.benign import COLUMNS as BENIGN_COLUMNS
-from reports.benign import benign_figure, benign_rows, explanation
-from reports.detection import open_set_rows, table5_rows, table6_rows
+from reports.benign import benign_figure, benign_rows, benign_runs, cells, explanation, false_alarms, noon_pairs
+from reports.detection import NAMES, open_set_rows, paper_figures, table5_rows, table6_rows
 from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
-from reports.paper import check_claims, group_cells, paper_driving, paper_vs_ours_rows
+from reports.paper import cell, cell_label, check_claims, ds_cut, group_cells, interval_text, paper_driving, paper_tables, worst_cell
 from reports.publish import MANIFEST, read_json, read_manifest, read_runs
-from reports.sweep import gate_figure, gate_rows
+from reports.stats import format_ci, statistic_ci
+from reports.sweep import config_label, gate_figure, gate_pairs, gate_rows, mean_std
 from reports.tables import markdown_table
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import REPO, changed_learned_files
@@ -90,16 +94,29 @@ def stale_files(manifest: dict) -> list[str]:
     return list(changed_learned_files(manifest.get("learned_files", {})))
 
 
-def heading(title: str, study: Study) -> str:
-    """The study's heading, marked partial and stale where it is."""
-    marks = []
+def marks(study: Study) -> list[str]:
+    """What a reader must know before trusting a study's numbers: partial (fewer runs than planned) and stale (made
+    with other learned files than the shipped ones)."""
+    out = []
     planned = study.manifest.get("planned_runs")
     if planned and not study.metrics and len(study.results) < planned:  # an offline evaluation is whole once published
-        marks.append(f"partial: {len(study.results)} of {planned} runs")
+        out.append(f"partial: {len(study.results)} of {planned} runs")
     stale = stale_files(study.manifest)
     if stale:
-        marks.append(f"stale: made with other {', '.join(map(plain, stale))} than the shipped")
-    return f"## {title}" + "".join(f" ({m})" for m in marks)
+        out.append(f"stale: made with other {', '.join(map(plain, stale))} than the shipped")
+    return out
+
+
+def heading(title: str, study: Study) -> str:
+    """The study's heading, marked partial and stale where it is."""
+    return f"## {title}" + "".join(f" ({m})" for m in marks(study))
+
+
+def anchor(heading_line: str) -> str:
+    """The fragment a Markdown heading gets on GitHub ('### Fallback `hold`' -> 'fallback-hold'): its text as shown,
+    lower case, punctuation dropped, spaces as hyphens."""
+    text = html.unescape(re.sub(r"\\(.)", r"\1", heading_line.lstrip("#").strip())).replace("`", "")
+    return re.sub(r"[^\w\- ]", "", text.lower()).replace(" ", "-")
 
 
 def relative_paths(command: str) -> str:
@@ -108,8 +125,18 @@ def relative_paths(command: str) -> str:
     return re.sub(r"(?<=[\s=,])/\S*?/(?=(?:runs|data|results)/)", "", command)
 
 
-def made_how(m: dict) -> str:
-    """A paragraph on how a study was made, from its manifest."""
+def commands_text(commands: list[str], manifest_link: str | None = None) -> str:
+    """The commands that made a study, on one line: the first as typed, then how many more (a single one more is
+    shown, as it costs no more than its count), with a link to the manifest that lists them all."""
+    shown = commands if len(commands) <= 2 else commands[:1]
+    text = "; ".join(code(relative_paths(c)) for c in shown) or "-"
+    if len(commands) > len(shown):
+        text += f" and {len(commands) - len(shown)} more"
+    return text + (f" ([manifest.json]({manifest_link}))" if manifest_link else "")
+
+
+def made_how(m: dict, manifest_link: str | None = None) -> str:
+    """A paragraph on how a study was made, from its manifest (`manifest_link`: where the page links to it)."""
     commits = ", ".join(code(c[:10]) for c in m.get("commits", []))
     at = "at commits" if len(m.get("commits", [])) > 1 else "at commit"
     cpus = "; ".join(f"{plain((x.get('cpu') or {}).get('model') or 'an unknown CPU')}, Python {plain(x.get('python') or '?')}" for x in m.get("machines", []))
@@ -118,12 +145,11 @@ def made_how(m: dict) -> str:
         [f"{run:.1f} h of run time summed over workers"] if run else []
     )
     timing = ", ".join(times) or "no recorded time"
-    cmds = "; ".join(code(relative_paths(c)) for c in m.get("commands", [])) or "-"
     first, last = (plain((m.get(k) or "?")[:10]) for k in ("first_run", "last_run"))
     dates = first if first == last else f"{first} to {last}"
     dirty = " (with uncommitted changes)" if m.get("dirty") else ""
     return (
-        f"Made by {cmds} {at} {commits}{dirty}, {dates}, {timing} on {cpus}. "
+        f"Made by {commands_text(m.get('commands', []), manifest_link)} {at} {commits}{dirty}, {dates}, {timing} on {cpus}. "
         f"Learned files: {', '.join(f'{code(k)} ({plain(v[:12])})' for k, v in m.get('learned_files', {}).items()) or 'none'}."
     )
 
@@ -183,38 +209,50 @@ def paper_ds_png(path: Path, results: list[dict]) -> None:
     plt.close(fig)
 
 
+PAPER_TABLES = "### The paper's Tables 2-4 beside ours"
+
+
 def paper_section(study: Study) -> tuple[list[str], dict]:
-    """The paper sweep's section: its claims and Tables 2-4 beside ours, with the DS figure."""
+    """The paper sweep's section: its claims, then Tables 2-4 beside ours, the no-attack baseline once and a table
+    per attack, with the DS figure and the CSV of every column."""
+    csv = f" Every column (with ΔP and ΔR, a row per table as the paper prints it): [paper_vs_ours.csv](../results/{study.name}/paper_vs_ours.csv)."
     lines = [
         *claims_section(study.results),
-        "### The paper's Tables 2-4 beside ours",
+        PAPER_TABLES,
         "",
-        f"Paper: {paper_driving()['source']}. Ours: DS, P, R as mean [95 % bootstrap interval] (n); Δ = our mean minus the paper's. "
-        "Parameter: SNAL's epsilon, ESIA's severity (low, med, high; [attacks.md](attacks.md)). |L_dev| (m): the paper's is its run's "
-        "mean ± standard deviation over frames, ours the mean over runs of each run's mean ± the mean of each run's standard deviation.",
+        f"Paper: {paper_driving()['source']}; here it is shown once. Ours: DS, P, R as mean [95 % bootstrap interval] (n); "
+        "Δ = our mean minus the paper's. SNAL's epsilon ε and ESIA's severity (low, med, high): [attacks.md](attacks.md). "
+        "|L_dev| (m): the paper's is its run's mean ± standard deviation over frames, ours the mean over runs of each run's "
+        "mean ± the mean of each run's standard deviation." + (csv if "paper_vs_ours.csv" in study.tables else ""),
         "",
         f"![DS per cell, the paper's and ours]({FIGURES}/paper_ds.png)",
         "",
     ]
-    rows = paper_vs_ours_rows(study.results)
-    lines += [markdown_table(rows, list(rows[0])), ""]
+    for table in paper_tables(study.results):
+        lines += [f"#### {table.title}", "", markdown_table(table.rows, list(table.rows[0])), ""]
     return lines, {"paper_ds.png": lambda p: paper_ds_png(p, study.results)}
 
 
+GATE_COLUMNS = ("Agent", "Config", "DS", "DS gated", "Collisions", "Collisions gated", "Delay (frames)", "Attacked frames withheld", "Evaded", "runs")
+
+
 def gated_section(study: Study) -> tuple[list[str], dict]:
-    """The gate study's section: per fallback, the gated and ungated runs side by side, with a DS figure each."""
+    """The gate study's section: per fallback, the gated and ungated runs side by side in the columns a reader
+    compares (the CSV beside it has every one), with a DS figure each."""
     routes = ", ".join(sorted({r["route"] for r in study.results}))
     starts = ", ".join(str(s) for s in sorted({r["attack"].get("start", 0) for r in study.results if r["attack"]["name"] != "none"}))
     lines = [
         f"Each configuration ran on {routes} without the gate and gated by the named fallback, on the same seeds (mean ± "
         f"standard deviation over them; runs: n); every attack starts at frame {starts}. Collisions: per run, with pedestrians, "
-        "vehicles and the layout; false alarms / km: alarm onsets on frames not attacked, per driven km. Delay: frames from the "
-        "first frame of an attack burst (a run of attacked frames) to its first alarm; missed bursts: bursts that raised none "
-        "(on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the alarm was already "
-        "on); fallback (s): time the agent did not drive on the live cameras (under `hold`, every dropped frame counts); "
-        "withheld: the share of attacked frames the agent did not see; evaded: the share that carried a perturbation and were "
-        "not flagged; mean perturbation: mean |change| in grey levels (0-255); ticks/s: a sweep worker's rate beside whatever "
-        "else the machine ran, not a `python -m testbed.bench` figure.",
+        "vehicles and the layout. Delay: frames from the first frame of an attack burst (a run of attacked frames) to its first "
+        "alarm (on every d-th frame, d >= 2, each attacked frame is a burst of its own, and a delay of 0 means the alarm was "
+        "already on). Withheld: the share of attacked frames the agent did not see. Evaded: the share that carried a "
+        "perturbation and were not flagged.",
+        "",
+        "Each table's CSV adds P and R both ways, missed bursts (bursts that raised no alarm), false alarms per km (alarm "
+        "onsets on frames not attacked), the time under fallback (s; under `hold` every dropped frame counts), the mean "
+        "perturbation sent (|change| in grey levels, 0-255) and ticks per second (a sweep worker's rate beside whatever else "
+        "the machine ran, not a `python -m testbed.bench` figure).",
         "",
     ]
     figures = {}
@@ -222,8 +260,10 @@ def gated_section(study: Study) -> tuple[list[str], dict]:
         rows = gate_rows(study.results, fallback)
         lines += [f"### Fallback `{fallback}`", ""]
         if rows:
-            name = f"gate_{fallback}_ds.png"
-            lines += [f"![DS with and without the {fallback} gate]({FIGURES}/{name})", "", markdown_table(rows, list(rows[0])), ""]
+            name, csv = f"gate_{fallback}_ds.png", f"gate_{fallback}.csv"
+            lines += [f"![DS with and without the {fallback} gate]({FIGURES}/{name})", "", markdown_table(rows, GATE_COLUMNS), ""]
+            if csv in study.tables:
+                lines += [f"Every column: [{csv}](../results/{study.name}/{csv}).", ""]
             figures[name] = lambda p, f=fallback: gate_figure(study.results, f, p)
         else:
             lines += ["No configuration ran both ways.", ""]
@@ -368,33 +408,319 @@ SECTIONS = {
 }
 
 
-def render(results_dir: Path) -> tuple[str, dict]:
-    """docs/results.md's text, and {figure file name: writer(path)} for its figures."""
+@dataclass(frozen=True)
+class Finding:
+    """One headline of the page: its label, the sentence computed from its studies and the section it comes from."""
+
+    label: str
+    text: str
+    anchor: str
+    marks: tuple[str, ...] = ()
+
+    def line(self) -> str:
+        """The finding as a list item: the label links to its section, marks (partial, stale) follow it."""
+        marked = "".join(f" ({m})" for m in self.marks)
+        return f"- **[{self.label}](#{self.anchor})**{marked}: {self.text}"
+
+
+def ds_of(runs: list[dict]) -> list[float]:
+    """The runs' driving scores."""
+    return [r["driving_score"] for r in runs]
+
+
+def claims_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """The paper's four claims and our verdict on each."""
+    claims = check_claims(study.results)
+    said = [f"({c.label}) {c.text.rstrip('.')}: **{c.verdict}**" for c in claims]
+    return "checked against 95 % bootstrap intervals: " + "; ".join(said) + "."
+
+
+def worst_attack_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """Per agent, the attacked cell of lowest DS, its DS against no attack and the share it cuts, beside the paper's."""
+    groups, paper = group_cells(study.results), paper_driving()
+    tables = {t.attack: anchor(t.title) for t in paper_tables(study.results)}
+    parts = []
+    for theirs, agent in paper["ours"].items():
+        none, worst = ds_of(groups.get(cell(agent, "none"), [])), worst_cell(groups, agent)
+        if not none or worst is None or np.mean(none) <= 0:
+            parts.append(f"`{agent}` has no runs both with and without attack")
+            continue
+        hit = ds_of(groups[worst])
+        cut = interval_text(*statistic_ci([hit, none], ds_cut), scale=100.0, unit=" %")
+        ref = [p["DS"] for p in paper["rows"] if p["agent"] == theirs and cell(agent, p["attack"], p["epsilon"], p["severity"], p["interval"]) == worst]
+        where = f"[{cell_label(worst)}](#{tables.get(worst[1], anchor(PAPER_TABLES))})"
+        parts.append(
+            f"{where} takes `{agent}` to DS {format_ci(hit)} from {format_ci(none)} unattacked, a cut of {cut}"
+            + (f" (the paper's {theirs}: {ref[0]:.2f})" if ref else "")
+        )
+    return "; ".join(parts) + "."
+
+
+def _mean(values) -> float:
+    return float(np.mean(values))
+
+
+def gate_fallback_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """The fallback that keeps the most DS under attack, beside the others and the ungated drive, and what it keeps
+    under the attack that costs each agent most."""
+    fallbacks = sorted({r.get("fallback", "none") for r in study.results} - {"none"})
+    pairs = {f: {k: (plain_runs, gated) for k, plain_runs, gated in gate_pairs(study.results, f)} for f in fallbacks}
+    common = [k for k in pairs[fallbacks[0]] if k[1] != "none" and all(k in pairs[f] for f in fallbacks)] if fallbacks else []
+    if not common:
+        return "no attacked configuration ran both ways under every fallback."
+    kept = {f: _mean([_mean(ds_of(pairs[f][k][1])) for k in common]) for f in fallbacks}
+    best = max(fallbacks, key=lambda f: kept[f])
+    ungated = _mean([_mean(ds_of(pairs[best][k][0])) for k in common])
+    others = ", ".join(f"`{f}` {kept[f]:.2f}" for f in fallbacks if f != best)
+    worst = []
+    for agent in dict.fromkeys(k[0] for k in common):
+        key = min((k for k in common if k[0] == agent), key=lambda k: (_mean(ds_of(pairs[best][k][0])), str(k)))
+        plain_runs, gated = pairs[best][key]
+        worst.append(f"`{agent}` {mean_std(ds_of(gated))} under {config_label(gated[0])} (ungated {mean_std(ds_of(plain_runs))})")
+    text = (
+        f"`{best}` keeps the most DS of the gate's fallbacks: a mean of {kept[best]:.2f} over the {len(common)} attacked "
+        f"configurations every fallback ran, against {ungated:.2f} ungated{f' ({others})' if others else ''}; under the "
+        f"attack that costs each agent most ungated, it keeps {' and '.join(worst)}, mean ± standard deviation over seeds."
+    )
+    for fallback in fallbacks:
+        sparse = [(plain_runs, gated) for k, (plain_runs, gated) in pairs[fallback].items() if k[1] != "none" and (k[4] or 1) > 1]
+        if sparse:
+            gated_ds = [_mean(ds_of(gated)) for _, gated in sparse]
+            plain_ds = [_mean(ds_of(plain_runs)) for plain_runs, _ in sparse]
+            text += (
+                f" Against attacks on every d-th frame (d >= 2), `{fallback}` keeps a mean DS of {_mean(gated_ds):.2f} (lowest "
+                f"{min(gated_ds):.2f}) over its {len(sparse)} configurations, against {_mean(plain_ds):.2f} ungated (lowest {min(plain_ds):.2f})."
+            )
+    return text
+
+
+def gate_detection_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """Per continuous attack, how soon the gate's detector flags it and the share of its frames that evade."""
+    runs = [r for r in study.results if r.get("fallback", "none") != "none" and r["attack"]["name"] != "none" and r["attack"].get("interval") == 1]
+    attacks = sorted({r["attack"]["name"] for r in runs}, key=lambda a: (list(PAPER_ORDER).index(a) if a in PAPER_ORDER else len(PAPER_ORDER), a))
+    if not attacks:
+        return "no gated run of a continuous attack."
+    parts = []
+    for attack in attacks:
+        mine = [r for r in runs if r["attack"]["name"] == attack]
+        delays = [r["detection_delay"]["mean_frames"] for r in mine if r.get("detection_delay", {}).get("mean_frames") is not None]
+        evaded = [r["attacked_frames_unflagged"] for r in mine if "attacked_frames_unflagged" in r]
+        missed = sum(r.get("detection_delay", {}).get("missed", 0) for r in mine)
+        bursts = sum(r.get("detection_delay", {}).get("bursts", 0) for r in mine)
+        part = f"{attack} " + (f"{_mean(delays):.2f} frames" if delays else "never flagged")
+        part += f", {_mean(evaded):.3f} evaded" if evaded else ""
+        parts.append(part + (f" ({missed} of {bursts} bursts never flagged)" if missed else ""))
+    return (
+        f"over {len(runs)} gated runs of continuous attacks, the mean delay from an attack's first frame to its alarm and the "
+        "share of attacked frames that evaded the detector: " + "; ".join(parts) + "."
+    )
+
+
+PAPER_ORDER = ("poltergeist", "snal", "esia")
+
+
+def detection_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """AD²'s offline accuracy and AUC beside the paper's and the best baseline's, on unseen settings, and the share
+    of tampered frames it flags."""
+    m = study.metrics["metrics"]
+    ours = "ad2" if "ad2" in m else next(iter(m))
+    a = m[ours]
+    ref = paper_figures()["table5"].get(ours)
+    aucs = [c["auc"] for c in a["per_class"].values() if c["auc"] == c["auc"]]
+    text = f"{NAMES.get(ours, ours)} tells benign, Poltergeist, SNAL and ESIA frames apart with accuracy {a['accuracy']:.3f}"
+    text += f" (the paper's {ref['accuracy']:.3f})" if ref else ""
+    text += f", AUC at least {min(aucs):.3f} per class" if aucs else ""
+    baselines = {k: v for k, v in m.items() if not k.startswith("ad2")}
+    if baselines:
+        best = max(baselines, key=lambda k: baselines[k]["accuracy"])
+        text += f"; the best baseline, {NAMES.get(best, best)}, {baselines[best]['accuracy']:.3f}"
+    unseen = study.metrics.get("unseen_metrics", {}).get(ours)
+    text += f"; on attack settings no training sample used, {unseen['accuracy']:.3f}" if unseen else ""
+    tamper = study.metrics.get("tamper_metrics", {}).get(ours)
+    if tamper and tamper["tpr"]:
+        low, high = min(tamper["tpr"], key=tamper["tpr"].get), max(tamper["tpr"], key=tamper["tpr"].get)
+        text += (
+            f". Of camera tampering it never trained on, it flags from {tamper['tpr'][low]:.3f} ({low}) to "
+            f"{tamper['tpr'][high]:.3f} ({high}) of frames at the gate's threshold"
+        )
+    return text + "."
+
+
+STRUCTURED = ("adaptive_structured", "adaptive_structured_hard")  # the colour-barred attacker, judged by each detector
+
+
+def adaptive_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """How often the attacker that knows the detector evades it and how far it moves the agent, how much of that a
+    colour change explains, and what the colour-barred attacker does against each detector."""
+    m = study.metrics["adaptive_metrics"]
+    a, snal = m["attacks"]["adaptive"], m["attacks"]["snal"]
+    judge = NAMES.get(m.get("judge", m["detector"]), m.get("judge", m["detector"]))
+    text = (
+        f"fitted to {judge}, it evades on {a['evasion_first']:.3f} of first frames (plain SNAL {snal['evasion_first']:.3f}) "
+        f"and moves `fuser`'s waypoints {a['waypoint_shift_m']:.3f} m (plain SNAL {snal['waypoint_shift_m']:.3f} m)"
+    )
+    if a.get("structured_evasion_first") is not None:
+        text += f", but beyond a colour change it evades on {a['structured_evasion_first']:.3f}"
+    clauses = []
+    for name in STRUCTURED:
+        other = studies.get(name)
+        if published(other):
+            x, base = other.metrics["adaptive_metrics"]["attacks"]["adaptive"], other.metrics["adaptive_metrics"]["attacks"]["snal"]
+            who = other.metrics["adaptive_metrics"].get("judge", other.metrics["adaptive_metrics"]["detector"])
+            cont = "-" if x["evasion_continuous"] is None else f"{x['evasion_continuous']:.3f}"
+            base_cont = "-" if base["evasion_continuous"] is None else f"{base['evasion_continuous']:.3f}"
+            clauses.append(
+                f"[{NAMES.get(who, who)}](#{anchor(heading(STUDIES[name][0], other))}){''.join(f' ({k})' for k in marks(other))} on "
+                f"{x['evasion_first']:.3f} of first frames and {cont} of continuous ones (plain SNAL {base_cont})"
+            )
+    if clauses:
+        text += ". Barred from colour changes, it evades " + "; ".join(clauses)
+    return text + "."
+
+
+def leaderboard_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """Clean DS per agent and town group, with its interval."""
+    rows = leaderboard_rows(study.results)
+    groups = list(dict.fromkeys(r["Towns"] for r in rows))
+    parts = []
+    for group in groups:
+        mine = [r for r in rows if r["Towns"] == group]
+        routes = max(int(r["Routes"]) for r in mine)
+        where = "held-out towns" if group == "held-out" else group
+        parts.append(f"on {where} ({routes} route{'s' if routes > 1 else ''}) " + ", ".join(f"`{r['Agent']}` {r['DS']}" for r in mine))
+    return "DS " + "; ".join(parts) + "."
+
+
+def benign_finding(study: Study, studies: dict[str, Study | None]) -> str:
+    """The largest mean DS change a light other than noon brings, and the false alarms of the watched runs."""
+    changes = []
+    for (agent, _, towns), by_light in cells(study.results).items():
+        noon = by_light.get(NOON, [])
+        for light, runs in by_light.items():
+            diffs = [r["driving_score"] - twin["driving_score"] for r, twin in noon_pairs(runs, noon)] if light != NOON else []
+            if diffs:
+                changes.append((_mean(diffs), agent, light, towns, diffs))
+    text = "no run has a noon twin to set it beside"
+    if changes:
+        _, agent, light, towns, diffs = min(changes, key=lambda c: c[:4])
+        text = f"the largest change from noon is `{agent}`'s at {light} in {'held-out towns' if towns == 'held-out' else towns}, ΔDS {format_ci(diffs)}"
+    counted = false_alarms(benign_runs(study.results))
+    if counted:
+        n, km = counted
+        times = {0: "never", 1: "once"}.get(n, f"{n} times")
+        text += f"; the gate's alarm rule fired {times} in {km:.1f} km of watched, unattacked driving"
+    return text + "."
+
+
+FINDINGS: tuple[tuple[str, str, Callable[[Study, dict], str], str | None], ...] = (
+    # label, the study it reads, its sentence, the heading it links to (None: the study's own)
+    ("The paper's claims", "paper", claims_finding, "### The paper's claims"),
+    ("The worst attack", "paper", worst_attack_finding, PAPER_TABLES),
+    ("The detector gate", "gated", gate_fallback_finding, None),
+    ("Detection in the loop", "gated", gate_detection_finding, None),
+    ("Detection offline", "detection", detection_finding, None),
+    ("An attacker that knows the detector", "adaptive", adaptive_finding, None),
+    ("Clean driving", "leaderboard", leaderboard_finding, None),
+    ("Benign light", "benign", benign_finding, None),
+)
+
+
+def published(study: Study | None) -> bool:
+    """Whether the study is there and holds runs or metrics."""
+    return study is not None and bool(study.results or study.metrics)
+
+
+def findings(studies: dict[str, Study | None]) -> list[str]:
+    """The page's headlines, each computed from its study (an unpublished one says so; an optional one unpublished
+    is left out), as Markdown lines."""
     lines = [
-        "# Results",
+        "## Findings",
         "",
-        "Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
-        "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand. Any run can be checked with "
-        "`python -m testbed.rerun results/STUDY/runs/RUN/result.json`. A heading says **partial** while a study has fewer runs "
-        "than planned and **stale** when it was made with other learned files than the shipped ones. DS, R, P: the Leaderboard's "
-        "driving score, route completion (%) and infraction penalty ([scoring.md](scoring.md)); L_dev: lane deviation (m); d: the "
-        "attack hits every d-th frame (d = 1: continuous); epsilon: SNAL's l-infinity bound in grey levels ([attacks.md](attacks.md)); "
-        "n: runs in a cell.",
+        "Each is computed from `results/` when this page is rendered. DS: the Leaderboard's driving score (0-100); "
+        "[a, b]: a 95 % bootstrap interval; ±: a standard deviation over seeds; n: runs.",
         "",
     ]
+    for label, name, sentence, target in FINDINGS:
+        study = studies.get(name)
+        title = STUDIES[name][0]
+        if not published(study):
+            if name not in OPTIONAL:
+                lines.append(Finding(label, "not published yet.", anchor(f"## {title}")).line())
+            continue
+        lines.append(Finding(label, sentence(study, studies), anchor(target or heading(title, study)), tuple(marks(study))).line())
+    return [*lines, ""]
+
+
+ABOUT = [
+    "## How this page is made",
+    "",
+    "- Rendered by `python -m reports.findings` from the studies in `results/` (each a folder of `result.json` files and a "
+    "`manifest.json`); a test keeps this page equal to that render, so do not edit it by hand.",
+    "- Any run can be checked with `python -m testbed.rerun results/STUDY/runs/RUN/result.json`.",
+    "- A heading says **partial** while a study has fewer runs than planned and **stale** when it was made with other learned files than the shipped ones.",
+    "- DS, R, P: the Leaderboard's driving score, route completion (%) and infraction penalty ([scoring.md](scoring.md)); "
+    "L_dev: lane deviation (m); d: the attack hits every d-th frame (d = 1: continuous); epsilon: SNAL's l-infinity bound in "
+    "grey levels ([attacks.md](attacks.md)); n: runs in a cell.",
+    "",
+]
+WIDTH = 160  # a prose line longer than this is set a sentence a line
+SENTENCE_LIMIT = 300  # and a sentence longer than this is wrapped between words at WIDTH
+BLOCK_START = re.compile(r"[-+*>#=<|~]|`{3}|\d+[.)]")  # what would begin a block (a list, a quote, a heading...) at a line's start
+TOKEN = re.compile(r"(?:(`+).+?\1(?!`)|[^\s`]+|`+)+")  # a word, a code span (spaces and all) counting as part of one
+
+
+def reflow(line: str) -> str:
+    """A long line of prose as one sentence a line, a sentence over SENTENCE_LIMIT wrapped between words at WIDTH:
+    Markdown shows it the same, and its source reads and diffs a sentence at a time. No line is made to start as a
+    block would, or to end in a backslash (a hard break); a code span is never split; a list item's lines keep its
+    indent. Tables, headings and images are left as they are."""
+    if len(line) <= WIDTH or line.startswith(("|", "#", "!")):
+        return line
+    indent = "  " if line.startswith("- ") else ""
+    sentences: list[list[str]] = [[]]
+    for word in (m.group(0) for m in TOKEN.finditer(line)):
+        last = sentences[-1][-1] if sentences[-1] else ""
+        if last.endswith((".", ".)", ".**")) and (word[:1].isupper() or word[:1] in "`*[(") and breakable(last, word):
+            sentences.append([])
+        sentences[-1].append(word)
+    lines = []
+    for words in sentences:
+        if len(" ".join(words)) <= SENTENCE_LIMIT - len(indent):
+            lines.append(" ".join(words))
+            continue
+        current = words[0]
+        for word in words[1:]:
+            if len(current) + 1 + len(word) > WIDTH and breakable(current, word):
+                lines.append(current)
+                current = word
+            else:
+                current += " " + word
+        lines.append(current)
+    return "\n".join([lines[0], *(indent + rest for rest in lines[1:])])
+
+
+def breakable(before: str, after: str) -> bool:
+    """Whether a line may end with `before` and the next begin with `after` without changing what Markdown shows."""
+    return not before.endswith("\\") and not BLOCK_START.match(after)
+
+
+def render(results_dir: Path) -> tuple[str, dict]:
+    """docs/results.md's text, and {figure file name: writer(path)} for its figures."""
+    studies = {name: load_study(results_dir / name) for name in STUDIES}
+    lines = ["# Results", "", *findings(studies), *ABOUT]
     figures: dict = {}
     for name, (title, command) in STUDIES.items():
-        study = load_study(results_dir / name)
+        study = studies[name]
         if study is None and name in OPTIONAL:
             continue
-        if study is None or not (study.results or study.metrics):
+        if not published(study):
             lines += [f"## {title}", "", f"Not published yet: `{command}`, then `python -m reports.publish FOLDER results/{name} --planned N`.", ""]
             continue
         body, figs = SECTIONS[name](study)
         body = [ADAPTIVE_MEASURES_AGAIN if line == ADAPTIVE_MEASURES and line in lines else line for line in body]  # said once
-        lines += [heading(title, study), "", made_how(study.manifest), "", *body]
+        lines += [heading(title, study), "", made_how(study.manifest, f"../results/{name}/{MANIFEST}"), "", *body]
         figures.update(figs)
-    return "\n".join(lines).rstrip() + "\n", figures
+    return "\n".join(map(reflow, lines)).rstrip() + "\n", figures
 
 
 def main(argv=None) -> int:

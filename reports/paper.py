@@ -80,6 +80,49 @@ def paper_vs_ours_rows(results: list[dict]) -> list[dict[str, str]]:
     return rows
 
 
+ATTACK_NAMES = {"poltergeist": "Poltergeist", "snal": "SNAL", "esia": "ESIA"}
+PARAMETER_NAMES = {"snal": "ε", "esia": "Severity"}  # Poltergeist has no parameter, so no column for one
+SPLIT_DROPS = ("Table", "Attack", "ΔP", "ΔR")  # the split says the first two; the CSV keeps every column
+
+
+@dataclass(frozen=True)
+class PaperTable:
+    """One table of the page: its title, the attack it shows ("none" for the baseline) and its rows."""
+
+    title: str
+    attack: str
+    rows: list[dict[str, str]]
+
+
+def paper_tables(results: list[dict]) -> list[PaperTable]:
+    """paper_vs_ours_rows split for reading: the no-attack baseline once per agent (the paper repeats it in each of
+    its tables), then one table per attack, without the columns the split makes redundant (the CSV keeps them)."""
+    rows = paper_vs_ours_rows(results)
+    baseline: dict[tuple, dict[str, str]] = {}
+    for r in rows:
+        if r["Attack"] == "none":
+            baseline.setdefault(tuple((k, v) for k, v in r.items() if k != "Table"), _keep(r, (*SPLIT_DROPS, "Parameter", "d")))
+    tables = [PaperTable("No attack (the first rows of each of the paper's tables)", "none", list(baseline.values()))]
+    for attack, name in ATTACK_NAMES.items():
+        mine = [r for r in rows if r["Attack"] == attack]
+        if mine:
+            tables.append(PaperTable(f"Table {mine[0]['Table']}: {name}", attack, [_by_attack(r) for r in mine]))
+    return tables
+
+
+def _keep(row: dict[str, str], drop: tuple[str, ...]) -> dict[str, str]:
+    """The row without the columns in `drop`, in its order."""
+    return {k: v for k, v in row.items() if k not in drop}
+
+
+def _by_attack(row: dict[str, str]) -> dict[str, str]:
+    """A row of one attack's table: its parameter under the parameter's own name ('ε': '4'), none for Poltergeist."""
+    name = PARAMETER_NAMES.get(row["Attack"])
+    kept = _keep(row, SPLIT_DROPS)
+    value = kept.pop("Parameter").removeprefix("ε ")
+    return {k: v for k, v in kept.items() if k == "Agent"} | ({name: value} if name else {}) | {k: v for k, v in kept.items() if k != "Agent"}
+
+
 @dataclass(frozen=True)
 class Claim:
     """One of the paper's headline claims, our verdict on it and the numbers that decide it."""
@@ -114,8 +157,8 @@ def _split_diff(n_first: int):
     return lambda *cells: _mean_of_cells(*cells[:n_first]) - _mean_of_cells(*cells[n_first:])
 
 
-def _fmt(value: float, lo: float, hi: float, digits: int = 1, scale: float = 1.0, unit: str = "") -> str:
-    """A value and its interval, scaled (a share x 100 reads in %, a difference of shares in points)."""
+def interval_text(value: float, lo: float, hi: float, digits: int = 1, scale: float = 1.0, unit: str = "") -> str:
+    """A value and its interval, scaled (a share x 100 reads in %, a difference of shares in points): '90.6 % [89.3, 93.0]'."""
     return f"{value * scale:.{digits}f}{unit} [{lo * scale:.{digits}f}, {hi * scale:.{digits}f}]"
 
 
@@ -150,6 +193,18 @@ def _above(threshold: float):
     return lambda lo, hi: lo > threshold
 
 
+def worst_cell(groups: dict[tuple, list[dict]], agent: str) -> tuple | None:
+    """The agent's attacked cell of lowest mean DS (ties by key), None when it has none: the worst attack of claim (a)."""
+    attacked = [k for k in groups if k[0] == agent and k[1] != "none"]
+    return min(attacked, key=lambda k: (np.mean(_ds(groups, k)), str(k))) if attacked else None
+
+
+def ds_cut(worst, none):
+    """Statistic: the share of the no-attack DS an attack cuts, 1 - DS(attacked) / DS(no attack) (each sample's last
+    axis: its runs)."""
+    return 1.0 - worst.mean(axis=-1) / none.mean(axis=-1)
+
+
 def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safety")) -> list[Claim]:
     """The paper's claims (a)-(d), each decided from 95 % bootstrap intervals that resample each cell's
     seeds on their own (reports.stats.statistic_ci); an interval that straddles the threshold leaves it unresolved."""
@@ -160,19 +215,18 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
     decided, evidence, ns = [], [], []
     for agent in agents:
         none = _ds(groups, cell(agent, "none"))
-        attacked = [k for k in groups if k[0] == agent and k[1] != "none"]
-        if not none or not attacked or np.mean(none) <= 0:
+        worst = worst_cell(groups, agent)
+        if not none or worst is None or np.mean(none) <= 0:
             decided.append(None)
             evidence.append(f"{agent}: no runs of the no-attack cell or of any attack")
             continue
-        worst = min(attacked, key=lambda k: (np.mean(_ds(groups, k)), str(k)))
-        v, lo, hi, d, k = _decide([_ds(groups, worst), none], lambda w, c: 1.0 - w.mean(axis=-1) / c.mean(axis=-1), lambda lo, hi: lo >= 0.9, _below(0.9))
+        v, lo, hi, d, k = _decide([_ds(groups, worst), none], ds_cut, lambda lo, hi: lo >= 0.9, _below(0.9))
         decided.append(d)
         ns.append(k)
         evidence.append(
             _judged(
                 f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
-                f"{format_ci(none)}: cut {_fmt(v, lo, hi, scale=100.0, unit=' %')}",
+                f"{format_ci(none)}: cut {interval_text(v, lo, hi, scale=100.0, unit=' %')}",
                 d,
             )
         )
@@ -202,7 +256,8 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
             ns.append(k)
             evidence.append(
                 _judged(
-                    f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {_fmt(v, lo, hi)} ({len(polt)} and {len(rest)} cells)",
+                    f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {interval_text(v, lo, hi)} "
+                    f"({len(polt)} and {len(rest)} cells)",
                     d,
                 )
             )
@@ -228,11 +283,11 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         v, lo, hi, d, k = _decide(cont + inter, _split_diff(len(cont)), _below(0), _above(0))
         decided.append(d)
         ns.append(k)
-        line = f"{agent}: mean DS at d = 1 minus at d = 4 and 11 {_fmt(v, lo, hi)} ({len(cont)} and {len(inter)} cells)"
+        line = f"{agent}: mean DS at d = 1 minus at d = 4 and 11 {interval_text(v, lo, hi)} ({len(cont)} and {len(inter)} cells)"
         pc, pi = _cells(groups, agent, "poltergeist", {1}), _cells(groups, agent, "poltergeist", {4, 11})
         if pc and pi:
             pv, plo, phi = statistic_ci(pc + pi, _split_diff(len(pc)))
-            line += f"; Poltergeist alone {_fmt(pv, plo, phi)}"
+            line += f"; Poltergeist alone {interval_text(pv, plo, phi)}"
         evidence.append(_judged(line, d))
     claims.append(
         Claim(
@@ -270,7 +325,7 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         evidence = [
             _judged(
                 f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
-                f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {_fmt(v, lo, hi, scale=100.0, unit=' points')}",
+                f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {interval_text(v, lo, hi, scale=100.0, unit=' points')}",
                 d,
             )
         ]

@@ -35,7 +35,8 @@ def config_key(r: dict) -> tuple:
     return (r["agent"], a["name"], p.get("epsilon"), p.get("severity"), a.get("interval"), world(r))
 
 
-def _mean_std(values) -> str:
+def mean_std(values) -> str:
+    """'22.37 ± 5.30': the mean and standard deviation over runs, as the gate's tables print them ('100.00' for one run)."""
     v = np.asarray(values, float)
     return f"{v.mean():.2f}" if len(v) == 1 else f"{v.mean():.2f} ± {v.std():.2f}"
 
@@ -145,18 +146,18 @@ def gate_rows(results: list[dict], fallback: str) -> list[dict[str, str]]:
             {
                 "Agent": AGENT_NAMES.get(key[0], key[0]),
                 "Config": config_label(gated[0]),
-                "DS": _mean_std([r["driving_score"] for r in plain]) + _faults(plain),
-                "DS gated": _mean_std([r["driving_score"] for r in gated]) + _faults(gated),
-                "P": _mean_std([r["infraction_penalty"] for r in plain]),
-                "P gated": _mean_std([r["infraction_penalty"] for r in gated]),
-                "R": _mean_std([r["route_completion"] for r in plain]),
-                "R gated": _mean_std([r["route_completion"] for r in gated]),
-                "Collisions": _mean_std([collisions(r) for r in plain]),
-                "Collisions gated": _mean_std([collisions(r) for r in gated]),
+                "DS": mean_std([r["driving_score"] for r in plain]) + _faults(plain),
+                "DS gated": mean_std([r["driving_score"] for r in gated]) + _faults(gated),
+                "P": mean_std([r["infraction_penalty"] for r in plain]),
+                "P gated": mean_std([r["infraction_penalty"] for r in gated]),
+                "R": mean_std([r["route_completion"] for r in plain]),
+                "R gated": mean_std([r["route_completion"] for r in gated]),
+                "Collisions": mean_std([collisions(r) for r in plain]),
+                "Collisions gated": mean_std([collisions(r) for r in gated]),
                 "Delay (frames)": f"{np.mean(delays):.2f}" if delays else "-",
                 "Missed bursts": "-" if key[1] == "none" else f"{sum(d['missed'] for d in dd)} of {sum(d['bursts'] for d in dd)}",
-                "False alarms / km": _mean_std([g["false_alarms_per_km"] for g in gated]),
-                "Fallback (s)": _mean_std([g["fallback_frames"] * 0.05 for g in gated]),
+                "False alarms / km": mean_std([g["false_alarms_per_km"] for g in gated]),
+                "Fallback (s)": mean_std([g["fallback_frames"] * 0.05 for g in gated]),
                 "Attacked frames withheld": f"{np.mean(withheld):.3f}" if withheld else "-",
                 "Evaded": f"{np.mean(evaded):.3f}" if evaded else "-",
                 "Mean perturbation": f"{np.mean(sent):.2f}" if sent else "-",

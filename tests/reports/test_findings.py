@@ -122,14 +122,165 @@ def test_the_committed_results_page_is_the_render_of_results():
     assert (REPO / "docs" / "results.md").read_text() == text, "docs/results.md is not the render of results/: run python -m reports.findings"
 
 
-def test_the_readme_headlines_quote_only_numbers_of_the_results_page():
-    """A figure in the README's headlines is one the render of results/ shows, not one typed by hand."""
+def findings_section(text: str) -> str:
+    """The page's Findings section, heading to the next section."""
+    return text[text.index("## Findings\n") :].split("\n## ")[0]
+
+
+def flat(text: str) -> str:
+    """Markdown text with its line breaks and indents as the single spaces a reader sees."""
+    return " ".join(text.split())
+
+
+NUMBER = r"(?<![\w.])\d+(?:\.\d+)?(?![\w.])"
+
+
+def test_the_readme_headlines_point_to_the_findings_and_quote_no_number_of_their_own():
+    """The README's headlines are a few bullets that link to the rendered findings; a number they quote is one the
+    findings show, not one typed by hand."""
     readme = (REPO / "README.md").read_text()
-    headlines = readme[readme.index("Headlines, all from") :].split("\n\n")[0]
-    number = r"(?<![\w.])\d+\.\d+(?![\w.])"
-    quoted = set(re.findall(number, headlines))
-    shown = set(re.findall(number, (REPO / "docs" / "results.md").read_text()))
-    assert len(quoted) >= 5 and quoted <= shown, f"not in docs/results.md: {sorted(quoted - shown)}"
+    headlines = readme[readme.index("Headlines (") :].split("\n## ")[0]
+    bullets = [line for line in headlines.splitlines() if line.startswith("- ")]
+    shown = set(re.findall(NUMBER, findings_section((REPO / "docs" / "results.md").read_text())))
+    assert "(docs/results.md#findings)" in headlines and 3 <= len(bullets) <= 5
+    assert set(re.findall(NUMBER, headlines)) <= shown, f"not in the findings: {sorted(set(re.findall(NUMBER, headlines)) - shown)}"
+
+
+def test_the_findings_come_first_and_are_computed_from_the_studies(tmp_path):
+    """Change a run's driving score and the headline's number changes with it; a study not published says so."""
+
+    def page(polt_ds: float) -> str:
+        runs = [result(seed=s) for s in (0, 1)] + [result(attack="poltergeist", ds=polt_ds + s, seed=s) for s in (0, 1)]
+        shutil.rmtree(tmp_path / "results", ignore_errors=True)
+        shutil.rmtree(tmp_path / "sweep", ignore_errors=True)
+        publish(sweep_folder(tmp_path, runs), tmp_path / "results" / "paper", planned=4)
+        return render(tmp_path / "results")[0]
+
+    first, second = flat(findings_section(page(10.0))), flat(findings_section(page(30.0)))
+    assert page(10.0).startswith("# Results\n\n## Findings\n")
+    assert "takes `fuser` to DS 10.50 [10.00, 11.00] (n=2) from 100.00 [100.00, 100.00] (n=2) unattacked, a cut of 89.5 % [89.0, 90.0]" in first
+    assert "takes `fuser` to DS 30.50 [30.00, 31.00] (n=2)" in second and "10.50" not in second
+    assert "- **[Clean driving](#clean-driving-the-leaderboard)**: not published yet." in second
+    assert "Benign" not in first  # an optional study is left out until it is published
+
+
+def test_a_partial_study_says_so_in_its_headlines(tmp_path):
+    publish(sweep_folder(tmp_path, [result(seed=0), result(attack="poltergeist", ds=10.0)]), tmp_path / "results" / "paper", planned=38)
+    section = flat(findings_section(render(tmp_path / "results")[0]))
+    assert "- **[The paper's claims](#the-papers-claims)** (partial: 2 of 38 runs): " in section
+
+
+def gated_run(agent, attack, fallback, ds, seed=0, interval=1, delay=1.0, evaded=0.0):
+    """A run of the gate study: ungated (fallback none) or gated, with what the gate recorded."""
+    r = result(agent=agent, attack=attack, interval=interval, seed=seed, ds=ds)
+    r["fallback"] = fallback
+    if fallback != "none" and attack != "none":
+        r |= {
+            "detection_delay": {"mean_frames": delay, "missed": 0, "bursts": 1},
+            "attacked_frames_withheld": 1.0 - evaded,
+            "attacked_frames_unflagged": evaded,
+        }
+    return r
+
+
+def test_the_gate_headline_names_the_fallback_that_keeps_the_most(tmp_path):
+    from reports.findings import Study, gate_detection_finding, gate_fallback_finding
+
+    runs = [gated_run("fuser", "poltergeist", "none", 20.0, s) for s in (0, 1)]
+    runs += [gated_run("fuser", "poltergeist", "brake", 19.0, s) for s in (0, 1)] + [
+        gated_run("fuser", "poltergeist", "lidar", 80.0 + 10 * s, s) for s in (0, 1)
+    ]
+    runs += [gated_run("fuser", "snal", f, 100.0, s, evaded=0.5) for f in ("none", "brake", "lidar") for s in (0, 1)]
+    study = Study("gated", {}, runs, {})
+    text = gate_fallback_finding(study, {})
+    assert text.startswith(
+        "`lidar` keeps the most DS of the gate's fallbacks: a mean of 92.50 over the 2 attacked configurations every fallback ran, "
+        "against 60.00 ungated (`brake` 59.50)"
+    )
+    assert "`fuser` 85.00 ± 5.00 under poltergeist d=1 (ungated 20.00 ± 0.00)" in text
+    assert "poltergeist 1.00 frames, 0.000 evaded; snal 1.00 frames, 0.500 evaded." in gate_detection_finding(study, {})
+
+
+def test_the_benign_headline_is_the_largest_change_from_noon():
+    from reports.findings import Study, benign_finding
+
+    runs = []
+    for light, ds in (("noon", 100.0), ("dusk", 70.0), ("morning", 95.0)):
+        r = result(ds=ds)
+        r["spec"], r["watch"] = {"lighting": light}, {"rule": {"threshold": 0.999, "confirm": 2, "window": 5}, "onsets": [5] if light == "dusk" else []}
+        runs.append(r)
+    text = benign_finding(Study("benign", {}, runs, {}), {})
+    assert text == (
+        "the largest change from noon is `fuser`'s at dusk in town1, ΔDS -30.00 (n=1); "
+        "the gate's alarm rule fired once in 2.6 km of watched, unattacked driving."
+    )
+
+
+def test_the_commands_of_a_study_take_one_line_and_the_manifest_has_the_rest():
+    from reports.findings import made_how
+
+    m = {"commands": [f"python -m testbed.sweep --preset gated --seeds {s} --out /home/me/ad2/runs/sweep" for s in range(8)], "commits": ["a" * 40]}
+    text = made_how(m, "../results/gated/manifest.json")
+    assert text.startswith(
+        "Made by `python -m testbed.sweep --preset gated --seeds 0 --out runs/sweep` and 7 more ([manifest.json](../results/gated/manifest.json)) at commit"
+    )
+    assert "--seeds 1" not in text
+
+
+def test_long_prose_is_set_a_sentence_a_line_and_keeps_its_markup():
+    """A line over the limits is split at sentences (and a long sentence between words), never inside a code span and
+    never so that a line starts a list, a quote or a heading; Markdown joins the lines back into the same paragraph."""
+    from reports.findings import SENTENCE_LIMIT, WIDTH, reflow
+
+    words = " ".join(f"word{i}" for i in range(60))
+    text = f"First sentence with `a code span that must stay whole` here. Second one - with a dash {words} + plus # hash > quote 1. one {words}."
+    lines = reflow(text).split("\n")
+    assert lines[0] == "First sentence with `a code span that must stay whole` here." and lines[1].startswith("Second one - with")
+    assert all(len(line) <= max(WIDTH, SENTENCE_LIMIT) for line in lines) and " ".join(lines) == text
+    assert not any(re.match(r"[-+#>]|\d+\.", line) for line in lines[1:])
+    item = reflow(f"- An item. Then {words} {words}.").split("\n")
+    assert item[0] == "- An item." and all(line.startswith("  ") for line in item[1:])
+    assert reflow("| a table row " + words * 3 + " |") == "| a table row " + words * 3 + " |"
+
+
+def test_no_line_of_the_results_page_is_long():
+    """docs/results.md reads in an editor and a diff: no line over 400 characters, tables included."""
+    lines = (REPO / "docs" / "results.md").read_text().splitlines()
+    long = [(n + 1, len(line)) for n, line in enumerate(lines) if len(line) > 400]
+    assert not long, f"lines (number, length) over 400 characters: {long}"
+
+
+def test_every_link_within_the_results_page_finds_its_heading():
+    from reports.findings import anchor
+
+    text = (REPO / "docs" / "results.md").read_text()
+    headings = [anchor(line) for line in text.splitlines() if line.startswith("#")]
+    links = set(re.findall(r"\]\(#([^)]+)\)", text))
+    assert links and links <= set(headings), sorted(links - set(headings))
+    assert len({h for h in headings if h in links}) == len([h for h in headings if h in links])  # each target once
+
+
+def test_the_gate_tables_show_the_columns_a_reader_compares_and_link_the_rest():
+    from reports.findings import GATE_COLUMNS
+
+    text = (REPO / "docs" / "results.md").read_text()
+    section = text[text.index("## The detector gate") :].split("\n## ")[0]
+    heads = [line for line in section.splitlines() if line.startswith("| Agent |")]
+    assert heads and all(h == "| " + " | ".join(GATE_COLUMNS) + " |" for h in heads)
+    assert len(heads) == section.count("Every column: [gate_") == len(re.findall(r"\(\.\./results/gated/gate_\w+\.csv\)", section))
+
+
+def test_the_papers_tables_show_the_no_attack_rows_once():
+    text = (REPO / "docs" / "results.md").read_text()
+    section = text[text.index("### The paper's Tables 2-4 beside ours") :].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line and not line.startswith("| Agent")]
+    assert [t for t in re.findall(r"^#### (.+)$", section, re.M)] == [
+        "No attack (the first rows of each of the paper's tables)",
+        "Table 2: Poltergeist",
+        "Table 3: SNAL",
+        "Table 4: ESIA",
+    ]
+    assert len(rows) == len(set(rows)) == 2 + 6 + 12 + 18
 
 
 def test_a_detection_evaluation_is_published_as_is_and_rendered_with_its_tables(tmp_path):

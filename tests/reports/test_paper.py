@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import bootstrap
 
-from reports.paper import check_claims, paper_driving, paper_vs_ours_rows, write_paper_comparison
+from reports.paper import check_claims, paper_driving, paper_tables, paper_vs_ours_rows, write_paper_comparison
 from reports.stats import RESAMPLES, statistic_ci
 
 EXCERPT = Path(__file__).with_name("paper_tables_2_4.tex")  # the three tables' LaTeX, verbatim from the seed paper
@@ -88,6 +88,26 @@ def test_paper_vs_ours_has_every_cell(tmp_path):
     write_paper_comparison(rs, tmp_path)
     assert "| 2 | transfuser / fuser | none |" in (tmp_path / "paper_vs_ours.md").read_text()
     assert (tmp_path / "claims.md").read_text().count("## (") == 4
+
+
+def test_the_split_tables_show_the_no_attack_rows_once_and_every_attacked_cell():
+    """The page's tables: the no-attack baseline once per agent (the paper repeats it in Tables 2, 3 and 4), then one
+    table per attack with no no-attack row, its parameter under its own name; the CSV keeps all 42 rows."""
+    rs = [result("fuser", ds=v, seed=s) for s, v in enumerate((100.0, 80.0, 90.0))] + [result("safety", "snal", 10.0, interval=4, epsilon=8)]
+    tables = paper_tables(rs)
+    assert [(t.title, len(t.rows)) for t in tables] == [
+        ("No attack (the first rows of each of the paper's tables)", 2),
+        ("Table 2: Poltergeist", 6),
+        ("Table 3: SNAL", 12),
+        ("Table 4: ESIA", 18),
+    ]
+    baseline, polt, snal, esia = tables
+    assert [r["Agent"] for r in baseline.rows] == ["transfuser / fuser", "interfuser / safety"] and baseline.rows[0]["DS ours"].startswith("90.00 [")
+    assert all("Attack" not in r and "Table" not in r for t in tables for r in t.rows)
+    assert list(polt.rows[0])[:3] == ["Agent", "d", "DS paper"] and list(snal.rows[0])[:3] == ["Agent", "ε", "d"] and list(esia.rows[0])[1] == "Severity"
+    cell = next(r for r in snal.rows if r["Agent"] == "interfuser / safety" and (r["ε"], r["d"]) == ("8", "4"))
+    assert cell["DS ours"] == "10.00 (n=1)" and cell["DS paper"] == "35.00"
+    assert sum(len(t.rows) for t in tables) == len(paper_vs_ours_rows(rs)) - 4  # the four repeats of the no-attack rows
 
 
 def test_statistic_ci_equals_scipy():
