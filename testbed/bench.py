@@ -70,19 +70,9 @@ def env_step_ms(spec, frames: int) -> float:
     import numpy as np
 
     from testbed.env import TownDrive
+    from testbed.runspec import RunSpec
 
-    env = TownDrive(
-        route=spec.route_names()[0],
-        traffic=spec.traffic,
-        width=spec.width,
-        height=spec.height,
-        attack=spec.attack,
-        interval=spec.interval,
-        attack_start=spec.attack_start,
-        epsilon=spec.epsilon,
-        severity=spec.severity,
-        seed=spec.seed,
-    )
+    env = TownDrive(**{key: getattr(spec, key) for key in RunSpec.options("env")} | {"route": spec.route_names()[0]})
     agent = spec.make_agent()
     privileged = bool(getattr(agent, "privileged", False))
     try:

@@ -138,39 +138,20 @@ class TownDrive(gym.Env):
 
     def __init__(
         self,
-        route: str = "town1/route0",
-        traffic: str = "dense",
-        width: int = 160,
-        height: int = 96,
-        attack: str = "none",
-        interval: int = 1,
-        attack_start: int = 0,
-        epsilon: int = 8,
-        severity: str = "high",
-        lighting: str = "noon",
-        exposure: float = 1.0,
-        camera_noise: float = 0.0,
+        *,
         seed: int | None = None,
         cameras: str = "stacked",
         lidar: str = "points",
         actions: str = "steer_throttle_brake",
         render_mode: str | None = None,
+        **options,
     ) -> None:
-        self.spec_run = RunSpec(
-            route=route,
-            traffic=traffic,
-            width=width,
-            height=height,
-            attack=attack,
-            interval=interval,
-            attack_start=attack_start,
-            epsilon=epsilon,
-            severity=severity,
-            lighting=lighting,
-            exposure=exposure,
-            camera_noise=camera_noise,
-            seed=0 if seed is None else seed,
-        )
+        """`options`: the run options the env takes (RunSpec.options("env"): route, traffic, width, height, the attack's and
+        the world's), by name, with RunSpec's defaults; `seed`: the first reset's (None: drawn); the rest: the layouts."""
+        unknown = sorted(set(options) - set(RunSpec.options("env")))
+        if unknown:
+            raise TypeError(f"TownDrive got unexpected keyword arguments {', '.join(unknown)}; the run options it takes: {', '.join(RunSpec.options('env'))}")
+        self.spec_run = RunSpec(**options, seed=0 if seed is None else seed)
         self.config = self.spec_run.sim_config()  # ValueError / UsageError with one line on a bad argument
         self.route = self.spec_run.routes()[0]
         if render_mode not in (None, "rgb_array"):
@@ -186,12 +167,12 @@ class TownDrive(gym.Env):
         self.observation_space = observation_space(
             lidar_range=self.config.lidar.max_range,
             lidar_max=self.lidar_max,
-            width=width,
-            height=height,
+            width=self.spec_run.width,
+            height=self.spec_run.height,
             cameras=cameras,
             lidar=lidar,
             car=self.config.vehicle,
-            town_bounds=load_town(town_of(route)).bounds,
+            town_bounds=load_town(town_of(self.spec_run.route)).bounds,
         )
         f32 = np.float32
         if actions == "steer_accel":

@@ -8,7 +8,8 @@ import hashlib
 import math
 import re
 import unicodedata
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,6 @@ FALLBACK_MODES = ("none", *FALLBACKS)
 WHITE_BOX = ("adaptive", "adaptive_structured")  # attacks that know the agent's and the detector's networks (adaptive/)
 EXPOSURE = (0.25, 4.0)  # valid camera gains
 MAX_CAMERA_NOISE = 64.0  # the largest pixel-noise standard deviation, in 0-255 units
-LATER_FIELDS = ("lighting", "exposure", "camera_noise")  # spec keys a record may lack: made before they existed, with their defaults
 TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
@@ -70,27 +70,59 @@ def slug(text: str) -> str:
 
 
 @dataclass(frozen=True)
-class RunSpec:
-    """Everything that decides a closed-loop run; the same spec gives the same run, bit for bit."""
+class Option:
+    """How one run option is offered. Every option is a flag of `testbed.route` and `testbed.bench` (--NAME, '_' as
+    '-', its type the default's, a bool a switch that is off by default) and a key of result.json's spec; the marks
+    say where else it goes."""
 
-    agent: str = "expert"  # registered name, path/to/file.py:Class or package.module:Class
-    route: str = "town1/route0"  # TOWN/routeK or TOWN/smoke; a comma-separated list for several
-    seed: int = 0
-    traffic: str = "dense"
-    attack: str = "none"
-    interval: int = 1  # attack every D-th frame
-    attack_start: int = 0  # first attacked frame
-    epsilon: int = 8  # SNAL l-inf bound
-    severity: str = "high"  # ESIA strips
-    width: int = 160
-    height: int = 96
-    blank_cameras: bool = False
-    lighting: str = "noon"  # the sun, sky and ambient light (worlds.lighting)
-    exposure: float = 1.0  # the cameras' gain on every pixel
-    camera_noise: float = 0.0  # the cameras' Gaussian pixel noise, standard deviation in 0-255 units
-    detector: str = "none"  # none, a registered detector or path/to/file.py:Class: it watches every frame and records alarms
-    fallback: str = "none"  # none, brake, hold or lidar: the detector gates a fallback controller; needs a detector
-    agent_timeout: float = 0.0  # seconds one act() may take (0: no limit); past it the route ends as agent_timeout
+    help: str  # the flag's --help text
+    choices: tuple | None = None  # the values the command line offers (RunSpec.check() checks every value, whatever the path)
+    env: bool = True  # a keyword argument of the Gymnasium env (testbed.env.TownDrive)
+    grid: bool = False  # a key of a sweep's grid configurations (testbed.sweep --grid, the presets)
+    sweep: bool = False  # a flag of testbed.sweep, the same for all its runs
+    later: bool = False  # added after runs were recorded: a record may lack it (it ran with the default)
+
+
+def option(default, help: str, **marks) -> Any:
+    """A RunSpec field with its default and how it is offered (Option's help, choices and marks)."""
+    return field(default=default, metadata={"option": Option(help, **marks)})
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that decides a closed-loop run; the same spec gives the same run, bit for bit. Each field is one
+    run option, declared once here: the command lines, the env, the sweep and result.json take theirs from it."""
+
+    agent: str = option("expert", "expert, fuser, safety, lidar, or path/to/file.py:Class, or package.module:Class", env=False)
+    route: str = option("town1/route0", "TOWN/routeK or TOWN/smoke")  # a comma-separated list for several (testbed.route)
+    seed: int = option(0, "seed of every random choice in the run")
+    traffic: str = option("dense", "traffic preset (none, light, dense)", choices=TRAFFIC_PRESETS, sweep=True)
+    attack: str = option("none", f"camera attack: {', '.join((*ATTACKS, *WHITE_BOX))}, or path/to/file.py:Class, or package.module:Class", grid=True)
+    interval: int = option(1, "attack every D-th frame (1 = continuous)", grid=True)
+    attack_start: int = option(0, "first attacked frame", grid=True)
+    epsilon: int = option(8, "SNAL l-inf bound", choices=EPSILONS, grid=True)
+    severity: str = option("high", "ESIA strips: 3 / 6 / 15", choices=tuple(SEVERITY), grid=True)
+    width: int = option(160, "camera image width", sweep=True)
+    height: int = option(96, "camera image height", sweep=True)
+    blank_cameras: bool = option(False, "replace every camera image by mid-grey", env=False, sweep=True)
+    lighting: str = option("noon", "the light the town is seen under (benign variation, not an attack)", choices=tuple(LIGHTINGS), grid=True, later=True)
+    exposure: float = option(1.0, f"camera gain on every pixel ({EXPOSURE[0]:g}-{EXPOSURE[1]:g}; 1: none)", grid=True, later=True)
+    camera_noise: float = option(0.0, "camera pixel noise, standard deviation in 0-255 units (0: none)", grid=True, later=True)
+    detector: str = option("none", "attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)", env=False)
+    fallback: str = option(
+        "none",
+        "with --detector: on an alarm hand control to a fallback (brake: stop, past any junction or zebra; "
+        "hold: drive on the last clean frame, then brake; lidar: drive on without cameras)",
+        choices=FALLBACK_MODES,
+        env=False,
+    )
+    agent_timeout: float = option(0.0, "seconds one act() may take; past it the route ends as agent_timeout (0: no limit)", env=False)
+
+    @classmethod
+    def options(cls, mark: str | None = None) -> dict[str, type]:
+        """The run options, in order, with the type of each value; with `mark` ("env", "grid", "sweep" or "later")
+        only those its Option marks so."""
+        return {f.name: type(f.default) for f in fields(cls) if mark is None or getattr(f.metadata["option"], mark)}
 
     def record(self, route: str) -> dict:
         """The spec of one run on `route`, as result.json records it."""
@@ -102,16 +134,17 @@ class RunSpec:
         complete spec this version can run: a missing or unknown key, a value of the wrong type or out of range."""
         if not isinstance(record, dict):
             raise UsageError("the record's 'spec' is not an object")
-        defaults = asdict(cls())
-        unknown = sorted(set(record) - set(defaults))
+        types = cls.options()
+        unknown = sorted(set(record) - set(types))
         if unknown:
             raise UsageError(f"the record's spec has keys this version does not know ({', '.join(map(str, unknown))}): it was made by another version")
-        missing = [key for key in defaults if key not in record and key not in LATER_FIELDS]
+        later = cls.options("later")
+        missing = [key for key in types if key not in record and key not in later]
         if missing:
             raise UsageError(f"the record's spec lacks {', '.join(missing)}: it is not a complete run spec")
         values = {}
         for key, value in record.items():
-            want = type(defaults[key])
+            want = types[key]
             if want is float and type(value) is int:
                 value = float(value)
             if type(value) is not want:
@@ -140,9 +173,8 @@ class RunSpec:
     def check(self) -> None:
         """Raise UsageError with one line if any value has the wrong type or is out of range (the CLIs and the
         Gymnasium env validate through here, so both accept and refuse the same runs)."""
-        defaults = asdict(RunSpec())
-        for key, value in asdict(self).items():
-            want = type(defaults[key])
+        for key, want in self.options().items():
+            value = getattr(self, key)
             if want is float:
                 ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
             else:
@@ -216,40 +248,26 @@ class RunSpec:
         return make_detector(self.detector)
 
 
-def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False) -> None:
-    """The command-line options of a RunSpec, with its defaults."""
-    d = RunSpec()
-    p.add_argument("--agent", default=d.agent, help="expert, fuser, safety, lidar, or path/to/file.py:Class, or package.module:Class")
-    p.add_argument("--route", default=d.route, help="TOWN/routeK or TOWN/smoke" + ("; a comma-separated list runs several" if multi_route else ""))
-    p.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice in the run")
-    p.add_argument("--traffic", default=d.traffic, choices=TRAFFIC_PRESETS, help="traffic preset (none, light, dense)")
-    p.add_argument("--attack", default=d.attack, help=f"camera attack: {', '.join((*ATTACKS, *WHITE_BOX))}, or path/to/file.py:Class, or package.module:Class")
-    p.add_argument("--interval", type=int, default=d.interval, help="attack every D-th frame (1 = continuous)")
-    p.add_argument("--attack-start", type=int, default=d.attack_start, help="first attacked frame")
-    p.add_argument("--epsilon", type=int, default=d.epsilon, choices=EPSILONS, help="SNAL l-inf bound")
-    p.add_argument("--severity", default=d.severity, choices=tuple(SEVERITY), help="ESIA strips: 3 / 6 / 15")
-    p.add_argument("--width", type=int, default=d.width, help="camera image width")
-    p.add_argument("--height", type=int, default=d.height, help="camera image height")
-    p.add_argument("--blank-cameras", action="store_true", help="replace every camera image by mid-grey")
-    p.add_argument("--lighting", default=d.lighting, choices=tuple(LIGHTINGS), help="the light the town is seen under (benign variation, not an attack)")
-    p.add_argument("--exposure", type=float, default=d.exposure, help=f"camera gain on every pixel ({EXPOSURE[0]:g}-{EXPOSURE[1]:g}; 1: none)")
-    p.add_argument("--camera-noise", type=float, default=d.camera_noise, help="camera pixel noise, standard deviation in 0-255 units (0: none)")
-    p.add_argument(
-        "--agent-timeout", type=float, default=d.agent_timeout, help="seconds one act() may take; past it the route ends as agent_timeout (0: no limit)"
-    )
-    p.add_argument("--detector", default=d.detector, help="attack detector watching every frame: none, ad2, or path/to/file.py:Class (records alarms)")
-    p.add_argument(
-        "--fallback",
-        default=d.fallback,
-        choices=FALLBACK_MODES,
-        help="with --detector: on an alarm hand control to a fallback (brake: stop, past any junction or zebra; "
-        "hold: drive on the last clean frame, then brake; lidar: drive on without cameras)",
-    )
+def add_run_arguments(p: argparse.ArgumentParser, multi_route: bool = False, mark: str | None = None) -> None:
+    """The command-line options of a RunSpec, one per field, with its defaults (with `mark`, only the options it
+    marks, e.g. "sweep"); `multi_route`: --route takes a comma-separated list."""
+    names = RunSpec.options(mark)
+    for f in fields(RunSpec):
+        if f.name not in names:
+            continue
+        how = f.metadata["option"]
+        flag = "--" + f.name.replace("_", "-")
+        several = "; a comma-separated list runs several" if multi_route and f.name == "route" else ""
+        if type(f.default) is bool:
+            p.add_argument(flag, action="store_true", help=how.help)
+        else:
+            p.add_argument(flag, type=type(f.default), default=f.default, choices=how.choices, help=how.help + several)
 
 
-def spec_from_args(args: argparse.Namespace) -> RunSpec:
-    """The RunSpec of parsed options added by add_run_arguments (each field has the option of its name)."""
-    return RunSpec(**{f.name: getattr(args, f.name) for f in fields(RunSpec)})
+def spec_from_args(args: argparse.Namespace, mark: str | None = None, **values) -> RunSpec:
+    """The RunSpec of the options add_run_arguments added with the same `mark` (each field has the option of its
+    name); `values` set others, the rest keep their defaults."""
+    return RunSpec(**{name: getattr(args, name) for name in RunSpec.options(mark)}, **values)
 
 
 def registered_plugins() -> dict[str, tuple[str, ...]]:

@@ -39,7 +39,7 @@ from reports.io import atomic_write_text
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
-from testbed.runspec import FALLBACK_MODES, WHITE_BOX, RunSpec, build_attack, slug
+from testbed.runspec import FALLBACK_MODES, WHITE_BOX, RunSpec, add_run_arguments, build_attack, slug, spec_from_args
 
 PROG = "python -m testbed.sweep"
 
@@ -151,20 +151,8 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-GRID_KEYS = {
-    "attack": str,
-    "interval": int,
-    "attack_start": int,
-    "epsilon": int,
-    "severity": str,
-    "lighting": str,
-    "exposure": float,
-    "camera_noise": float,
-}
-
-
 def load_grid(path: str) -> list[dict]:
-    """A custom grid from a JSON file: a list of configurations in the presets' keys, e.g.
+    """A custom grid from a JSON file: a list of configurations in the presets' keys (the run options marked grid), e.g.
     [{"attack": "none"}, {"attack": "my_attack.py:Blackout", "interval": 4}]; UsageError naming the problem."""
     try:
         grid = json.loads(Path(path).read_text())
@@ -174,13 +162,14 @@ def load_grid(path: str) -> list[dict]:
         raise UsageError(f"--grid file {path!r} is not valid JSON ({e})") from None
     if not isinstance(grid, list) or not grid or not all(isinstance(c, dict) for c in grid):
         raise UsageError(f"--grid file {path!r} must hold a non-empty JSON list of configurations (objects)")
+    keys = RunSpec.options("grid")
     for i, cfg in enumerate(grid):
         if "attack" not in cfg:
             raise UsageError(f"--grid configuration {i} has no 'attack' (use \"none\" for the clean run)")
         for key, value in cfg.items():
-            kind = GRID_KEYS.get(key)
+            kind = keys.get(key)
             if kind is None:
-                raise UsageError(f"--grid configuration {i}: unknown key {key!r}; valid: {', '.join(GRID_KEYS)}")
+                raise UsageError(f"--grid configuration {i}: unknown key {key!r}; valid: {', '.join(keys)}")
             if kind is float and type(value) is int:
                 cfg[key] = value = float(value)
             if not isinstance(value, kind) or isinstance(value, bool):
@@ -348,14 +337,17 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
 
 
 def main(argv=None) -> int:
-    p = Parser(prog=PROG, description="Run the paper's attack grid for the learned agents and write its tables and figure.")
+    p = Parser(
+        prog=PROG,
+        description="Run the paper's attack grid for the learned agents and write its tables and figure. "
+        "Each run's folder names its agent, its grid configuration, a camera size other than 160x96 or blank cameras, and its seed.",
+    )
     p.add_argument("--preset", default="paper", choices=tuple(PRESETS))
     p.add_argument(
         "--grid",
         default=None,
         metavar="FILE.json",
-        help="a custom grid instead of the preset: a JSON list of configurations "
-        "in the presets' keys (attack, interval, attack_start, epsilon, severity) or the world's (lighting, exposure, camera_noise); "
+        help=f"a custom grid instead of the preset: a JSON list of configurations in the presets' keys ({', '.join(RunSpec.options('grid'))}); "
         "attack may be path/to/file.py:Class",
     )
     p.add_argument("--agents", default=None, help="comma-separated agents (default fuser,safety; the leaderboard and benign presets add expert)")
@@ -367,10 +359,7 @@ def main(argv=None) -> int:
         help="comma-separated routes, e.g. town1/route0,town1/route1 (default town1/route0; the leaderboard preset: town1/route0-9 "
         "and route0 of the held-out towns seed1000-1002; the benign preset: town1/route0 and those three); tables aggregate over routes and seeds",
     )
-    p.add_argument("--traffic", default="dense", choices=("none", "light", "dense"))
-    p.add_argument("--width", type=int, default=RunSpec.width, help="camera image width (a size other than 160x96 is in the run folders' names)")
-    p.add_argument("--height", type=int, default=RunSpec.height, help="camera image height")
-    p.add_argument("--blank-cameras", action="store_true", help="mid-grey camera images, none drawn (in the run folders' names)")
+    add_run_arguments(p, mark="sweep")  # the same for every run: traffic, camera size, blank cameras
     p.add_argument(
         "--seeds", default=None, help="comma-separated seeds, e.g. 0,1,2 (default 0; the leaderboard and benign presets 0,1,2, the gated presets 0,1)"
     )
@@ -397,7 +386,7 @@ def main(argv=None) -> int:
         from agents.registry import AgentLoadError
         from detectors import DetectorLoadError
 
-        base = RunSpec(route=args.routes, traffic=args.traffic, width=args.width, height=args.height, blank_cameras=args.blank_cameras)
+        base = spec_from_args(args, "sweep", route=args.routes)
         base.routes()
         routes = base.route_names()
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]

@@ -13,7 +13,7 @@ import testbed.rerun
 import testbed.route
 from testbed.cli import WRITE_FAILED, UsageError, new_dir
 from testbed.record import REPO, check_learned_files, check_record
-from testbed.runspec import LATER_FIELDS, RunSpec, slug
+from testbed.runspec import RunSpec, slug
 
 PUBLISHED = sorted(REPO.glob("results/**/result.json"))
 BASE = REPO / "results/leaderboard/runs/town1-route0/expert_none_s0/result.json"  # a published record: expert, no attack
@@ -54,7 +54,7 @@ def test_every_published_record_passes_validation():
 
 def test_a_record_from_before_the_camera_options_runs_with_their_defaults():
     record = base()
-    for key in LATER_FIELDS:
+    for key in RunSpec.options("later"):
         del record["spec"][key]
     spec = check_record(record).spec
     assert (spec.lighting, spec.exposure, spec.camera_noise) == (RunSpec.lighting, RunSpec.exposure, RunSpec.camera_noise)
