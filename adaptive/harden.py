@@ -18,9 +18,7 @@ fitted afresh to it (`python -m adaptive.train --detector ad2_hard`), not with t
 from __future__ import annotations
 
 import json
-import os
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,10 +31,10 @@ from agents.gate import THRESHOLD
 from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
 from detectors.samples import OTHER, build_samples
 from detectors.train import detection_loss, evaluate
-from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import repo_name
-from testbed.weights import file_digest, resume_checkpoint, save_checkpoint, save_weights
+from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from testbed.weights import file_digest, save_weights
 
 PROG = "python -m adaptive.harden"
 ACCURACY_SLACK = 0.01  # the four-way validation accuracy may fall this far below the initial detector's
@@ -107,26 +105,62 @@ def parse(argv) -> Args:
     return Args(**vars(p.parse_args(argv)))
 
 
-def main(argv=None) -> int:
-    args = parse(argv)
-    try:
-        if args.minutes <= 0 or min(args.epochs, args.steps, args.batch, args.adv_batch) < 1 or args.lr <= 0 or args.gen_lr <= 0:
-            raise UsageError("--minutes and the learning rates must be > 0, --epochs, --steps and the batches >= 1")
-        victims = Victims(detector_weights("ad2"))
-        pairs = load_pairs(Path(args.data))
-        gen_file = Path(args.generator) if args.generator else default_weights("ad2")
-        gen, gen_card = load_generator(gen_file, "python -m adaptive.train --detector ad2")
-        if gen_card["loader"].get("epsilon") != args.epsilon:
-            raise UsageError(f"the generator {gen_file} is at epsilon {gen_card['loader'].get('epsilon')}, not {args.epsilon}")
-        work, weights = writable_dir(Path(args.work)), Path(args.weights)
-        writable_dir(weights.parent)
-    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
-        return fail(PROG, str(e))
-    except Exception as e:  # a weights file that does not load: its one-line reason
-        return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
-    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
-    torch.manual_seed(args.seed)
-    net = victims.ad2
+@dataclass(frozen=True)
+class Run:
+    """A validated hardening run: the victims (the detector it trains among them), the pairs, the generator it starts
+    beside, and where the checkpoint and the weights go."""
+
+    victims: Victims
+    pairs: dict[str, np.ndarray]
+    gen: torch.nn.Module
+    gen_file: Path
+    work: Path
+    weights: Path
+
+
+def validate(args: Args) -> Run:
+    """The command line checked, the networks and the data loaded (UsageError, or the loader's error, with the reason)."""
+    if args.minutes <= 0 or min(args.epochs, args.steps, args.batch, args.adv_batch) < 1 or args.lr <= 0 or args.gen_lr <= 0:
+        raise UsageError("--minutes and the learning rates must be > 0, --epochs, --steps and the batches >= 1")
+    victims = Victims(detector_weights("ad2"))
+    pairs = load_pairs(Path(args.data))
+    gen_file = Path(args.generator) if args.generator else default_weights("ad2")
+    gen, gen_card = load_generator(gen_file, "python -m adaptive.train --detector ad2")
+    if gen_card["loader"].get("epsilon") != args.epsilon:
+        raise UsageError(f"the generator {gen_file} is at epsilon {gen_card['loader'].get('epsilon')}, not {args.epsilon}")
+    work, weights = writable_dir(Path(args.work)), Path(args.weights)
+    writable_dir(weights.parent)
+    return Run(victims, pairs, gen, gen_file, work, weights)
+
+
+def weights_card(args: Args, run: Run, command: str, state: dict, entry: dict, base: float) -> dict:
+    """The JSON card beside the hardened detector: what it started from, the epoch's validation and the settings."""
+    return {
+        "model": "ad2",
+        "hardened": {"against": "the adaptive attacker, trained beside it", "init": {str(k): v for k, v in run.victims.files.items()}},
+        "parameters": sum(p.numel() for p in run.victims.ad2.parameters()),
+        "epoch": state["epoch"],
+        "validation": entry["val"],
+        "base_accuracy": base,
+        "data": {"folder": args.data, "generator_init": repo_name(run.gen_file), "generator_sha256": file_digest(run.gen_file)},
+        "settings": {**asdict(args), "weights": repo_name(args.weights)},
+        "train_minutes": round(state["elapsed"] / 60, 2),
+        "command": command,
+    }
+
+
+def epoch_line(entry: dict) -> str:
+    """The printed summary of one epoch's log entry."""
+    val, minutes = entry["val"], entry["seconds"] / 60
+    return f"epoch {entry['epoch']}: val accuracy {val['accuracy']:.4f}, generator frames flagged {val['generator_flagged']:.4f} ({minutes:.1f} min)"
+
+
+def train(args: Args, run: Run, command: str) -> dict:
+    """Train the detector and the generator against each other until --epochs or the budget, resuming from the work
+    folder; the best epoch (most generator frames flagged, the four-way accuracy within ACCURACY_SLACK of the
+    initial detector's) is exported. Returns the trainer's state."""
+    seed_torch(args.seed, args.threads)
+    victims, pairs, gen, net = run.victims, run.pairs, run.gen, run.victims.ad2
     seed = json.loads((Path(args.data) / "meta.json").read_text())["seed"]
     s = build_samples(pairs["prev"], pairs["cur"], seed)  # the usual samples, as detectors.train makes them
     in_val = pairs["val"][s.combos[:, 0]]
@@ -134,28 +168,17 @@ def main(argv=None) -> int:
     train_pairs, val_pairs = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
     size = tuple(victims.card["loader"]["input_size"])
     base = evaluate("ad2", net, s, val_idx, size=size, batch=32)["accuracy"]
-    both = Pair(net, gen)
     net.eval()  # BatchNorm keeps the shipped AD²'s statistics throughout: trained and deployed, it computes the same
     opt = torch.optim.AdamW([{"params": list(net.parameters()), "lr": args.lr}, {"params": list(gen.parameters()), "lr": args.gen_lr}])
-    state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": [], "base_accuracy": base}
-    ckpt = work / "checkpoint.pt"
-    resumed = resume_checkpoint(ckpt, both, opt)
-    if resumed is not None:
-        state = resumed
-        print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
+    checkpoint = Checkpoint(run.work, Pair(net, gen), opt)
+    state = checkpoint.load({"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": [], "base_accuracy": base})
     print(f"hardening ad2 at epsilon {args.epsilon:g}: {len(train_idx)} samples, {len(train_pairs)} pairs to attack; initial accuracy {base:.4f}")
-    from tqdm import tqdm
 
-    while state["epoch"] < args.epochs:
-        last = state["log"][-1]["seconds"] if state["log"] else 0.0
-        if state["elapsed"] + last > 60 * args.minutes:
-            print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
-            break
-        t0 = time.perf_counter()
-        rng = np.random.default_rng([args.seed, state["epoch"]])
+    def epoch(k: int) -> dict:
+        rng = np.random.default_rng([args.seed, k])
         order = rng.choice(train_idx, size=(args.steps, args.batch), replace=args.steps * args.batch > len(train_idx))
         attacked = rng.choice(train_pairs, size=(args.steps, args.adv_batch))
-        bar = tqdm(range(args.steps), desc=f"epoch {state['epoch'] + 1}", unit="step", leave=False)
+        bar = Batches(range(args.steps), f"epoch {k + 1}", unit="step")
         for step in bar:
             adv = make_batch(pairs, attacked[step])
             # the generator's move, against the detector as deployed
@@ -176,34 +199,33 @@ def main(argv=None) -> int:
             opt.zero_grad()
             loss.backward()
             opt.step()
-            bar.set_postfix(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
+            bar.show(loss=f"{loss.item():.3f}", harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}")
         trainable(gen, True)
         val = evaluate("ad2", net, s, val_idx, size=size, batch=32)
         val["generator_flagged"] = round(flagged_share(victims, gen, pairs, val_pairs, args.epsilon), 4)
-        seconds = time.perf_counter() - t0
-        state["epoch"] += 1
-        state["elapsed"] += seconds
-        state["log"].append({"epoch": state["epoch"], "val": val, "seconds": round(seconds, 1)})
-        print(f"epoch {state['epoch']}: val accuracy {val['accuracy']:.4f}, generator frames flagged {val['generator_flagged']:.4f} ({seconds / 60:.1f} min)")
-        score = val["generator_flagged"] if val["accuracy"] >= base - ACCURACY_SLACK else -1.0
-        if score > state["best"]:
-            state["best"] = score
-            card = {
-                "model": "ad2",
-                "hardened": {"against": "the adaptive attacker, trained beside it", "init": {str(k): v for k, v in victims.files.items()}},
-                "parameters": sum(p.numel() for p in net.parameters()),
-                "epoch": state["epoch"],
-                "validation": val,
-                "base_accuracy": base,
-                "data": {"folder": args.data, "generator_init": repo_name(gen_file), "generator_sha256": file_digest(gen_file)},
-                "settings": {**asdict(args), "weights": repo_name(args.weights)},
-                "train_minutes": round(state["elapsed"] / 60, 2),
-                "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
-            }
-            save_weights(net, weights, card, kind="model", loader={"input_size": list(size)})
-        save_checkpoint(ckpt, both, opt, state)
-        atomic_write_json(work / "log.json", state["log"])
-    print(f"best share of generator frames flagged {state['best']:.4f}; weights in {weights}")
+        return {"val": val}
+
+    def score(entry: dict) -> float:
+        return entry["val"]["generator_flagged"] if entry["val"]["accuracy"] >= base - ACCURACY_SLACK else -1.0
+
+    def export(state: dict, entry: dict) -> None:
+        save_weights(net, run.weights, weights_card(args, run, command, state, entry, base), kind="model", loader={"input_size": list(size)})
+
+    budget = Budget(args.minutes, spent=state["elapsed"])
+    return train_loop(state, checkpoint, epochs=args.epochs, budget=budget, epoch=epoch, score=score, export=export, describe=epoch_line)
+
+
+def main(argv=None) -> int:
+    """Parse and validate the command line, load the networks and the data, train, and report where the weights went."""
+    args = parse(argv)
+    try:
+        run = validate(args)
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    except Exception as e:  # a weights file that does not load: its one-line reason
+        return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
+    state = train(args, run, " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]))
+    print(f"best share of generator frames flagged {state['best']:.4f}; weights in {run.weights}")
     return 0
 
 

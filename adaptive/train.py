@@ -19,9 +19,7 @@ adaptive/generator_DETECTOR.safetensors with its card.
 
 from __future__ import annotations
 
-import os
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,10 +32,10 @@ from adaptive.rig_grad import RigResidual
 from agents.fuser.model import FuserNet
 from agents.gate import THRESHOLD
 from detectors.rig import SIZE as RIG_SIZE
-from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import repo_name
-from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from testbed.weights import file_digest, load_weights, save_weights
 
 PROG = "python -m adaptive.train"
 MARGIN = 20 * (1.0 - THRESHOLD)  # the P(benign) the attacker aims to keep: twenty times the gate's floor
@@ -224,75 +222,101 @@ def parse(argv) -> Args:
     return Args(**vars(p.parse_args(argv)))
 
 
+@dataclass(frozen=True)
+class Run:
+    """A validated run: the frozen victims, the pairs, and where the checkpoint and the weights go."""
+
+    victims: Victims
+    pairs: dict[str, np.ndarray]
+    work: Path
+    weights: Path
+
+
+def validate(args: Args) -> Run:
+    """The command line checked, the victims and the data loaded (UsageError, or the loader's error, with the reason)."""
+    if args.epsilon <= 0 or args.epsilon > 64 or args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
+        raise UsageError("--epsilon must be in (0, 64], --minutes and --lr > 0, --epochs and --batch >= 1")
+    victims = Victims(detector_weights(args.detector))
+    pairs = load_pairs(Path(args.data))
+    shipped = default_weights(args.detector, args.structured)  # its name says what is fitted to what
+    weights = Path(args.weights) if args.weights else shipped
+    work = writable_dir(Path(args.work or f"runs/train_adaptive_{shipped.stem.removeprefix('generator_')}"))
+    writable_dir(weights.parent)
+    return Run(victims, pairs, work, weights)
+
+
+def weights_card(args: Args, run: Run, command: str, state: dict, entry: dict) -> dict:
+    """The JSON card beside the exported generator: its target's files, the epoch's validation and the settings."""
+    return {
+        "model": "adaptive",
+        "target": {"detector": args.detector, "files": run.victims.files},
+        "epoch": state["epoch"],
+        "validation": entry["val"],
+        "settings": {**asdict(args), "margin": MARGIN, "weight": WEIGHT, "rig_target": RIG_TARGET, "rig_weight": RIG_WEIGHT, "threshold": THRESHOLD},
+        "data": args.data,
+        "train_minutes": round(state["elapsed"] / 60, 2),
+        "command": command,
+    }
+
+
+def epoch_line(entry: dict) -> str:
+    """The printed summary of one epoch's log entry."""
+    val = entry["val"]
+    parts = f"val harm {val['harm']:.3f} m, evade {val['evade']:.3f}, hinge {val['hinge']:.3f}, rig {val['rig']:.3f}"
+    return f"epoch {entry['epoch']}: {parts} ({entry['seconds'] / 60:.1f} min)"
+
+
+def train(args: Args, run: Run, command: str) -> dict:
+    """Fit a fresh generator until --epochs or the budget, resuming from the work folder; the best epoch (validation
+    harm times evasion: harm that reaches the agent unflagged) is exported. Returns the trainer's state."""
+    seed_torch(args.seed, args.threads)
+    gen = PerturbationNet(structured=args.structured)
+    opt = torch.optim.AdamW(gen.parameters(), lr=args.lr)
+    train_idx, val_idx = np.flatnonzero(~run.pairs["val"]), np.flatnonzero(run.pairs["val"])
+    checkpoint = Checkpoint(run.work, gen, opt)
+    state = checkpoint.load({"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []})
+    print(f"adaptive attacker against {args.detector} at epsilon {args.epsilon:g}: {len(train_idx)} train pairs, {len(val_idx)} validation pairs")
+
+    def epoch(k: int) -> dict:
+        for group in opt.param_groups:
+            group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * k / args.epochs))
+        order = np.random.default_rng([args.seed, k]).permutation(train_idx)
+        bar = Batches(range(0, len(order), args.batch), f"epoch {k + 1}")
+        for i in bar:
+            out = losses(gen, run.victims, make_batch(run.pairs, order[i : i + args.batch]), args.epsilon)
+            opt.zero_grad()
+            out["loss"].backward()
+            opt.step()
+            bar.show(harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}", rig=f"{out['rig'].item():.2f}")
+        return {"val": evaluate(gen, run.victims, run.pairs, val_idx, args)}
+
+    def export(state: dict, entry: dict) -> None:
+        loader = {"epsilon": args.epsilon, "detector": args.detector, "structured": args.structured}
+        save_weights(gen, run.weights, weights_card(args, run, command, state, entry), kind="model", loader=loader)
+
+    return train_loop(
+        state,
+        checkpoint,
+        epochs=args.epochs,
+        budget=Budget(args.minutes, spent=state["elapsed"]),
+        epoch=epoch,
+        score=lambda e: e["val"]["harm"] * e["val"]["evade"],
+        export=export,
+        describe=epoch_line,
+    )
+
+
 def main(argv=None) -> int:
+    """Parse and validate the command line, load the victims and the data, train, and report where the weights went."""
     args = parse(argv)
     try:
-        if args.epsilon <= 0 or args.epsilon > 64 or args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
-            raise UsageError("--epsilon must be in (0, 64], --minutes and --lr > 0, --epochs and --batch >= 1")
-        victims = Victims(detector_weights(args.detector))
-        pairs = load_pairs(Path(args.data))
-        shipped = default_weights(args.detector, args.structured)  # its name says what is fitted to what
-        weights = Path(args.weights) if args.weights else shipped
-        work = writable_dir(Path(args.work or f"runs/train_adaptive_{shipped.stem.removeprefix('generator_')}"))
-        writable_dir(weights.parent)
+        run = validate(args)
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     except Exception as e:  # a detector or agent weights file that does not load: its one-line reason
         return fail(PROG, str(e).splitlines()[0] if str(e) else type(e).__name__)
-    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
-    torch.manual_seed(args.seed)
-    gen = PerturbationNet(structured=args.structured)
-    opt = torch.optim.AdamW(gen.parameters(), lr=args.lr)
-    train_idx, val_idx = np.flatnonzero(~pairs["val"]), np.flatnonzero(pairs["val"])
-    state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
-    ckpt = work / "checkpoint.pt"
-    resumed = resume_checkpoint(ckpt, gen, opt)
-    if resumed is not None:
-        state = resumed
-        print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
-    print(f"adaptive attacker against {args.detector} at epsilon {args.epsilon:g}: {len(train_idx)} train pairs, {len(val_idx)} validation pairs")
-    from tqdm import tqdm
-
-    while state["epoch"] < args.epochs:
-        last = state["log"][-1]["seconds"] if state["log"] else 0.0
-        if state["elapsed"] + last > 60 * args.minutes:
-            print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
-            break
-        t0 = time.perf_counter()
-        for group in opt.param_groups:
-            group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * state["epoch"] / args.epochs))
-        order = np.random.default_rng([args.seed, state["epoch"]]).permutation(train_idx)
-        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
-        for i in bar:
-            out = losses(gen, victims, make_batch(pairs, order[i : i + args.batch]), args.epsilon)
-            opt.zero_grad()
-            out["loss"].backward()
-            opt.step()
-            bar.set_postfix(harm=f"{out['harm'].item():.2f}", evade=f"{out['evade'].item():.2f}", rig=f"{out['rig'].item():.2f}")
-        val = evaluate(gen, victims, pairs, val_idx, args)
-        seconds = time.perf_counter() - t0
-        state["epoch"] += 1
-        state["elapsed"] += seconds
-        state["log"].append({"epoch": state["epoch"], "val": val, "seconds": round(seconds, 1)})
-        score = val["harm"] * val["evade"]  # harm that reaches the agent unflagged
-        parts = f"val harm {val['harm']:.3f} m, evade {val['evade']:.3f}, hinge {val['hinge']:.3f}, rig {val['rig']:.3f}"
-        print(f"epoch {state['epoch']}: {parts} ({seconds / 60:.1f} min)")
-        if score > state["best"]:
-            state["best"] = score
-            card = {
-                "model": "adaptive",
-                "target": {"detector": args.detector, "files": victims.files},
-                "epoch": state["epoch"],
-                "validation": val,
-                "settings": {**asdict(args), "margin": MARGIN, "weight": WEIGHT, "rig_target": RIG_TARGET, "rig_weight": RIG_WEIGHT, "threshold": THRESHOLD},
-                "data": args.data,
-                "train_minutes": round(state["elapsed"] / 60, 2),
-                "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
-            }
-            save_weights(gen, weights, card, kind="model", loader={"epsilon": args.epsilon, "detector": args.detector, "structured": args.structured})
-        save_checkpoint(ckpt, gen, opt, state)
-        atomic_write_json(work / "log.json", state["log"])
-    print(f"best validation harm x evasion {state['best']:.4f}; weights in {weights}")
+    state = train(args, run, " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]))
+    print(f"best validation harm x evasion {state['best']:.4f}; weights in {run.weights}")
     return 0
 
 

@@ -3,8 +3,7 @@ budget, checkpoint every epoch (resumable), export the best weights as safetenso
 
 from __future__ import annotations
 
-import os
-import time
+import operator
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,9 +18,9 @@ from agents.fuser.model import FuserNet
 from agents.fuser.numpy_net import normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
-from reports.io import atomic_write_json
+from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
 from testbed.vehicle import DT
-from testbed.weights import resume_checkpoint, save_checkpoint, save_weights
+from testbed.weights import save_weights
 
 MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
 
@@ -248,7 +247,7 @@ class TrainSettings:
     data: str = "data/demos"  # the demonstration shards (python -m agents.collect)
     weights: str = "agents/fuser/weights.safetensors"  # where the best weights go
     work: str = "runs/train_fuser"  # checkpoint and log; rerun to resume
-    minutes: float = 50.0  # wall-clock budget (stops after the epoch in progress)
+    minutes: float = 50.0  # wall-clock budget (stops after the batch in progress)
     epochs: int = 40
     batch: int = 64
     lr: float = 3e-4
@@ -259,113 +258,119 @@ class TrainSettings:
     command: str = ""  # the command line that made the run, for the card
 
 
-def run_training(settings: TrainSettings) -> dict:
-    """Train until `settings.epochs` or the time budget; resume from the work folder's checkpoint.pt when present.
-    Returns the trainer's state (epochs done, the best validation loss, the log)."""
-    s = settings
-    name, extra_heads, data_dir, weights, work = s.name, s.extra_heads, Path(s.data), Path(s.weights), Path(s.work)
-    minutes, max_epochs, batch, lr, seed, command, init, density_only = s.minutes, s.epochs, s.batch, s.lr, s.seed, s.command, s.init, s.density_only
-    if density_only and (init is None or not extra_heads):
-        raise ValueError("density_only refits the safety network's density head on the trunk of init weights")
-    threads = s.threads
-    torch.set_num_threads(threads if threads > 0 else max(1, os.cpu_count() or 1))
-    torch.manual_seed(seed)
-    data = load_shards(data_dir)
+def split_episodes(data: dict, seed: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Training and validation sample indices, split by whole episodes (an eighth of them validate, drawn from `seed`),
+    and the validation episodes."""
     episodes = np.unique(data["episode"])
     rng = np.random.default_rng(seed)
     val_eps = set(rng.choice(episodes, size=max(1, len(episodes) // 8), replace=False).tolist())
     is_val = np.isin(data["episode"], list(val_eps))
-    train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    model = FuserNet(extra_heads=extra_heads)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val), sorted(int(e) for e in val_eps)
+
+
+def weights_card(s: TrainSettings, data: dict, split: tuple, state: dict, entry: dict, init_card: dict | None) -> dict:
+    """The JSON card beside exported weights: the epoch, its losses, the data and every setting that made them."""
+    train_idx, val_idx, val_eps = split
+    return {
+        "agent": s.name,
+        "command": s.command,
+        "epoch": state["epoch"],
+        "val_loss": entry["val"],
+        "train_loss": entry["train"],
+        "data": {
+            "folder": str(Path(s.data)),
+            "shards": data["shards"].tolist(),
+            "train_samples": int(len(train_idx)),
+            "val_samples": int(len(val_idx)),
+            "val_episodes": val_eps,
+        },
+        "settings": {
+            **{k: v for k, v in asdict(s).items() if k not in ("name", "command")},
+            "max_epochs": s.epochs,
+            "departure_weight": DEPARTURE_WEIGHT,
+            "turn_weight": TURN_WEIGHT,
+            "turn_offset_m": TURN_OFFSET,
+            "sharp_weight": SHARP_WEIGHT,
+            "sharp_offset_m": SHARP_OFFSET,
+            "blocker_weight": BLOCKER_WEIGHT if s.extra_heads else 1.0,
+            "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
+            "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if s.extra_heads else None,
+            "crossing_weight": CROSSING_WEIGHT if s.extra_heads else 1.0,
+            "near_pos_weight": NEAR_POS_WEIGHT if s.extra_heads else None,
+            "augment": None if s.density_only else AUGMENT,
+        },
+        "train_minutes": round(state["elapsed"] / 60, 2),
+        "init": None if s.init is None else {"weights": str(s.init), "card": init_card, "val": state.get("init_val")},
+    }
+
+
+def epoch_line(entry: dict) -> str:
+    """The printed summary of one epoch's log entry."""
+    val = entry["val"]
+    line = f"epoch {entry['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} (waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
+    if "corridor_recall" in val:
+        line += f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}"
+        line += f"  near recall {val['near_recall']:.3f} precision {val['near_precision']:.3f}"
+    return line
+
+
+def run_training(settings: TrainSettings) -> dict:
+    """Train until `settings.epochs` or the time budget; resume from the work folder's checkpoint.pt when present.
+    Returns the trainer's state (epochs done, the best validation loss, the log)."""
+    s = settings
+    if s.density_only and (s.init is None or not s.extra_heads):
+        raise ValueError("density_only refits the safety network's density head on the trunk of init weights")
+    seed_torch(s.seed, s.threads)
+    data = load_shards(Path(s.data))
+    split = split_episodes(data, s.seed)
+    train_idx, val_idx, _ = split
+    model = FuserNet(extra_heads=s.extra_heads)
     init_card = None
-    if init is not None:
+    if s.init is not None:
         # heads the init weights may lack: the path decoder (older weights), the safety heads (fuser weights)
-        init_card = load_weights(model, Path(init), command, new_heads=("path_", "rule.", "density."))
-    opt = torch.optim.AdamW(model.density.parameters() if density_only else model.parameters(), lr=lr, weight_decay=1e-4)
-    work.mkdir(parents=True, exist_ok=True)
-    ckpt = work / "checkpoint.pt"
-    state = {"epoch": 0, "best": np.inf, "elapsed": 0.0, "log": []}
-    resumed = resume_checkpoint(ckpt, model, opt)
-    if resumed is not None:
-        state = resumed
-        print(f"resuming {name} from epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min done)")
+        init_card = load_weights(model, Path(s.init), s.command, new_heads=("path_", "rule.", "density."))
+    opt = torch.optim.AdamW(model.density.parameters() if s.density_only else model.parameters(), lr=s.lr, weight_decay=1e-4)
+    Path(s.work).mkdir(parents=True, exist_ok=True)
+    checkpoint = Checkpoint(Path(s.work), model, opt)
+    state = checkpoint.load({"epoch": 0, "best": np.inf, "elapsed": 0.0, "log": []})
     print(
-        f"{name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(episodes)} episodes; "
+        f"{s.name}: {len(train_idx)} training and {len(val_idx)} validation samples from {len(np.unique(data['episode']))} episodes; "
         f"{sum(p.numel() for p in model.parameters())} parameters"
     )
-    if init is not None and resumed is None:  # the baseline a fine-tune must beat, on the same validation samples
+    if s.init is not None and not checkpoint.resumed:  # the baseline a fine-tune must beat, on the same validation samples
         state["init_val"] = evaluate(model, data, val_idx, 256)
         print("init weights: val " + "  ".join(f"{k} {v:.4f}" for k, v in state["init_val"].items()))
-    t_start = time.perf_counter() - state["elapsed"]
-    feats = torch.from_numpy(fused_features(model, data)) if density_only else None
-    weights_p = sample_weights(data, blockers=extra_heads)[train_idx]
+    budget = Budget(s.minutes, spent=state["elapsed"], lookahead=False)  # an epoch stops mid-way once the budget is spent
+    feats = torch.from_numpy(fused_features(model, data)) if s.density_only else None
+    weights_p = sample_weights(data, blockers=s.extra_heads)[train_idx]
     weights_p /= weights_p.sum()
-    while state["epoch"] < max_epochs and (time.perf_counter() - t_start) < minutes * 60:
-        epoch_rng = np.random.default_rng([seed, state["epoch"]])
+
+    def epoch(k: int) -> dict:
+        epoch_rng = np.random.default_rng([s.seed, k])
         perm = epoch_rng.choice(train_idx, size=len(train_idx), p=weights_p)
         sums, n = {}, 0
-        bar = tqdm(range(0, len(perm) - batch + 1, batch), desc=f"{name} epoch {state['epoch'] + 1}", unit="batch", leave=False)
+        bar = Batches(range(0, len(perm) - s.batch + 1, s.batch), f"{s.name} epoch {k + 1}", budget=budget)
         for i in bar:
-            idx = perm[i : i + batch]
+            idx = perm[i : i + s.batch]
             if feats is None:
                 ls = train_step(model, opt, batch_tensors(data, idx, epoch_rng))
             else:
                 ls = density_step(model, opt, feats[idx], torch.from_numpy(data["density"][idx].astype(np.float32)))
-            for k, v in ls.items():
-                sums[k] = sums.get(k, 0.0) + v
+            for key, v in ls.items():
+                sums[key] = sums.get(key, 0.0) + v
             n += 1
-            bar.set_postfix(loss=f"{ls['total']:.3f}")
-            if (time.perf_counter() - t_start) > minutes * 60:
-                break
+            bar.show(loss=f"{ls['total']:.3f}")
         val = evaluate(model, data, val_idx, 256)
-        state["epoch"] += 1
-        state["elapsed"] = time.perf_counter() - t_start
-        entry = {"epoch": state["epoch"], "minutes": round(state["elapsed"] / 60, 2), "train": {k: v / max(n, 1) for k, v in sums.items()}, "val": val}
-        state["log"].append(entry)
-        print(
-            f"epoch {state['epoch']}: train {entry['train']['total']:.4f}  val {val['total']:.4f} "
-            f"(waypoints {val['waypoints']:.4f})  {entry['minutes']:.1f} min"
-            + (
-                f"  corridor recall {val['corridor_recall']:.3f} precision {val['corridor_precision']:.3f}"
-                f"  near recall {val['near_recall']:.3f} precision {val['near_precision']:.3f}"
-                if "corridor_recall" in val
-                else ""
-            )
-        )
-        if val["total"] < state["best"]:
-            state["best"] = val["total"]
-            card = {
-                "agent": name,
-                "command": command,
-                "epoch": state["epoch"],
-                "val_loss": val,
-                "train_loss": entry["train"],
-                "data": {
-                    "folder": str(data_dir),
-                    "shards": data["shards"].tolist(),
-                    "train_samples": int(len(train_idx)),
-                    "val_samples": int(len(val_idx)),
-                    "val_episodes": sorted(int(e) for e in val_eps),
-                },
-                "settings": {
-                    **{k: v for k, v in asdict(s).items() if k not in ("name", "command")},
-                    "max_epochs": max_epochs,
-                    "departure_weight": DEPARTURE_WEIGHT,
-                    "turn_weight": TURN_WEIGHT,
-                    "turn_offset_m": TURN_OFFSET,
-                    "sharp_weight": SHARP_WEIGHT,
-                    "sharp_offset_m": SHARP_OFFSET,
-                    "blocker_weight": BLOCKER_WEIGHT if extra_heads else 1.0,
-                    "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
-                    "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if extra_heads else None,
-                    "crossing_weight": CROSSING_WEIGHT if extra_heads else 1.0,
-                    "near_pos_weight": NEAR_POS_WEIGHT if extra_heads else None,
-                    "augment": None if density_only else AUGMENT,
-                },
-                "train_minutes": round(state["elapsed"] / 60, 2),
-                "init": None if init is None else {"weights": str(init), "card": init_card, "val": state.get("init_val")},
-            }
-            export(model, weights, card)
-        save_checkpoint(ckpt, model, opt, state)
-        atomic_write_json(work / "log.json", state["log"])
-    return state
+        return {"minutes": round(budget.elapsed() / 60, 2), "train": {key: v / max(n, 1) for key, v in sums.items()}, "val": val}
+
+    return train_loop(
+        state,
+        checkpoint,
+        epochs=s.epochs,
+        budget=budget,
+        epoch=epoch,
+        score=lambda entry: entry["val"]["total"],
+        better=operator.lt,
+        export=lambda state, entry: export(model, Path(s.weights), weights_card(s, data, split, state, entry, init_card)),
+        describe=epoch_line,
+    )

@@ -18,15 +18,14 @@ passes through a random camera gain and mild pixel noise (benign variation), bef
 
 from __future__ import annotations
 
-import os
+import argparse
 import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from attacks.snal import SNAL
 from detectors import DetectorLoadError
@@ -35,11 +34,11 @@ from detectors.cyberdet import ORDER as CYBERDET_ORDER
 from detectors.dataset import read_pairs
 from detectors.outliers import Corruption
 from detectors.samples import OTHER, Samples, attacks_for_pair, build_samples
-from reports.io import atomic_write_json
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.contracts import DETECTOR_LABELS
 from testbed.sensors import sensor_effects
-from testbed.weights import file_digest, load_weights, resume_checkpoint, save_checkpoint, save_weights
+from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from testbed.weights import file_digest, load_weights, save_weights
 from worlds.lighting import HELD_OUT
 
 PROG = "python -m detectors.train"
@@ -186,7 +185,8 @@ def parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
-def main(argv=None) -> int:
+def parse(argv) -> argparse.Namespace:
+    """The command line (one line and exit 2 on a malformed one)."""
     p = Parser(prog=PROG, description="Train an attack detector on the detection dataset (resumable).")
     p.add_argument("--model", default="ad2", choices=MODELS)
     p.add_argument("--data", default="data/detect_train", help="training dataset folder(s), comma-separated (python -m detectors.dataset --split train)")
@@ -201,113 +201,153 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     p.add_argument("--work", default=None, help="checkpoint folder (default runs/train_MODEL)")
     p.add_argument("--weights", default=None, help="where the best weights go (default detectors/MODEL.safetensors)")
-    args = p.parse_args(argv)
-    try:
-        size = parse_size(args.input_size)
-        if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
-            raise UsageError("--minutes and --lr must be > 0, --epochs and --batch >= 1")
-        folders = [Path(f.strip()) for f in args.data.split(",") if f.strip()]
-        if not folders:
-            raise UsageError("--data names no folder")
-        prev, cur, metas, in_val_pair = read_training_folders(folders)
-        meta = metas[0] if len(metas) == 1 else {"folders": [str(f) for f in folders], "metas": metas}
-        if args.init and args.model != "ad2":
-            raise UsageError("--init fine-tunes AD² only")
-        work = writable_dir(Path(args.work or f"runs/train_{args.model}"))
-        weights = Path(args.weights) if args.weights else (WEIGHTS if args.model == "ad2" else WEIGHTS.with_name(f"{args.model}.safetensors"))
-        writable_dir(weights.parent)
-    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
-        return fail(PROG, str(e))
-    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
-    torch.manual_seed(args.seed)
-    seed = metas[0]["seed"]
-    if args.outliers:
-        prev, cur = jitter(prev, cur, seed)
-        bank = SNAL().bank
-        s = build_samples(prev, cur, seed, attack_fn=lambda i: [*attacks_for_pair(i, bank), Corruption()], labels=(1, 2, 3, OTHER))
-    else:
-        s = build_samples(prev, cur, seed)
-    n_val = int(in_val_pair.sum())
-    n_train = len(s.cur) - n_val
+    return p.parse_args(argv)
+
+
+@dataclass(frozen=True)
+class Run:
+    """A validated training run: the input size, the data, and where the checkpoint and the weights go."""
+
+    size: tuple[int, int]
+    folders: list[Path]
+    pairs: tuple[np.ndarray, np.ndarray, list[dict], np.ndarray]  # read_training_folders' clean pairs, metas, validation mask
+    work: Path
+    weights: Path
+
+
+def validate(args: argparse.Namespace) -> Run:
+    """The command line checked and its data read (UsageError with the reason), its output folders made writable."""
+    size = parse_size(args.input_size)
+    if args.minutes <= 0 or args.epochs < 1 or args.batch < 1 or args.lr <= 0:
+        raise UsageError("--minutes and --lr must be > 0, --epochs and --batch >= 1")
+    folders = [Path(f.strip()) for f in args.data.split(",") if f.strip()]
+    if not folders:
+        raise UsageError("--data names no folder")
+    pairs = read_training_folders(folders)
+    if args.init and args.model != "ad2":
+        raise UsageError("--init fine-tunes AD² only")
+    work = writable_dir(Path(args.work or f"runs/train_{args.model}"))
+    weights = Path(args.weights) if args.weights else (WEIGHTS if args.model == "ad2" else WEIGHTS.with_name(f"{args.model}.safetensors"))
+    writable_dir(weights.parent)
+    return Run(size, folders, pairs, work, weights)
+
+
+def training_samples(args: argparse.Namespace, prev: np.ndarray, cur: np.ndarray, seed: int) -> Samples:
+    """The samples of the clean pairs: the known attacks, and with --outliers benign camera variation first and
+    corruptions labelled OTHER."""
+    if not args.outliers:
+        return build_samples(prev, cur, seed)
+    prev, cur = jitter(prev, cur, seed)
+    bank = SNAL().bank
+    return build_samples(prev, cur, seed, attack_fn=lambda i: [*attacks_for_pair(i, bank), Corruption()], labels=(1, 2, 3, OTHER))
+
+
+def network(args: argparse.Namespace) -> tuple[nn.Module, dict | None]:
+    """A fresh network, or with --init one loaded from trained weights, and the card's record of those weights."""
+    net = AD2Net() if args.model == "ad2" else cyberdet_net()
+    if not args.init:
+        return net, None
+    load_weights(net, Path(args.init), "python -m detectors.train --model ad2", error=DetectorLoadError)
+    return net, {"weights": args.init, "sha256": file_digest(Path(args.init))}
+
+
+def weights_card(args: argparse.Namespace, command: str, net: nn.Module, state: dict, entry: dict, data: dict, init: dict | None) -> dict:
+    """The JSON card beside the exported weights: the epoch's validation, the data and the settings."""
+    return {
+        "model": args.model,
+        "parameters": parameter_count(net),
+        "epoch": state["epoch"],
+        "validation": entry["val"],
+        "data": data,
+        "outlier_exposure": args.outliers,
+        "init": init,
+        "settings": {
+            "lr": args.lr,
+            "schedule": f"cosine over {args.epochs} epochs",
+            "batch": args.batch,
+            "seed": args.seed,
+            "optimizer": "AdamW",
+            "loss": "cross-entropy" + (", -log(1 - p_benign) on outliers" if args.outliers else ""),
+        },
+        "train_minutes": round(state["elapsed"] / 60, 2),
+        "command": command,
+    }
+
+
+def epoch_line(entry: dict) -> str:
+    """The printed summary of one epoch's log entry."""
+    val = entry["val"]
+    recall = ", ".join(f"{c} {r:.3f}" for c, r in val["recall"].items())
+    if "outliers_flagged" in val:
+        recall += f", outliers flagged {val['outliers_flagged']:.3f}"
+    return (
+        f"epoch {entry['epoch']}: train loss {entry['train_loss']:.4f}, val accuracy {val['accuracy']:.4f}, "
+        f"val loss {val['loss']:.4f}, val recall {recall} ({entry['seconds'] / 60:.1f} min)"
+    )
+
+
+def train(args: argparse.Namespace, run: Run, net: nn.Module, s: Samples, in_val_pair: np.ndarray, export) -> dict:
+    """Train `net` on the samples until --epochs or the budget, resuming from the work folder; `export(state, entry)`
+    writes the best epoch's weights. Returns the trainer's state."""
     in_val = in_val_pair[s.combos[:, 0]]
     train_idx, val_idx = np.flatnonzero(~in_val), np.flatnonzero(in_val)
-    net = AD2Net() if args.model == "ad2" else cyberdet_net()
-    init = None
-    if args.init:
-        try:
-            load_weights(net, Path(args.init), "python -m detectors.train --model ad2", error=DetectorLoadError)
-        except DetectorLoadError as e:
-            return fail(PROG, str(e))
-        init = {"weights": args.init, "sha256": file_digest(Path(args.init))}
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr)
-    state = {"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []}
-    ckpt = work / "checkpoint.pt"
-    resumed = resume_checkpoint(ckpt, net, opt)
-    if resumed is not None:
-        state = resumed
-        print(f"resumed from {ckpt} after epoch {state['epoch']} ({state['elapsed'] / 60:.1f} min)")
-    shown = f"{size[0]}x{size[1]}" if args.model == "ad2" else "96x160 differences"
-    per_pair = len(s.combos) // len(s.cur)
-    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({per_pair * n_train} samples), {n_val} validation pairs; input {shown}")
-    rng = np.random.default_rng([args.seed, state["epoch"]])
-    while state["epoch"] < args.epochs:
-        last = state["log"][-1]["seconds"] if state["log"] else 0.0
-        if state["elapsed"] + last > 60 * args.minutes:
-            print(f"time budget reached ({state['elapsed'] / 60:.1f} of {args.minutes} min)")
-            break
-        t0 = time.perf_counter()
+    checkpoint = Checkpoint(run.work, net, opt)
+    state = checkpoint.load({"epoch": 0, "elapsed": 0.0, "best": -1.0, "log": []})
+    rng = np.random.default_rng([args.seed, state["epoch"]])  # one stream over the epochs of this process
+
+    def epoch(k: int) -> dict:
         for group in opt.param_groups:
-            group["lr"] = cosine_lr(args.lr, state["epoch"], args.epochs)
+            group["lr"] = cosine_lr(args.lr, k, args.epochs)
         net.train()
         order = rng.permutation(train_idx)
         losses = []
-        bar = tqdm(range(0, len(order), args.batch), desc=f"epoch {state['epoch'] + 1}", unit="batch", leave=False)
+        bar = Batches(range(0, len(order), args.batch), f"epoch {k + 1}")
         for i in bar:
-            loss = detection_loss(*batch_logits(args.model, net, s, order[i : i + args.batch], size))
+            loss = detection_loss(*batch_logits(args.model, net, s, order[i : i + args.batch], run.size))
             opt.zero_grad()
             loss.backward()
             opt.step()
             losses.append(loss.item())
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        precise_bn(args.model, net, s, train_idx, size=size, batch=args.batch, rng=np.random.default_rng([args.seed, state["epoch"], 1]))
-        val = evaluate(args.model, net, s, val_idx, size=size, batch=args.batch)
-        seconds = time.perf_counter() - t0
-        state["epoch"] += 1
-        state["elapsed"] += seconds
-        state["log"].append({"epoch": state["epoch"], "train_loss": float(np.mean(losses)), "val": val, "seconds": round(seconds, 1)})
-        recall = ", ".join(f"{c} {r:.3f}" for c, r in val["recall"].items())
-        if "outliers_flagged" in val:
-            recall += f", outliers flagged {val['outliers_flagged']:.3f}"
-        print(
-            f"epoch {state['epoch']}: train loss {np.mean(losses):.4f}, val accuracy {val['accuracy']:.4f}, "
-            f"val loss {val['loss']:.4f}, val recall {recall} ({seconds / 60:.1f} min)"
-        )
-        if val["accuracy"] > state["best"]:
-            state["best"] = val["accuracy"]
-            card = {
-                "model": args.model,
-                "parameters": parameter_count(net),
-                "epoch": state["epoch"],
-                "validation": val,
-                "data": {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)},
-                "outlier_exposure": args.outliers,
-                "init": init,
-                "settings": {
-                    "lr": args.lr,
-                    "schedule": f"cosine over {args.epochs} epochs",
-                    "batch": args.batch,
-                    "seed": args.seed,
-                    "optimizer": "AdamW",
-                    "loss": "cross-entropy" + (", -log(1 - p_benign) on outliers" if args.outliers else ""),
-                },
-                "train_minutes": round(state["elapsed"] / 60, 2),
-                "command": " ".join([PROG, *(argv or sys.argv[1:])]),
-            }
-            loader = {"input_size": list(size)} if args.model == "ad2" else {"order": CYBERDET_ORDER}  # what the plugin reads back, in the file
-            save_weights(net, weights, card, kind="model", loader=loader)
-        save_checkpoint(ckpt, net, opt, state)
-        atomic_write_json(work / "log.json", state["log"])
-    print(f"best validation accuracy {state['best']:.4f}; weights in {weights}")
+            bar.show(loss=f"{np.mean(losses[-20:]):.3f}")
+        precise_bn(args.model, net, s, train_idx, size=run.size, batch=args.batch, rng=np.random.default_rng([args.seed, k, 1]))
+        return {"train_loss": float(np.mean(losses)), "val": evaluate(args.model, net, s, val_idx, size=run.size, batch=args.batch)}
+
+    budget = Budget(args.minutes, spent=state["elapsed"])
+    return train_loop(
+        state, checkpoint, epochs=args.epochs, budget=budget, epoch=epoch, score=lambda e: e["val"]["accuracy"], export=export, describe=epoch_line
+    )
+
+
+def main(argv=None) -> int:
+    """Parse and validate the command line, read the data, train, and report where the best weights went."""
+    args = parse(argv)
+    try:
+        run = validate(args)
+    except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
+        return fail(PROG, str(e))
+    prev, cur, metas, in_val_pair = run.pairs
+    seed_torch(args.seed, args.threads)
+    s = training_samples(args, prev, cur, metas[0]["seed"])
+    try:
+        net, init = network(args)
+    except DetectorLoadError as e:
+        return fail(PROG, str(e))
+    n_val = int(in_val_pair.sum())
+    n_train = len(s.cur) - n_val
+    shown = f"{run.size[0]}x{run.size[1]}" if args.model == "ad2" else "96x160 differences"
+    per_pair = len(s.combos) // len(s.cur)
+    print(f"{args.model}: {parameter_count(net)} parameters; {n_train} train pairs ({per_pair * n_train} samples), {n_val} validation pairs; input {shown}")
+    meta = metas[0] if len(metas) == 1 else {"folders": [str(f) for f in run.folders], "metas": metas}
+    data = {"folder": args.data, "meta": meta, "train_pairs": int(n_train), "val_pairs": int(n_val)}
+    command = " ".join([PROG, *(argv or sys.argv[1:])])
+    loader = {"input_size": list(run.size)} if args.model == "ad2" else {"order": CYBERDET_ORDER}  # what the plugin reads back, in the file
+
+    def export(state: dict, entry: dict) -> None:
+        save_weights(net, run.weights, weights_card(args, command, net, state, entry, data, init), kind="model", loader=loader)
+
+    state = train(args, run, net, s, in_val_pair, export)
+    print(f"best validation accuracy {state['best']:.4f}; weights in {run.weights}")
     return 0
 
 
