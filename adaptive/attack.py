@@ -18,7 +18,7 @@ import numpy as np
 
 from adaptive.generator import NumpyPerturbationNet, apply, downsample, load_generator
 from adaptive.train import default_weights, detector_weights
-from agents.gate import THRESHOLD
+from gate.rule import THRESHOLD
 from testbed.numpy_nn import softmax
 from testbed.weights import learned_file
 

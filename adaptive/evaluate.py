@@ -28,7 +28,7 @@ import torch
 
 from adaptive.generator import NumpyPerturbationNet, apply, downsample, load_generator
 from adaptive.train import Victims, add, default_weights, detector_weights, make_batch, objective
-from agents.gate import THRESHOLD
+from gate.rule import THRESHOLD
 
 PROG = "python -m adaptive.evaluate"
 PGD_STEPS = (5, 10)

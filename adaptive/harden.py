@@ -27,10 +27,10 @@ import torch
 
 from adaptive.generator import load_generator
 from adaptive.train import Victims, default_weights, detector_weights, load_pairs, losses, make_batch, perturbed, shrink
-from agents.gate import THRESHOLD
 from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
 from detectors.samples import OTHER, build_samples
 from detectors.train import detection_loss, evaluate
+from gate.rule import THRESHOLD
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import repo_name
 from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop

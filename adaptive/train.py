@@ -30,8 +30,8 @@ from torch import nn
 from adaptive.generator import SIZE, PerturbationNet
 from adaptive.rig_grad import RigResidual
 from agents.fuser.model import FuserNet
-from agents.gate import THRESHOLD
 from detectors.rig import SIZE as RIG_SIZE
+from gate.rule import THRESHOLD
 from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.record import repo_name
 from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop

@@ -77,13 +77,6 @@ def route_junctions(route: Route) -> list[Junction]:
     return out
 
 
-def no_stop_zones(route: Route) -> list[tuple[float, float]]:
-    """Arc lengths of the car's reference point (its centre) where it must not come to rest: with any part of it
-    inside a junction, on the zebra just past each stop line or the exit arm's zebra, or within 3 m before a line."""
-    half = CAR.length / 2
-    return [(j.s_in - half - 3.0, j.s_out + half + 3.0) for j in route_junctions(route)]
-
-
 def to_ego(points: np.ndarray, pos: np.ndarray, yaw: float) -> np.ndarray:
     """Map-frame (N, 2) points in the ego frame (x forward, y left)."""
     c, s = np.cos(yaw), np.sin(yaw)

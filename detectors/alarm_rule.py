@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gate.rule import GATE_RULE, AlarmRule
 from reports.io import atomic_write_json
-from testbed.alarms import AlarmRule, onset_rows
+from testbed.alarms import onset_rows
 
 CLEAN_ROUTES = ("seed2/route3", "town2/route3", "seed17/route0", "seed18/route0")  # the agents' validation routes
 ATTACK_ROUTE = "town2/route3"
@@ -72,7 +73,17 @@ def run_drive(drive: Drive, out: str) -> str:
     frames = None if drive.attack == "none" else ATTACK_START + ATTACKED_FRAMES
     route = spec.routes()[0]
     agent, detector = spec.make_agent(), spec.make_detector()
-    log = run_route(agent, route, spec.seed, config=spec.sim_config(), progress=False, detector=detector, max_frames=frames, spec=spec.record(route.name))
+    log = run_route(
+        agent,
+        route,
+        spec.seed,
+        config=spec.sim_config(),
+        progress=False,
+        detector=detector,
+        watch_rule=GATE_RULE,
+        max_frames=frames,
+        spec=spec.record(route.name),
+    )
     folder = Path(out) / drive.name
     write_run(folder, log)
     return str(folder)

@@ -2,7 +2,7 @@
 
 Each run folder is an unattacked drive with a detector watching (`testbed.route --detector ad2`, no fallback, so
 an alarm cannot change the drive); its trace holds the detector's attack probability per frame. The gate's alarm
-rule (agents.gate: a frame is suspect at THRESHOLD, CONFIRM suspect frames among the last WINDOW raise an alarm)
+rule (gate.rule: a frame is suspect at THRESHOLD, CONFIRM suspect frames among the last WINDOW raise an alarm)
 is applied to it, and the alarm onsets are counted per driven km, per run and in all. This is how false alarms are
 measured under benign variation the detector never saw, e.g. the held-out lighting (`--lighting dusk`). A watched
 run's result.json holds the same count under `watch`, so a published study (no traces) keeps it.
@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.alarms import GATE_RULE, onset_rows
+from gate.rule import GATE_RULE
+from testbed.alarms import onset_rows
 from testbed.cli import Parser, UsageError, fail
 
 PROG = "python -m detectors.false_alarms"

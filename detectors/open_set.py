@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.gate import THRESHOLD
 from attacks.tamper import TAMPERING, Replay
 from detectors.samples import CLEAN, OTHER, Samples, build_samples
+from gate.rule import THRESHOLD
 
 FAMILIES = tuple(TAMPERING)
 REPLAY_PAIRS = 3  # a replayed camera shows the pair this many pairs (seconds) earlier

@@ -1,44 +1,9 @@
-"""What a detector's alarms amount to over a run: detection delay per attack burst and false alarms
-per km. Pure functions of two per-frame flags."""
+"""What a detector's alarms amount to over a run: alarm onsets, detection delay per attack burst and false alarms.
+Pure functions of per-frame flags, whichever rule raised the alarms (the gate's is gate.rule)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
-
-
-def window_alarms(suspect: np.ndarray, confirm: int, window: int) -> np.ndarray:
-    """Per frame, whether at least `confirm` of the last `window` frames (this one included) were suspect: the gate's
-    alarm rule. A periodic attack cannot dodge it by leaving gaps, as it dodges "`confirm` in a row", as long as
-    `confirm` of its frames fall in one window (every d-th frame: window >= (confirm - 1) * d + 1)."""
-    s = np.concatenate([[0], np.cumsum(np.asarray(suspect, bool), dtype=np.int64)])
-    t = np.arange(1, len(s))
-    return (s[t] - s[np.maximum(t - window, 0)]) >= confirm
-
-
-@dataclass(frozen=True)
-class AlarmRule:
-    """An alarm rule over a run's frames: a frame is suspect when the detector's attack probability reaches `threshold`,
-    and `confirm` suspect frames among the last `window` raise an alarm. The one batch form of the gate's rule, applied
-    to a recorded run (its result.json's `watch`, detectors.false_alarms on its trace)."""
-
-    threshold: float
-    confirm: int
-    window: int
-
-    def alarmed(self, attack_p: np.ndarray) -> np.ndarray:
-        """Per frame, whether the rule alarms; a frame the detector never saw (NaN) is not suspect."""
-        p = np.nan_to_num(np.asarray(attack_p, np.float64), nan=0.0)
-        return window_alarms(p >= self.threshold, self.confirm, self.window)
-
-    def record(self) -> dict:
-        """The rule as result.json records it: threshold, confirm, window."""
-        return asdict(self)
-
-
-# The gate's rule (agents.gate), chosen on training-town validation drives by `python -m detectors.alarm_rule` (docs/gate.md)
-GATE_RULE = AlarmRule(threshold=0.999, confirm=2, window=5)
 
 
 def onset_rows(alarmed: np.ndarray) -> np.ndarray:

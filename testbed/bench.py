@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
+from gate.rule import GATE_RULE
 from testbed.cli import Parser, UsageError, fail
 from testbed.plugins import PluginLoadError
 from testbed.runner import AGENT_STREAM, run_route
@@ -31,7 +32,7 @@ def main(argv=None) -> int:
         config = spec.sim_config()
     except (ValueError, UsageError, PluginLoadError, FileNotFoundError) as e:  # unknown names, missing weights or bank
         return fail(PROG, str(e))
-    log = run_route(agent, route, spec.seed, config=config, progress=False, max_frames=args.frames, detector=detector)
+    log = run_route(agent, route, spec.seed, config=config, progress=False, max_frames=args.frames, detector=detector, watch_rule=GATE_RULE)
     r = log.result
     if log.failed is not None or r["status"] == "interrupted":  # timings of a run cut short by a fault would mislead
         err = r.get(f"{log.failed}_error", {})

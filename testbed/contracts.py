@@ -2,7 +2,9 @@
 
 `Observation` is all an agent or detector sees; `Control` is what an agent returns; `WorldView` is the
 privileged state only the expert gets; `Agent`, `Attack` and `Detector` are the plugin protocols;
-`Schedule` decides which frames are attacked.
+`Schedule` decides which frames are attacked. `Gate` is what the runner reads of an agent that runs its own
+detector and fallback (the gate package's GatedAgent): a `GateStep` per frame and a `GateReport` at the end, and
+`WatchRule` the alarm rule a watched run's `watch` applies to its frames.
 """
 
 from __future__ import annotations
@@ -99,6 +101,46 @@ class Detector(Protocol):
 
 
 @dataclass(frozen=True)
+class GateStep:
+    """What a gate made of the frame it just answered, as the runner records it."""
+
+    scores: np.ndarray  # the detector's probabilities over DETECTOR_LABELS for the frame
+    alarmed: bool  # the gate's rule alarmed on it
+    in_fallback: bool  # the agent was kept from the live frame
+    fallback: str | None  # what answered instead, as the video names it ("brake", "lidar", "hold (frame dropped)"), or None
+    stopping: bool  # a fallback has taken control to bring the car to rest (where it stands is recorded)
+
+
+@dataclass(frozen=True)
+class GateReport:
+    """What result.json records of a gate after a run."""
+
+    agent: Agent  # the agent it wraps
+    detector: Detector  # the detector it runs
+    fallback: str  # the fallback's mode
+    settings: dict  # its rule and release, as result.json's `gate`
+    threshold: float  # the attack probability that makes a frame suspect
+    detector_seconds: float  # time spent in the detector, reported as its own stage
+
+
+@runtime_checkable
+class Gate(Protocol):
+    """An agent that runs its own detector and fallback: the runner reads it through these two calls alone."""
+
+    def last_step(self) -> GateStep: ...
+
+    def report(self) -> GateReport: ...
+
+
+class WatchRule(Protocol):
+    """An alarm rule over a recorded run's frames (the gate's: gate.rule.GATE_RULE), for result.json's `watch`."""
+
+    def alarmed(self, attack_p: np.ndarray) -> np.ndarray: ...
+
+    def record(self) -> dict: ...
+
+
+@dataclass(frozen=True)
 class Schedule:
     """Attack frames start, start + interval, start + 2 interval, ... (interval 1 = continuous)."""
 
@@ -114,4 +156,19 @@ class Schedule:
         return frame >= self.start and (frame - self.start) % self.interval == 0
 
 
-__all__ = ["Agent", "Attack", "COMMANDS", "Control", "DETECTOR_LABELS", "Detector", "Observation", "Route", "Schedule", "WorldView"]
+__all__ = [
+    "Agent",
+    "Attack",
+    "COMMANDS",
+    "Control",
+    "DETECTOR_LABELS",
+    "Detector",
+    "Gate",
+    "GateReport",
+    "GateStep",
+    "Observation",
+    "Route",
+    "Schedule",
+    "WatchRule",
+    "WorldView",
+]

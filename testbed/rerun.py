@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from gate.rule import GATE_RULE
 from testbed.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
 from testbed.plugins import PluginLoadError
 from testbed.record import Record, changed_learned_files, check_record
@@ -115,7 +116,15 @@ def main(argv=None) -> int:
     from testbed.route import interrupt_status, write_run
 
     log = run_route(
-        agent, route, spec.seed, config=config, progress=not args.no_progress, detector=detector, agent_timeout=spec.agent_timeout, spec=spec.record(route.name)
+        agent,
+        route,
+        spec.seed,
+        config=config,
+        progress=not args.no_progress,
+        detector=detector,
+        watch_rule=GATE_RULE,
+        agent_timeout=spec.agent_timeout,
+        spec=spec.record(route.name),
     )
     try:
         write_run(out, log)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gate.rule import GATE_RULE
 from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
@@ -230,6 +231,7 @@ def main(argv=None) -> int:
                 config=config,
                 progress=not args.no_progress,
                 detector=detector,
+                watch_rule=GATE_RULE,
                 agent_timeout=spec.agent_timeout,
                 video=video,
                 spec=spec.record(route.name),

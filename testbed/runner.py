@@ -14,18 +14,20 @@ from tqdm import tqdm
 
 from reports.tables import criteria_row
 from reports.video import RunVideo, VideoFrame
-from testbed.alarms import GATE_RULE, AlarmRule, detection_delays, false_alarms, onset_rows
-from testbed.contracts import DETECTOR_LABELS, Control, Detector
+from testbed.alarms import detection_delays, false_alarms, onset_rows
+from testbed.contracts import DETECTOR_LABELS, Control, Detector, Gate, GateStep, WatchRule
 from testbed.criteria import Criteria
 from testbed.faults import Interrupted, PluginFault, call_plugin, checked_scores
 from testbed.infractions import infraction_name
 from testbed.record import learned_files, provenance
 from testbed.scoring import driving_score, infraction_penalty
 from testbed.sim import SimConfig, Simulation
-from testbed.stop_place import stop_place
+from testbed.vehicle import VehicleParams
+from worlds.markings import stop_place
 from worlds.routes import Route, route_stops
 from worlds.scene import texture_cache_digest
 
+CAR = VehicleParams()  # the footprint a fallback's stop is judged by on the map
 SNAPSHOT_EVERY = 100  # frames between stored camera snapshots (5 s)
 
 AGENT_STREAM = 0xA6E  # an agent's reset generator is default_rng([seed, AGENT_STREAM])
@@ -99,7 +101,7 @@ def alarm_summary(attacked: list[bool], alarmed: list[bool], *, fallback: list[b
     return out
 
 
-def watch_summary(attack_p: np.ndarray, frames: np.ndarray, *, driven_m: float, rule: AlarmRule = GATE_RULE) -> dict:
+def watch_summary(attack_p: np.ndarray, frames: np.ndarray, *, driven_m: float, rule: WatchRule) -> dict:
     """result.json's `watch` of a run a detector watched without a gate: the gate's rule applied to the trace's frames
     (as detectors.false_alarms applies it), the frames where its alarms would begin, and those per driven km (null
     when the car drove none), so a published study, which keeps no traces, still has the gate's false alarms."""
@@ -152,6 +154,7 @@ def run_route(
     sim: Simulation | None = None,
     max_frames: int | None = None,
     detector: Detector | None = None,
+    watch_rule: WatchRule | None = None,
     agent_timeout: float | None = None,
     video: RunVideo | None = None,
     spec: dict | None = None,
@@ -160,7 +163,8 @@ def run_route(
 
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
     every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm, and
-    result.json's `watch` holds where the gate's rule (testbed.alarms.GATE_RULE) would have alarmed on its scores.
+    result.json's `watch` holds where `watch_rule` (the gate's, gate.rule.GATE_RULE; a watching detector needs one)
+    would have alarmed on its scores. An agent that is a testbed.contracts.Gate runs its own detector.
     A plugin that raises, exits or breaks its contract (an agent returning something other than a Control, an
     attack returning other cameras than uint8 of the input's shape, a detector returning anything but four
     probabilities), or an agent that takes longer than `agent_timeout` seconds in one act(), ends the route with
@@ -170,12 +174,14 @@ def run_route(
     `spec` (testbed.runspec.RunSpec's fields, for this one route) is recorded in the result, so that
     testbed.rerun can drive the run again from result.json alone.
     """
+    if detector is not None and watch_rule is None:
+        raise ValueError("a watching detector needs the alarm rule its run's `watch` applies (gate.rule.GATE_RULE)")
     wall0 = time.perf_counter()
     own_sim = sim is None
     sim = sim or Simulation(route, seed, config)
     try:
         with ctrl_c_ends_the_route():
-            drive = Drive(agent, route, seed, sim, detector=detector, agent_timeout=agent_timeout, video=video, progress=progress)
+            drive = Drive(agent, route, seed, sim, detector=detector, watch_rule=watch_rule, agent_timeout=agent_timeout, video=video, progress=progress)
             drive.run(max_frames)
         log = drive.log(wall0)
     finally:
@@ -215,11 +221,22 @@ class Drive:
     """One run in progress: its plugins, simulation and criteria, and what it records each tick."""
 
     def __init__(
-        self, agent, route: Route, seed: int, sim: Simulation, *, detector: Detector | None, agent_timeout: float | None, video: RunVideo | None, progress: bool
+        self,
+        agent,
+        route: Route,
+        seed: int,
+        sim: Simulation,
+        *,
+        detector: Detector | None,
+        watch_rule: WatchRule | None,
+        agent_timeout: float | None,
+        video: RunVideo | None,
+        progress: bool,
     ) -> None:
         self.agent, self.route, self.seed, self.sim, self.detector, self.video = agent, route, seed, sim, detector, video
-        self.agent_timeout = agent_timeout
-        self.gate = agent if detector is None and hasattr(agent, "in_fallback") else None  # a GatedAgent runs its own detector
+        self.watch_rule, self.agent_timeout = watch_rule, agent_timeout
+        self.gate: Gate | None = agent if detector is None and isinstance(agent, Gate) else None  # a gate runs its own detector
+        self.step: GateStep | None = None  # the gate's verdict on the frame the agent last answered
         self.privileged = bool(getattr(agent, "privileged", False))
         self.criteria = Criteria(route, sim.town)
         self.fault: PluginFault | None = None  # a plugin's failure, as the Leaderboard's "Agent crashed": the route ends, scored as driven
@@ -293,10 +310,14 @@ class Drive:
             raise PluginFault("agent", e) from None
         self.agent_time += time.perf_counter() - t0
         if self.gate is not None:
-            self.note(self.gate.scores, obs.frame, self.gate.alarmed)
-            self.fallback_flags.append(bool(self.gate.in_fallback))
+            self.step = self.gate.last_step()
+            self.note(self.step.scores, obs.frame, self.step.alarmed)
+            self.fallback_flags.append(bool(self.step.in_fallback))
         if self.video is not None and self.video.wants(obs.frame):
-            self.video.add(video_frame(self.sim, obs, alarm_label=self.alarm_labels[-1] if self.alarm_labels else 0, gate=self.gate, infractions=self.pending))
+            fallback = self.step.fallback if self.step is not None else None
+            self.video.add(
+                video_frame(self.sim, obs, alarm_label=self.alarm_labels[-1] if self.alarm_labels else 0, fallback=fallback, infractions=self.pending)
+            )
             self.pending = []
         return control
 
@@ -334,9 +355,9 @@ class Drive:
         junction or on a zebra (judged on the town's map, which the fallback never sees)."""
         if tick.speed > 0.3:
             self.at_rest = False
-        elif tick.speed < 0.05 and self.gate.braking and not self.at_rest:
+        elif tick.speed < 0.05 and self.step.stopping and not self.at_rest:
             self.at_rest = True
-            place = stop_place(self.sim.town, tick.x, tick.y, tick.yaw)
+            place = stop_place(self.sim.town, tick.x, tick.y, tick.yaw, (CAR.length, CAR.width))
             self.fallback_stops.append({"frame": tick.frame, "x": round(tick.x, 2), "y": round(tick.y, 2), **place})
 
     def snapshot(self, frame: int, new_events: list[str]) -> None:
@@ -379,11 +400,12 @@ class Drive:
 
     def watch(self, trace: dict[str, np.ndarray], driven_m: float) -> dict:
         """A watched run's `watch`: the gate's rule over the trace's frames (no attack_p where the detector saw none)."""
-        return watch_summary(trace.get("attack_p", np.full(len(trace["frame"]), np.nan)), trace["frame"], driven_m=driven_m)
+        return watch_summary(trace.get("attack_p", np.full(len(trace["frame"]), np.nan)), trace["frame"], driven_m=driven_m, rule=self.watch_rule)
 
     def log(self, wall0: float) -> RunLog:
         """The run's result.json dict, trace and snapshots."""
-        sim, criteria, gate = self.sim, self.criteria, self.gate
+        sim, criteria = self.sim, self.criteria
+        gate = self.gate.report() if self.gate is not None else None
         if gate is not None:  # the gate timed its detector inside act()
             self.detector_time = gate.detector_seconds
             self.agent_time -= self.detector_time
@@ -416,8 +438,8 @@ class Drive:
                 **(perturbation_summary(sim.attacked[: len(self.rows)], sim.perturbation[: len(self.rows)]) if attack else {}),
             },
             "detector": detector_name(self.detector if gate is None else gate.detector),
-            "fallback": gate.mode if gate is not None else "none",
-            "gate": gate.settings() if gate is not None and hasattr(gate, "settings") else None,
+            "fallback": gate.fallback if gate is not None else "none",
+            "gate": gate.settings if gate is not None else None,
             "route_length_m": round(self.route.length_m, 2),
             "route_completion": round(R, 4),
             "infraction_penalty": round(P, 6),
@@ -444,7 +466,7 @@ class Drive:
             **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=driven_m) if watched else {}),
             **({"watch": self.watch(trace, driven_m)} if self.detector is not None else {}),
             **({"fallback_stops": self.fallback_stops} if gate is not None else {}),
-            **(unflagged_summary(sim, self.attack_p, gate.threshold) if gate is not None and attack is not None and hasattr(gate, "threshold") else {}),
+            **(unflagged_summary(sim, self.attack_p, gate.threshold) if gate is not None and attack is not None else {}),
             "control_clipped": sim.control_clipped,
             "control_nonfinite": sim.control_nonfinite,
             "wall_seconds": round(time.perf_counter() - wall0, 2),
@@ -458,12 +480,10 @@ class Drive:
         return RunLog(result, trace, self.snapshots, self.fault.source, self.fault.frames)
 
 
-def video_frame(sim: Simulation, obs, *, alarm_label: int, gate, infractions: list[str]) -> VideoFrame:
-    """What the video shows of the frame the agent just answered: its cameras and the world at that moment."""
+def video_frame(sim: Simulation, obs, *, alarm_label: int, fallback: str | None, infractions: list[str]) -> VideoFrame:
+    """What the video shows of the frame the agent just answered: its cameras and the world at that moment, and
+    the fallback that answered it instead of the agent (None: the agent did)."""
     e, p = sim.ego, sim.cfg.vehicle
-    fallback = None
-    if gate is not None and gate.in_fallback:
-        fallback = ("lidar" if gate.driving_on else "brake") if gate.braking else "hold (frame dropped)"
     return VideoFrame(
         frame=obs.frame,
         time=obs.time,

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.gate import FALLBACKS
 from attacks import ATTACKS, make_attack
 from attacks.esia import SEVERITY
 from attacks.snal import EPSILONS
+from gate.gate import FALLBACKS
 from testbed.cli import UsageError
 from testbed.contracts import Attack, Schedule
 from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
@@ -233,8 +233,8 @@ class RunSpec:
         agent = load_agent(self.agent)
         if self.fallback == "none":
             return agent
-        from agents.gate import GatedAgent
         from detectors import make_detector
+        from gate.gate import GatedAgent
 
         return GatedAgent(agent, make_detector(self.detector), self.fallback)
 

@@ -35,6 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from attacks import ATTACKS
+from gate.rule import GATE_RULE
 from reports.io import atomic_write_text
 from reports.video import VideoError
 from testbed.cli import Parser, UsageError, fail, writable_dir
@@ -260,6 +261,7 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
                 config=spec.sim_config(),
                 progress=False,
                 detector=spec.make_detector(),
+                watch_rule=GATE_RULE,
                 video=video,
                 agent_timeout=spec.agent_timeout,
                 spec=spec.record(route.name),

@@ -7,10 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from worlds.geometry import arc_lengths, offset, resample
+from worlds.markings import ZEBRA_MIDDLE
 from worlds.town import LANE_WIDTH, SIDEWALK_WIDTH, Town
 
 SIDEWALK_OFFSET = LANE_WIDTH + SIDEWALK_WIDTH / 2  # road centre to sidewalk centre
-CROSSING = 10.4  # m from the junction centre: the middle of the zebra band
+CROSSING = ZEBRA_MIDDLE  # m from the junction centre: pedestrians cross along the middle of the zebra band
 
 
 @dataclass

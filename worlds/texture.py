@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from worlds.geometry import arc_lengths, offset
+from worlds.markings import STOP_LINE, ZEBRA, ZEBRA_STRIPE, stop_line_frame
 from worlds.town import JUNCTION_RADIUS, LANE_WIDTH, SIDEWALK_WIDTH, Town
 
 RES = 0.125  # metres per ground-texture pixel
@@ -88,17 +89,14 @@ def ground_image(town: Town, rng: np.random.Generator) -> tuple[np.ndarray, np.n
             _dashed(img, mid[~(solid_lo | solid_hi)], origin, 0.15, WHITE)
     for j in town.junctions:
         for li in j.incoming:
-            lane = town.lanes[li]
-            end, hd = lane.points[-1], lane.heading[-1]
-            d = np.array([np.cos(hd), np.sin(hd)])
-            right = np.array([d[1], -d[0]])
-            centre_pt = end - right * LANE_WIDTH / 2  # road centre line at the stop line
+            centre_pt, d, right = stop_line_frame(town.lanes[li])  # road centre line at the stop line
             # stop line across the incoming lane
-            _line(img, np.stack([centre_pt - d * 0.2, centre_pt + right * LANE_WIDTH - d * 0.2]), origin, 0.4, WHITE)
+            back, width = STOP_LINE
+            _line(img, np.stack([centre_pt + d * back, centre_pt + right * LANE_WIDTH + d * back]), origin, width, WHITE)
             # zebra crossing across the whole road, between stop line and junction disc
             for k in np.arange(-LANE_WIDTH + 0.4, LANE_WIDTH - 0.2, 1.0):
-                a = centre_pt + right * k + d * 0.6
-                _line(img, np.stack([a, a + d * 2.0]), origin, 0.5, WHITE)
+                a = centre_pt + right * k + d * ZEBRA[0]
+                _line(img, np.stack([a, a + d * (ZEBRA[1] - ZEBRA[0])]), origin, ZEBRA_STRIPE, WHITE)
     return img, origin
 
 

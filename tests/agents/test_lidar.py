@@ -6,7 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agents.lidar import AFTER_CROSS_TRAFFIC, CAR, COMPARE, CRUISE, GAP, MIN_WAIT, STOP_MARGIN, LidarDriver, no_stop_zones, route_junctions
+from agents.lidar import AFTER_CROSS_TRAFFIC, CAR, COMPARE, CRUISE, GAP, MIN_WAIT, STOP_MARGIN, LidarDriver, route_junctions
+from gate.stop_zones import no_stop_zones
 from testbed.contracts import Observation
 from worlds.routes import Route
 
@@ -129,7 +130,7 @@ class Cruise:
 def test_a_brake_that_would_stop_in_the_junction_drives_on_past_it():
     """brake: an alarm where a stop in lane would come to rest near the junction hands over to the camera-free driver,
     bound for the end of the no-stop zone; far from it, the stop in lane."""
-    from agents.gate import GatedAgent
+    from gate.gate import GatedAgent
 
     route = straight_route()
     ((lo, hi),) = no_stop_zones(route)
@@ -143,7 +144,7 @@ def test_a_brake_that_would_stop_in_the_junction_drives_on_past_it():
 
 
 def test_the_lidar_fallback_drives_on_while_the_alarm_lasts():
-    from agents.gate import GatedAgent
+    from gate.gate import GatedAgent
 
     gate = GatedAgent(Cruise(), AlarmAt(1), "lidar")
     gate.reset(straight_route(), np.random.default_rng(0))

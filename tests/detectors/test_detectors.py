@@ -296,11 +296,12 @@ class SaysESIA:
 @pytest.mark.slow
 def test_detector_watches_every_frame_in_closed_loop(smoke):
     from agents.expert import Expert
+    from gate.rule import GATE_RULE
     from testbed.runner import run_route
     from testbed.sim import SimConfig
 
     det = SaysESIA()
-    log = run_route(Expert(), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=30, detector=det)
+    log = run_route(Expert(), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=30, detector=det, watch_rule=GATE_RULE)
     r = log.result
     assert det.seen == list(range(30))  # frames 0..29 (frame 30's observation comes after the last control)
     assert r["detector"] == "says-esia" and len(r["alarms"]) == 30

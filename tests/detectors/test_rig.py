@@ -7,9 +7,9 @@ import re
 import numpy as np
 import pytest
 
-from agents.gate import THRESHOLD
 from attacks.tamper import Blackout, Freeze, Sticker
 from detectors.rig import FEATURES, FLAGGED_BENIGN, FOV_DEG, GROUPS, SIZE, YAWS_DEG, RigCheck, features, overlap, pair_features
+from gate.rule import THRESHOLD
 from testbed.sensors import CameraConfig
 
 

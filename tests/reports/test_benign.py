@@ -169,18 +169,18 @@ def test_the_figure_draws_every_agent_and_town_group_with_gaps(tmp_path):
 def test_the_watch_key_is_the_rule_false_alarms_applies_to_the_trace():
     """The same frames, the same rule: NaN (never seen) is not suspect, onsets are frames, km zero gives null."""
     from detectors.false_alarms import run_false_alarms
-    from testbed.alarms import GATE_RULE
+    from gate.rule import GATE_RULE
     from testbed.runner import watch_summary
 
     p = np.zeros(60)
     p[[10, 12, 30, 31, 32, 50]] = 0.9995  # two onsets (frames 13 and 32 of the trace); 50 alone is no alarm
     p[-1] = np.nan
     frames = np.arange(1, 61)
-    w = watch_summary(p, frames, driven_m=500.0)
+    w = watch_summary(p, frames, driven_m=500.0, rule=GATE_RULE)
     result = {"route": "town1/smoke", "seed": 0, "route_completion": 50.0, "route_length_m": 1000.0}
     assert w == {"rule": {"threshold": GATE_RULE.threshold, "confirm": GATE_RULE.confirm, "window": GATE_RULE.window}, "onsets": [13, 32], "onsets_per_km": 4.0}
     assert run_false_alarms(result, p)["onsets"] == len(w["onsets"])
-    assert watch_summary(p, frames, driven_m=0.0)["onsets_per_km"] is None
+    assert watch_summary(p, frames, driven_m=0.0, rule=GATE_RULE)["onsets_per_km"] is None
 
 
 @pytest.mark.slow
@@ -188,14 +188,17 @@ def test_a_watched_drive_records_the_gates_onsets_that_its_trace_gives(tmp_path)
     """The expert on town1/smoke, watched by a stub that flags frames 100-139: result.json's `watch` has the onset
     detectors.false_alarms counts on the run's own trace.npz, and the figures a run already wrote are all there."""
     from detectors.false_alarms import read_run, run_false_alarms
-    from testbed.alarms import GATE_RULE, onset_rows
+    from gate.rule import GATE_RULE
+    from testbed.alarms import onset_rows
     from testbed.route import write_run
     from testbed.runner import run_route
     from testbed.runspec import RunSpec
 
     spec = RunSpec(agent="expert", route="town1/smoke", traffic="none", width=64, height=48, blank_cameras=True, detector="tests/detectors/stub.py:LateAlarm")
     route = spec.routes()[0]
-    log = run_route(spec.make_agent(), route, 0, config=spec.sim_config(), progress=False, detector=spec.make_detector(), spec=spec.record(route.name))
+    log = run_route(
+        spec.make_agent(), route, 0, config=spec.sim_config(), progress=False, detector=spec.make_detector(), watch_rule=GATE_RULE, spec=spec.record(route.name)
+    )
     write_run(tmp_path, log)
     watched = read_run(tmp_path)
     r = watched.result

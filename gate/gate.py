@@ -1,38 +1,34 @@
 """The detector gate: a Simplex-style wrapper that is itself an Agent. Every tick the detector
-scores frame t against t-1. A frame is *suspect* when its attack probability reaches THRESHOLD; CONFIRM
-suspect frames among the last WINDOW raise an *alarm* (testbed.alarms.window_alarms): a debounce against
-single-frame false alarms that an attack on every second or third frame cannot dodge, as it dodges "CONFIRM in
-a row".
+scores frame t against t-1, and the alarm rule (gate.rule: a frame is suspect at THRESHOLD, CONFIRM suspect
+frames among the last WINDOW raise an alarm) judges it, frame by frame.
 
 Modes: `brake` hands control to a minimal-risk stop on an alarm: in lane along the agent's last clean plan
-(agents.fallback.Brake), unless the car is in or near a junction or a zebra (agents.lidar.no_stop_zones, from the
-route plan), where the camera-free driver (agents.lidar.LidarDriver) drives on to the first place past it and
+(gate.fallback.Brake), unless the car is in or near a junction or a zebra (gate.stop_zones, from the route
+plan), where the camera-free driver (agents.lidar.LidarDriver) drives on to the first place past it and
 stops there. `lidar` hands control to the camera-free driver, which drives on along the route while the alarm
 lasts. `hold` drops every suspect frame from the first one on: the agent drives on the last unsuspected
 cameras (with the live lidar, speed and route inputs); once those are more than HOLD_FRAMES old, it brakes.
 Every mode returns control to the agent after RELEASE frames in a row without an alarm (so an attack on
 every 4th frame, whose single suspect frames hold drops, does not keep the car braking).
+
+The runner reads a gate through testbed.contracts.Gate: `last_step()` after each act(), `report()` at the end.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import replace
 
 import numpy as np
 
-from agents.fallback import COMFORT_DECEL, Brake
-from agents.lidar import LidarDriver, no_stop_zones
-from testbed.alarms import GATE_RULE
-from testbed.contracts import Control, Observation
+from agents.lidar import LidarDriver
+from gate.fallback import COMFORT_DECEL, Brake
+from gate.rule import CONFIRM, THRESHOLD, WINDOW, AlarmRule
+from gate.stop_zones import no_stop_zones
+from testbed.contracts import Control, GateReport, GateStep, Observation
 from testbed.faults import call_plugin, checked_scores
 
 FALLBACKS = ("brake", "hold", "lidar")
-# The rule (testbed.alarms.GATE_RULE, which a watched run's result.json applies over its frames too):
-THRESHOLD = GATE_RULE.threshold  # a frame is suspect when the detector's attack probability, 1 - P(benign), reaches this
-CONFIRM = GATE_RULE.confirm  # suspect frames among the last WINDOW that raise an alarm
-WINDOW = GATE_RULE.window  # frames: an attack on every d-th frame alarms by its CONFIRM-th frame while (CONFIRM - 1) * d < WINDOW
 RELEASE = 10  # frames in a row without an alarm (0.5 s) before control returns to the agent
 HOLD_FRAMES = 40  # hold: longest drive on the last clean frame (2 s) before braking
 
@@ -41,7 +37,8 @@ class GatedAgent:
     """`agent` driving under `detector`'s watch, with `fallback` ("brake" or "hold") taking over on alarms.
 
     After each act(): `scores` holds the detector's class probabilities for the frame, `suspect` and `alarmed`
-    the gate's verdicts, `in_fallback` whether the agent was kept from the live frame; the runner records them."""
+    the gate's verdicts, `in_fallback` whether the agent was kept from the live frame; the runner records them
+    from `last_step()`."""
 
     def __init__(
         self,
@@ -56,10 +53,11 @@ class GatedAgent:
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; valid: {', '.join(FALLBACKS)}")
-        if not (0.0 < threshold <= 1.0) or confirm < 1 or window < confirm or release < 1 or hold_frames < 0:
-            raise ValueError("threshold must be in (0, 1], 1 <= confirm <= window, release >= 1 and hold_frames >= 0")
+        if release < 1 or hold_frames < 0:
+            raise ValueError(f"the gate needs release >= 1 and hold_frames >= 0, got {release} and {hold_frames}")
+        self.rule = AlarmRule(threshold, confirm, window)
         self.agent, self.detector, self.mode = agent, detector, fallback
-        self.threshold, self.confirm, self.window, self.release, self.hold_frames = threshold, confirm, window, release, hold_frames
+        self.release, self.hold_frames = release, hold_frames
         self.name = f"{getattr(agent, 'name', type(agent).__name__)}+{getattr(detector, 'name', type(detector).__name__)}+{fallback}"
         self.privileged = bool(getattr(agent, "privileged", False))
         self.brake, self.driver = Brake(), LidarDriver()
@@ -74,12 +72,30 @@ class GatedAgent:
 
     def settings(self) -> dict:
         """The gate's rule, as result.json records it."""
-        return {"threshold": self.threshold, "confirm": self.confirm, "window": self.window, "release": self.release, "hold_frames": self.hold_frames}
+        return {**self.rule.record(), "release": self.release, "hold_frames": self.hold_frames}
+
+    def last_step(self) -> GateStep:
+        """What the gate made of the frame it just answered (testbed.contracts.Gate)."""
+        fallback = None
+        if self.in_fallback:
+            fallback = ("lidar" if self.driving_on else "brake") if self.braking else "hold (frame dropped)"
+        return GateStep(scores=self.scores, alarmed=self.alarmed, in_fallback=self.in_fallback, fallback=fallback, stopping=self.braking)
+
+    def report(self) -> GateReport:
+        """What result.json records of the gate after a run (testbed.contracts.Gate)."""
+        return GateReport(
+            agent=self.agent,
+            detector=self.detector,
+            fallback=self.mode,
+            settings=self.settings(),
+            threshold=self.rule.threshold,
+            detector_seconds=self.detector_seconds,
+        )
 
     def reset_state(self) -> None:
         self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = False
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
-        self.recent: deque[bool] = deque(maxlen=self.window)  # the last WINDOW frames' suspect verdicts
+        self.stream = self.rule.stream()  # the rule over the frames of this route
         self.last_clean: Observation | None = None
         self.scores: np.ndarray | None = None
         self.detector_seconds = 0.0  # time spent in the detector, which the runner reports as its own stage
@@ -95,19 +111,13 @@ class GatedAgent:
             self.zones = no_stop_zones(route)
         self.reset_state()
 
-    def is_suspect(self, scores: np.ndarray) -> bool:
-        """Whether the detector's scores for one frame make it suspect (attack probability >= threshold)."""
-        return 1.0 - float(scores[0]) >= self.threshold
-
     def judge(self, obs: Observation) -> None:
         """Score the frame and update the verdicts: suspect, alarmed, and whether the brake drives."""
         t0 = time.perf_counter()
         self.scores = checked_scores(call_plugin("detector", self.detector.observe, obs))  # a fault is the detector's, not the agent's
         self.detector_seconds += time.perf_counter() - t0
-        self.suspect = self.is_suspect(self.scores)
+        self.suspect, self.alarmed = self.stream.push(1.0 - float(self.scores[0]))  # the attack probability, 1 - P(benign)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
-        self.recent.append(self.suspect)
-        self.alarmed = sum(self.recent) >= self.confirm
         self.quiet = 0 if self.alarmed else self.quiet + 1
         if not self.suspect:
             self.last_clean = obs

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from agents.fallback import COMFORT_DECEL, HARD_DECEL, Brake, brake_for
-from agents.gate import CONFIRM, WINDOW, GatedAgent
-from testbed.alarms import window_alarms
+from gate.fallback import COMFORT_DECEL, HARD_DECEL, Brake, brake_for
+from gate.gate import GatedAgent
+from gate.rule import CONFIRM, WINDOW, window_alarms
 from testbed.contracts import Control, Observation
 
 
