@@ -368,7 +368,10 @@ def claims_markdown(claims: list[Claim]) -> str:
 
 
 def write_paper_comparison(results: list[dict], out: Path) -> list[Path]:
-    """paper_vs_ours.md / .csv and claims.md in `out`; returns the Markdown paths."""
+    """paper_vs_ours.md / .csv and claims.md in `out`; returns the Markdown paths, none when no run drove in the
+    paper's world (its light and cameras), as a sweep of other light alone does."""
+    if not group_cells(results):
+        return []
     rows = paper_vs_ours_rows(results)
     cols = list(rows[0])
     n = [len(v) for v in group_cells(results).values()]

@@ -184,7 +184,7 @@ def write_study_tables(results: list[dict], dest: Path) -> None:
     where some ran in the paper's light), a with/without table per fallback."""
     from reports.benign import BASE, benign_runs, lighting_of, write_benign
     from reports.leaderboard import write_leaderboard
-    from reports.paper import group_cells, write_paper_comparison
+    from reports.paper import write_paper_comparison
     from reports.sweep import write_gate_table, write_tables
 
     plain = [r for r in results if r.get("fallback", "none") == "none"]
@@ -194,7 +194,7 @@ def write_study_tables(results: list[dict], dest: Path) -> None:
         write_leaderboard(plain, dest)
     if any(r["attack"]["name"] != "none" for r in plain):
         write_tables(plain, dest)
-        if any(r["agent"] in ("fuser", "safety") for r in plain) and group_cells(plain):  # runs in the paper's world
+        if any(r["agent"] in ("fuser", "safety") for r in plain):
             write_paper_comparison(plain, dest)
     for fallback in sorted({r.get("fallback", "none") for r in results} - {"none"}):
         write_gate_table(results, fallback, dest)

@@ -90,6 +90,12 @@ def test_paper_vs_ours_has_every_cell(tmp_path):
     assert (tmp_path / "claims.md").read_text().count("## (") == 4
 
 
+def test_a_sweep_of_other_light_alone_writes_no_paper_comparison(tmp_path):
+    dusk = [{**result("fuser", seed=s), "spec": {"lighting": "dusk", "exposure": 1.0, "camera_noise": 0.0}} for s in range(2)]
+    assert write_paper_comparison(dusk, tmp_path) == []
+    assert not any(tmp_path.iterdir())
+
+
 def test_the_split_tables_show_the_no_attack_rows_once_and_every_attacked_cell():
     """The page's tables: the no-attack baseline once per agent (the paper repeats it in Tables 2, 3 and 4), then one
     table per attack with no no-attack row, its parameter under its own name; the CSV keeps all 42 rows."""
