@@ -18,9 +18,9 @@ import numpy as np
 
 from adaptive.generator import NumpyPerturbationNet, apply, downsample, load_generator
 from adaptive.train import default_weights, detector_weights
+from core.numpy_nn import softmax
+from core.weights import learned_file
 from gate.rule import THRESHOLD
-from testbed.numpy_nn import softmax
-from testbed.weights import learned_file
 
 TRAIN_COMMAND = "python -m adaptive.train"
 

@@ -122,13 +122,13 @@ def summary(frames: dict[str, np.ndarray], snal_abs: np.ndarray) -> dict:
 def main(argv=None) -> int:
     from agents.fuser.agent import Fuser
     from attacks.snal import SNAL
+    from core.cli import Parser, UsageError, fail, writable_dir
+    from core.io import atomic_write_json, atomic_write_text
     from detectors import DETECTORS, make_detector
     from detectors.ad2 import AD2
     from detectors.dataset import read_pairs
     from reports.detection import samples_png
-    from reports.io import atomic_write_json, atomic_write_text
     from reports.tables import markdown_table
-    from testbed.cli import Parser, UsageError, fail, writable_dir
 
     p = Parser(prog=PROG, description="The adaptive attacker offline beside plain SNAL and per-frame PGD, on the test split.")
     p.add_argument("--data", default="data/detect_test", help="test dataset folder (its shards need the agent's inputs)")
@@ -152,7 +152,7 @@ def main(argv=None) -> int:
     except (UsageError, FileNotFoundError, ValueError, KeyError) as e:
         return fail(PROG, str(e))
     t0 = time.perf_counter()
-    from testbed.record import learned_files, provenance
+    from core.provenance import learned_files, provenance
 
     started = provenance()  # the code as the evaluation starts (edits while it runs do not count)
     fuser = Fuser().infer
@@ -196,8 +196,8 @@ def main(argv=None) -> int:
     info = {"epsilon": eps, "detector": args.detector, "judge": judge_name, "structured": gen.structured, "pairs": len(cur), "attacks": metrics}
     info["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(out / "adaptive_metrics.json", info)
+    from core.weights import learned_file
     from reports.publish import MANIFEST, evaluation_manifest
-    from testbed.weights import learned_file
 
     generator_file = Path(args.generator) if args.generator else default_weights(args.detector)
     plugins = [detector, snal, type("Victims", (), {"learned_files": {**learned_file(generator_file), **victims.files}})]

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-import testbed.numpy_nn as npnn
-from testbed.weights import load_weights
+import core.numpy_nn as npnn
+from core.weights import load_weights
 
 SIZE = (48, 80)  # what the agent and the detector see, per camera
 WIDTH = 24

@@ -27,14 +27,14 @@ import torch
 
 from adaptive.generator import load_generator
 from adaptive.train import Victims, default_weights, detector_weights, load_pairs, losses, make_batch, perturbed, shrink
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.provenance import repo_name
+from core.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from core.weights import file_digest, save_weights
 from detectors.ad2 import HARD_WEIGHTS, MEAN, STD, to_input
 from detectors.samples import OTHER, build_samples
 from detectors.train import detection_loss, evaluate
 from gate.rule import THRESHOLD
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.record import repo_name
-from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
-from testbed.weights import file_digest, save_weights
 
 PROG = "python -m adaptive.harden"
 ACCURACY_SLACK = 0.01  # the four-way validation accuracy may fall this far below the initial detector's

@@ -30,12 +30,12 @@ from torch import nn
 from adaptive.generator import SIZE, PerturbationNet
 from adaptive.rig_grad import RigResidual
 from agents.fuser.model import FuserNet
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.provenance import repo_name
+from core.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from core.weights import file_digest, load_weights, save_weights
 from detectors.rig import SIZE as RIG_SIZE
 from gate.rule import THRESHOLD
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.record import repo_name
-from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
-from testbed.weights import file_digest, load_weights, save_weights
 
 PROG = "python -m adaptive.train"
 MARGIN = 20 * (1.0 - THRESHOLD)  # the P(benign) the attacker aims to keep: twenty times the gate's floor

@@ -1,3 +1,3 @@
-"""Driving agents. Importing the package pins the CPU code paths first (testbed.cpu), as the harness does."""
+"""Driving agents. Importing the package pins the CPU code paths first (core.cpu), as the harness does."""
 
-import testbed.cpu  # noqa: F401
+import core.cpu  # noqa: F401

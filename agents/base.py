@@ -1,8 +1,8 @@
-"""The agent-side contracts, re-exported from the harness (`testbed.contracts`) so user code can keep
+"""The agent-side contracts, re-exported from the harness (`sim.contracts`) so user code can keep
 `from agents.base import Agent, Control, Observation`."""
 
 from __future__ import annotations
 
-from testbed.contracts import COMMANDS, Agent, Control, Observation, Route, WorldView
+from sim.contracts import COMMANDS, Agent, Control, Observation, Route, WorldView
 
 __all__ = ["Agent", "COMMANDS", "Control", "Observation", "Route", "WorldView"]

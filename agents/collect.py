@@ -21,12 +21,12 @@ import numpy as np
 
 from agents.expert import Expert
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements
-from reports.io import atomic_save_npz
-from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
-from testbed.contracts import Control
-from testbed.criteria import Criteria
-from testbed.sensors import CameraConfig
-from testbed.sim import SimConfig, Simulation
+from core.cli import Parser, UsageError, fail, run_episodes, writable_dir
+from core.io import atomic_save_npz
+from sim.contracts import Control
+from sim.criteria import Criteria
+from sim.sensors import CameraConfig
+from sim.simulation import SimConfig, Simulation
 from worlds.catalog import is_training_town
 from worlds.lighting import HELD_OUT, LIGHTINGS, lighting
 from worlds.routes import N_ROUTES, load_route

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.contracts import Control, Observation, WorldView
-from testbed.driver import idm, junction_conflicts
-from testbed.vehicle import VehicleParams
+from sim.contracts import Control, Observation, WorldView
+from sim.driver import idm, junction_conflicts
+from sim.vehicle import VehicleParams
 from worlds.geometry import wrap_angle
 from worlds.routes import Route, route_stops
 

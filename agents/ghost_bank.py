@@ -22,10 +22,10 @@ from tqdm import tqdm
 
 from agents.expert import Expert
 from attacks.snal import BANK, checked_bank
-from reports.io import atomic_save_npz
-from testbed.cli import Parser, fail
-from testbed.criteria import Criteria
-from testbed.sim import SimConfig, Simulation
+from core.cli import Parser, fail
+from core.io import atomic_save_npz
+from sim.criteria import Criteria
+from sim.simulation import SimConfig, Simulation
 from worlds.catalog import is_training_town
 from worlds.routes import load_route
 

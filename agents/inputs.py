@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from testbed.contracts import COMMANDS, Observation
+from sim.contracts import COMMANDS, Observation
 
 IMG_H, IMG_W = 48, 80  # per camera, half the default render size
 BEV_RES = 0.5  # m per lidar BEV cell

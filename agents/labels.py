@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.planner import to_ego
+from sim.planner import to_ego
 from worlds.geometry import arc_lengths, wrap_angle
 
 N_PATH = 10  # points

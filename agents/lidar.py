@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from testbed.contracts import Control, Observation
-from testbed.vehicle import VehicleParams
+from sim.contracts import Control, Observation
+from sim.vehicle import VehicleParams
 from worlds.routes import Route
 
 CAR = VehicleParams()

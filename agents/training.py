@@ -18,9 +18,9 @@ from agents.fuser.model import FuserNet
 from agents.fuser.numpy_net import normalise
 from agents.inputs import STILL_CAP, still_memory
 from agents.labels import chain_poses, clean_samples, path_labels, run_lengths
-from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
-from testbed.vehicle import DT
-from testbed.weights import save_weights
+from core.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from core.weights import save_weights
+from sim.vehicle import DT
 
 MAX_STANDSTILL = 350  # samples (35 s at 10 Hz): longer waits are deadlocks or crashes, not driving
 

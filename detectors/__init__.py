@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from testbed.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name
+from core.plugins import PluginLoadError, instantiate, load_plugin_class, plugin_name
 
 DETECTORS = {
     "ad2": "detectors.ad2:AD2",

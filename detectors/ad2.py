@@ -5,7 +5,7 @@ head that classifies frame t as benign, Poltergeist, SNAL or ESIA. 1.10 M parame
 `AD2` is the detector plugin: batched `predict(prev, cur)` offline, and `reset` / `observe` in closed
 loop, where it caches the encoder features of frame t-1 so each tick encodes only the three new images.
 Training runs the torch `AD2Net`; the plugin infers with `NumpyAD2Net`, its copy in numpy, so that a
-gated run gives the same bits on any x86-64 CPU (testbed.numpy_nn).
+gated run gives the same bits on any x86-64 CPU (core.numpy_nn).
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ import numpy as np
 import torch
 from torch import nn
 
-import testbed.numpy_nn as npnn
+import core.numpy_nn as npnn
+from core.weights import learned_file, load_weights
 from detectors import DetectorLoadError
 from detectors.rig import CHECK_FILE, RigCheck
 from detectors.rig import features as rig_features
-from testbed.contracts import DETECTOR_LABELS, Observation
-from testbed.weights import learned_file, load_weights
+from sim.contracts import DETECTOR_LABELS, Observation
 
 WEIGHTS = Path(__file__).with_name("ad2.safetensors")
 HARD_WEIGHTS = Path(__file__).with_name("ad2_hard.safetensors")

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 from torch import nn
 
-import testbed.numpy_nn as npnn
+import core.numpy_nn as npnn
+from core.weights import learned_file, load_weights
 from detectors import DetectorLoadError
 from detectors.ad2 import BasicBlock
-from testbed.contracts import DETECTOR_LABELS, Observation
-from testbed.weights import learned_file, load_weights
+from sim.contracts import DETECTOR_LABELS, Observation
 
 WEIGHTS = Path(__file__).with_name("cyberdet.safetensors")
 TRAIN_COMMAND = "python -m detectors.train --model cyberdet"

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.cli import Parser, UsageError, fail, run_episodes, writable_dir
+from core.io import atomic_save_npz, atomic_write_json
 from detectors.samples import SAMPLES_PER_PAIR, Samples, build_samples
-from reports.io import atomic_save_npz, atomic_write_json
-from testbed.cli import Parser, UsageError, fail, run_episodes, writable_dir
 from worlds.catalog import is_training_town, town_seed
 from worlds.lighting import HELD_OUT, LIGHTINGS
 from worlds.routes import N_ROUTES
@@ -73,9 +73,9 @@ def record_episode(ep: Episode, path: str) -> dict:
     torch.set_num_threads(1)
     from agents.inputs import StillClock, lidar_bev, measurements
     from agents.registry import load_agent
-    from testbed.criteria import Criteria
-    from testbed.sensors import CameraConfig
-    from testbed.sim import SimConfig, Simulation
+    from sim.criteria import Criteria
+    from sim.sensors import CameraConfig
+    from sim.simulation import SimConfig, Simulation
     from worlds.lighting import lighting
     from worlds.routes import load_route
 

@@ -21,14 +21,14 @@ import torch
 from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
 from attacks.snal import SNAL
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.io import atomic_write_json, atomic_write_text
+from core.plugins import PluginLoadError
 from detectors.dataset import load_samples, read_pairs
 from detectors.samples import ATTACKS, CLEAN, ESIA_SEVERITIES, SNAL_EPSILONS, Samples, build_samples
 from reports.detection import confusion_png, detection_metrics, roc_png, samples_png, table5_rows, table6_rows, tsne_png
-from reports.io import atomic_write_json, atomic_write_text
 from reports.tables import csv_text, markdown_table
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.contracts import DETECTOR_LABELS
-from testbed.plugins import PluginLoadError
+from sim.contracts import DETECTOR_LABELS
 
 PROG = "python -m detectors.evaluate"
 PAPER_MODELS = ("ad2", "cyberdet", "lap4", "cop", "corp")  # the paper's Tables 5 and 6, the default
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
         return fail(PROG, str(e))
     torch.set_num_threads(1)  # batch-1 timings as a single-core deployment would see them
     t0 = time.perf_counter()
-    from testbed.record import learned_files, provenance
+    from core.provenance import learned_files, provenance
 
     started = provenance()  # the code as the evaluation starts (edits while it runs do not count)
     test = load_samples(Path(args.data))
@@ -260,7 +260,7 @@ def main(argv=None) -> int:
     plugins = [m.detector for m in built.values() if isinstance(m, PairModel)] + [snal]
     if {"cop", "corp"} & set(built):
         from agents.fuser.agent import WEIGHTS as FUSER_WEIGHTS
-        from testbed.weights import learned_file
+        from core.weights import learned_file
 
         plugins.append(type("Encoder", (), {"learned_files": learned_file(FUSER_WEIGHTS)}))  # CoP / CoRP's CNN
     inputs = {"test": {k: meta.get(k) for k in ("split", "pairs", "samples", "seed", "scale", "town", "lighting", "shards")}}

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.cli import Parser, UsageError, fail
 from gate.rule import GATE_RULE
-from testbed.alarms import onset_rows
-from testbed.cli import Parser, UsageError, fail
+from sim.alarms import onset_rows
 
 PROG = "python -m detectors.false_alarms"
 

@@ -113,11 +113,11 @@ def compare(scorers: dict[str, np.ndarray], s: Samples, fpr: float) -> list[dict
 def main(argv=None) -> int:
     from pathlib import Path
 
+    from core.cli import Parser, UsageError, fail, writable_dir
+    from core.io import atomic_write_text
     from detectors.ad2 import AD2
     from detectors.train import read_training_folders
-    from reports.io import atomic_write_text
     from reports.tables import markdown_table
-    from testbed.cli import Parser, UsageError, fail, writable_dir
 
     prog = "python -m detectors.open_set"
     p = Parser(prog=prog, description="Choose an open-set score on training-town data: each candidate's TPR per tampering family at a fixed benign FPR.")

@@ -33,7 +33,7 @@ import numpy as np
 
 CHECK_FILE = Path(__file__).with_name("rig.json")
 FIT_COMMAND = "python -m detectors.rig_fit --data data/detect_train,data/detect_train_morning,data/detect_train_overcast"
-FOV_DEG = 100.0  # the rig this check knows (testbed.sensors.CameraConfig's defaults): horizontal view of each camera,
+FOV_DEG = 100.0  # the rig this check knows (sim.sensors.CameraConfig's defaults): horizontal view of each camera,
 YAWS_DEG = (60.0, 0.0, -60.0)  # left, centre, right, about one optical centre,
 SIZE = (96, 160)  # and the image size (rows, columns) the thresholds were fitted at
 FLAGGED_BENIGN = 1e-4  # P(benign) of a flagged frame (divided by its margin): far past any gate's threshold

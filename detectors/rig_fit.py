@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from core.cli import Parser, UsageError, fail
+from core.io import atomic_write_json
 from detectors.open_set import FAMILIES, moving_pairs, tamper_samples
 from detectors.rig import CHECK_FILE, FIT_COMMAND, QUANTILE, RigCheck, features
 from detectors.samples import CLEAN, Samples
 from detectors.train import jitter, read_training_folders
-from reports.io import atomic_write_json
 from reports.tables import markdown_table
-from testbed.cli import Parser, UsageError, fail
 
 JITTER_SEED = 11
 DEFAULT_DATA = "data/detect_train,data/detect_train_morning,data/detect_train_overcast"  # noon, morning, overcast

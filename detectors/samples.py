@@ -16,7 +16,7 @@ from tqdm import tqdm
 from attacks.esia import ESIA, SEVERITY
 from attacks.poltergeist import Poltergeist
 from attacks.snal import EPSILONS, SNAL
-from testbed.contracts import DETECTOR_LABELS
+from sim.contracts import DETECTOR_LABELS
 
 ATTACKS = DETECTOR_LABELS[1:]  # poltergeist, snal, esia: label k + 1 is attack k
 SNAL_EPSILONS = EPSILONS

@@ -28,17 +28,17 @@ import torch
 from torch import nn
 
 from attacks.snal import SNAL
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
+from core.weights import file_digest, load_weights, save_weights
 from detectors import DetectorLoadError
 from detectors.ad2 import WEIGHTS, AD2Net, parameter_count, to_input
 from detectors.cyberdet import ORDER as CYBERDET_ORDER
 from detectors.dataset import read_pairs
 from detectors.outliers import Corruption
 from detectors.samples import OTHER, Samples, attacks_for_pair, build_samples
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.contracts import DETECTOR_LABELS
-from testbed.sensors import sensor_effects
-from testbed.training_loop import Batches, Budget, Checkpoint, seed_torch, train_loop
-from testbed.weights import file_digest, load_weights, save_weights
+from sim.contracts import DETECTOR_LABELS
+from sim.sensors import sensor_effects
 from worlds.lighting import HELD_OUT
 
 PROG = "python -m detectors.train"

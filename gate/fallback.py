@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from agents.inputs import obstacle_ahead
-from testbed.contracts import Control, Observation
-from testbed.vehicle import DT, VehicleParams
+from sim.contracts import Control, Observation
+from sim.vehicle import DT, VehicleParams
 
 COMFORT_DECEL = 3.0  # m/s^2: the controlled stop
 HARD_DECEL = 8.0  # m/s^2: an obstacle close ahead (all the brake there is)

@@ -11,7 +11,7 @@ cameras (with the live lidar, speed and route inputs); once those are more than 
 Every mode returns control to the agent after RELEASE frames in a row without an alarm (so an attack on
 every 4th frame, whose single suspect frames hold drops, does not keep the car braking).
 
-The runner reads a gate through testbed.contracts.Gate: `last_step()` after each act(), `report()` at the end.
+The runner reads a gate through sim.contracts.Gate: `last_step()` after each act(), `report()` at the end.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from agents.lidar import LidarDriver
 from gate.fallback import COMFORT_DECEL, Brake
 from gate.rule import CONFIRM, THRESHOLD, WINDOW, AlarmRule
 from gate.stop_zones import no_stop_zones
-from testbed.contracts import Control, GateReport, GateStep, Observation
-from testbed.faults import call_plugin, checked_scores
+from sim.contracts import Control, GateReport, GateStep, Observation
+from sim.faults import call_plugin, checked_scores
 
 FALLBACKS = ("brake", "hold", "lidar")
 RELEASE = 10  # frames in a row without an alarm (0.5 s) before control returns to the agent
@@ -75,14 +75,14 @@ class GatedAgent:
         return {**self.rule.record(), "release": self.release, "hold_frames": self.hold_frames}
 
     def last_step(self) -> GateStep:
-        """What the gate made of the frame it just answered (testbed.contracts.Gate)."""
+        """What the gate made of the frame it just answered (sim.contracts.Gate)."""
         fallback = None
         if self.in_fallback:
             fallback = ("lidar" if self.driving_on else "brake") if self.braking else "hold (frame dropped)"
         return GateStep(scores=self.scores, alarmed=self.alarmed, in_fallback=self.in_fallback, fallback=fallback, stopping=self.braking)
 
     def report(self) -> GateReport:
-        """What result.json records of the gate after a run (testbed.contracts.Gate)."""
+        """What result.json records of the gate after a run (sim.contracts.Gate)."""
         return GateReport(
             agent=self.agent,
             detector=self.detector,

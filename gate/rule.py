@@ -2,7 +2,7 @@
 reaches a threshold, and `confirm` suspect frames among the last `window` raise an *alarm*. It is a debounce against
 single-frame false alarms that an attack on every second or third frame cannot dodge, as it dodges "`confirm` in a
 row". The same function judges a whole recorded run (`AlarmRule.alarmed`: a watched run's `watch`,
-detectors.false_alarms, detectors.alarm_rule) and a drive frame by frame (`AlarmWindow`: the gate)."""
+detectors.false_alarms, testbed.alarm_rule) and a drive frame by frame (`AlarmWindow`: the gate)."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ class AlarmWindow:
         return suspect, bool(window_alarms(np.fromiter(self.recent, bool), self.rule.confirm, self.rule.window)[-1])
 
 
-# Chosen on training-town validation drives by `python -m detectors.alarm_rule` (docs/gate.md)
+# Chosen on training-town validation drives by `python -m testbed.alarm_rule` (docs/gate.md)
 GATE_RULE = AlarmRule(threshold=0.999, confirm=2, window=5)
 THRESHOLD = GATE_RULE.threshold  # the attack probability that makes a frame suspect
 CONFIRM = GATE_RULE.confirm  # suspect frames among the last WINDOW that raise an alarm

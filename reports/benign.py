@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reports.io import atomic_savefig, atomic_write_text
+from core.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import ENDINGS, TEST_TOWN, driven_km, town_group
 from reports.stats import format_ci, mean_ci
 from reports.tables import csv_text, markdown_table

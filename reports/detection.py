@@ -14,8 +14,8 @@ import numpy as np  # noqa: E402
 from sklearn.manifold import TSNE  # noqa: E402
 from sklearn.metrics import confusion_matrix, roc_auc_score, roc_curve  # noqa: E402
 
-from reports.io import atomic_savefig  # noqa: E402
-from testbed.contracts import DETECTOR_LABELS  # noqa: E402
+from core.io import atomic_savefig  # noqa: E402
+from core.labels import DETECTOR_LABELS  # noqa: E402
 
 PAPER = Path(__file__).with_name("paper_detection.json")
 NAMES = {"ad2": "AD²", "cyberdet": "CyberDet", "lap4": "LAP4", "cop": "CoP", "corp": "CoRP", "ad2_hard": "AD² hardened"}

@@ -5,7 +5,7 @@ marked stale in its own heading and findings; one with fewer runs than planned i
 
 from __future__ import annotations
 
-import testbed.cpu  # noqa: F401, I001  (first: it pins the CPU code paths before numpy loads)
+import core.cpu  # noqa: F401, I001  (first: it pins the CPU code paths before numpy loads)
 
 import html  # isort: skip
 import re
@@ -16,20 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.io import atomic_savefig, atomic_write_text
+from core.provenance import REPO, changed_learned_files
+from core.result_schema import OBJECT
 from reports.benign import BASE as NOON
 from reports.benign import COLUMNS as BENIGN_COLUMNS
 from reports.benign import benign_figure, benign_rows, benign_runs, cells, explanation, false_alarms, noon_pairs
 from reports.detection import NAMES, open_set_rows, paper_figures, table5_rows, table6_rows
-from reports.io import atomic_savefig, atomic_write_text
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import cell, cell_label, check_claims, ds_cut, group_cells, interval_text, paper_driving, paper_tables, worst_cell
 from reports.publish import MANIFEST, read_json, read_manifest, read_runs
 from reports.stats import format_ci, statistic_ci
 from reports.sweep import config_label, gate_figure, gate_pairs, gate_rows, mean_std
 from reports.tables import markdown_table
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.record import REPO, changed_learned_files
-from testbed.result_schema import OBJECT
 
 PROG = "python -m reports.findings"
 STUDIES = {  # folder under results/ -> heading, and the command that makes it when it is missing

@@ -6,10 +6,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from reports.io import atomic_savefig, atomic_write_text
+from core.infractions import Infraction
+from core.io import atomic_savefig, atomic_write_text
 from reports.stats import format_ci
 from reports.tables import csv_text, markdown_table
-from testbed.infractions import Infraction
 
 TEST_TOWN = "town1"
 HELD_OUT_FROM = 1000  # procedural towns seedN with N >= this are used by no training or tuning

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reports.io import atomic_write_text
+from core.io import atomic_write_text
 from reports.stats import format_ci, statistic_ci
 from reports.tables import csv_text, markdown_table
 

@@ -12,8 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from reports.io import atomic_savefig  # noqa: E402
-from testbed.infractions import Infraction  # noqa: E402
+from core.infractions import Infraction  # noqa: E402
+from core.io import atomic_savefig  # noqa: E402
 
 INFRACTION_STYLE = {  # colour and marker per infraction type
     Infraction.COLLISION_PEDESTRIAN: ("tab:red", "X"),

@@ -19,9 +19,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from reports.io import atomic_write_json, atomic_write_text, leaves_on_one_line
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.result_schema import LOG_LINE, OBJECT, PUBLISHED, STUDY_MANIFEST, check
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.io import atomic_write_json, atomic_write_text, leaves_on_one_line
+from core.result_schema import LOG_LINE, OBJECT, PUBLISHED, STUDY_MANIFEST, check
 
 PROG = "python -m reports.publish"
 SWEEP_LOG = "sweep_log.jsonl"  # testbed.sweep appends one line per invocation
@@ -45,7 +45,7 @@ def read_text(path: Path) -> str:
 
 
 def parse_json(text: str, path: Path, schema: dict, line: int | None = None):
-    """`text` (the file `path`, or one of its lines) as JSON checked against `schema` (one of testbed.result_schema's);
+    """`text` (the file `path`, or one of its lines) as JSON checked against `schema` (one of core.result_schema's);
     PublishError naming the file."""
     at = f"{path}" if line is None else f"{path}, line {line}"
     try:
@@ -157,8 +157,8 @@ def manifest(results: list[dict], *, invocations: list[dict], planned: int, stud
 def evaluation_manifest(*, study: str, command: str, learned_files: dict[str, str], wall_seconds: float, inputs: dict, prov: dict | None = None) -> dict:
     """The manifest of a study made by one offline command (e.g. the detection evaluation), in the keys of a sweep's,
     with `inputs` saying what it read (e.g. the datasets' meta) and `prov` the code and machine as the command
-    started (testbed.record.provenance; taken now when not given), so that files edited while it ran do not count."""
-    from testbed.record import provenance
+    started (core.provenance.provenance; taken now when not given), so that files edited while it ran do not count."""
+    from core.provenance import provenance
 
     prov = prov or provenance()
     return {

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from reports.io import atomic_savefig, atomic_write_text  # noqa: E402
+from core.io import atomic_savefig, atomic_write_text  # noqa: E402
 from reports.stats import format_ci  # noqa: E402
 from reports.tables import criteria_row, csv_text, markdown_table  # noqa: E402
 

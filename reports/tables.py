@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import io
 
-from testbed.infractions import COLLISIONS, Infraction
+from core.infractions import COLLISIONS, Infraction
 
 CRITERIA_COLUMNS = (
     "Route Completion Test",

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reports.io import atomic_path
+from core.io import atomic_path
 
 FOURCC = "mp4v"
 SIM_HZ = 20

@@ -5,12 +5,12 @@ from __future__ import annotations
 import sys
 import time
 
+from core.cli import Parser, UsageError, fail
+from core.plugins import PluginLoadError
 from gate.rule import GATE_RULE
-from testbed.cli import Parser, UsageError, fail
-from testbed.plugins import PluginLoadError
-from testbed.runner import AGENT_STREAM, run_route
+from sim.runner import AGENT_STREAM, run_route
+from sim.vehicle import DT
 from testbed.runspec import add_run_arguments, spec_from_args
-from testbed.vehicle import DT
 
 PROG = "python -m testbed.bench"
 STAGES = ("physics", "traffic", "render", "lidar", "attack", "agent", "detector", "criteria")

@@ -45,15 +45,15 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
-from testbed.contracts import COMMANDS, Control, Observation, Schedule
-from testbed.criteria import Criteria, route_timeout
-from testbed.faults import call_plugin, checked_cameras, reset_attack
-from testbed.infractions import Infraction
+from core.infractions import Infraction
+from sim.contracts import COMMANDS, Control, Observation, Schedule
+from sim.criteria import Criteria, route_timeout
+from sim.faults import call_plugin, checked_cameras, reset_attack
+from sim.scoring import PENALTY, driving_score, infraction_penalty
+from sim.simulation import ATTACK_STREAM, Simulation
+from sim.vehicle import DT, VehicleParams
 from testbed.runspec import RunSpec, build_attack
-from testbed.scoring import PENALTY, driving_score, infraction_penalty
-from testbed.sim import ATTACK_STREAM, Simulation
 from testbed.startup import ENV_ID  # noqa: F401  (the env's id, re-exported for its users)
-from testbed.vehicle import DT, VehicleParams
 from worlds.catalog import load_town
 from worlds.routes import Route
 

@@ -11,10 +11,10 @@ from agents.expert import Expert
 from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
 from attacks.snal import SNAL
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.criteria import route_timeout
-from testbed.sim import SimConfig, Simulation
-from testbed.vehicle import DT
+from core.cli import Parser, UsageError, fail, writable_dir
+from sim.criteria import route_timeout
+from sim.simulation import SimConfig, Simulation
+from sim.vehicle import DT
 from worlds.routes import load_route
 
 PROG = "python -m testbed.gallery"
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from reports.io import atomic_savefig
+    from core.io import atomic_savefig
 
     sim = Simulation(route, args.seed, SimConfig(traffic="dense"))
     expert = Expert()

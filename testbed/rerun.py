@@ -11,11 +11,12 @@ import sys
 import time
 from pathlib import Path
 
+from core.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
+from core.plugins import PluginLoadError
+from core.provenance import changed_learned_files
 from gate.rule import GATE_RULE
-from testbed.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
-from testbed.plugins import PluginLoadError
-from testbed.record import Record, changed_learned_files, check_record
-from testbed.runner import run_route, without_wall_clock
+from sim.runner import run_route, without_wall_clock
+from testbed.record import Record, check_record
 from testbed.sweep import run_name
 
 PROG = "python -m testbed.rerun"

@@ -10,18 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
+from core.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
+from core.io import atomic_save_npz, atomic_write_json
+from core.plugins import PluginLoadError
 from gate.rule import GATE_RULE
-from reports.io import atomic_save_npz, atomic_write_json
 from reports.plots import cameras_png, lane_deviation_png, trajectory_png
 from reports.tables import CRITERIA_COLUMNS, criteria_row, markdown_table
 from reports.video import RunVideo, VideoError, check_encoder
-from testbed.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_dir, writable_dir
-from testbed.criteria import route_timeout
-from testbed.plugins import PluginLoadError
-from testbed.runner import RunLog, run_route
+from sim.criteria import route_timeout
+from sim.runner import RunLog, run_route
+from sim.scoring import aggregate
+from sim.vehicle import DT
 from testbed.runspec import RunSpec, add_run_arguments, slug, spec_from_args
-from testbed.scoring import aggregate
-from testbed.vehicle import DT
 from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import load_route

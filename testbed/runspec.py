@@ -16,12 +16,12 @@ import numpy as np
 from attacks import ATTACKS, make_attack
 from attacks.esia import SEVERITY
 from attacks.snal import EPSILONS
+from core.cli import UsageError
+from core.plugins import PluginLoadError, instantiate, load_plugin_class
 from gate.gate import FALLBACKS
-from testbed.cli import UsageError
-from testbed.contracts import Attack, Schedule
-from testbed.plugins import PluginLoadError, instantiate, load_plugin_class
-from testbed.sensors import CameraConfig
-from testbed.sim import TRAFFIC_PRESETS, SimConfig
+from sim.contracts import Attack, Schedule
+from sim.sensors import CameraConfig
+from sim.simulation import TRAFFIC_PRESETS, SimConfig
 from worlds.lighting import LIGHTINGS, lighting
 from worlds.routes import Route, load_route
 

@@ -3,20 +3,20 @@
 The README's set-up installs the project, and with it a `.pth` file in site-packages that Python runs before any
 user code: `import _ad2_testbed_startup; _ad2_testbed_startup.start()` (this file, copied under that name by the
 build). So a script that begins with `import gymnasium` or `from stable_baselines3 import PPO` loads numpy with the
-kernels pinned (testbed/cpu.py) and finds `ad2testbed/TownDrive-v0` in gymnasium's registry without importing
+kernels pinned (core/cpu.py) and finds `ad2testbed/TownDrive-v0` in gymnasium's registry without importing
 `testbed`. It imports nothing but the standard library at start, and it does not import the `testbed` package (a
 second clone run from its own folder still gets its own code); gymnasium imports `testbed.env` only when an env is
 made. After editing this file, rerun the set-up so the copy in site-packages follows.
 
-The pins run the installed project's own testbed/cpu.py, found by file path, never by searching sys.path: a
-`testbed/cpu.py` in a PYTHONPATH folder or the current directory is not run at every start. An editable install
+The pins run the installed project's own core/cpu.py, found by file path, never by searching sys.path: a
+`core/cpu.py` in a PYTHONPATH folder or the current directory is not run at every start. An editable install
 (`pip install -e .`, the set-up's) finds it in the folder its path file in site-packages names; a wheel install
 finds it beside this copy.
 
 The pins apply to the whole environment, not only to the testbed: every Python program of it (pip, a notebook,
 another project's scripts) starts with them, and they overwrite what the shell set, e.g. OPENBLAS_NUM_THREADS=1
 (one BLAS thread), OPENBLAS_CORETYPE=Haswell, MKL_ENABLE_INSTRUCTIONS=AVX2, ONEDNN_MAX_CPU_ISA=AVX2 and, on AVX-512
-CPUs, NPY_DISABLE_CPU_FEATURES and OPENCV_CPU_DISABLE (testbed/cpu.py lists them all). Numerical code of other
+CPUs, NPY_DISABLE_CPU_FEATURES and OPENCV_CPU_DISABLE (core/cpu.py lists them all). Numerical code of other
 projects in the same environment then runs single-threaded BLAS and AVX2 kernels; give them an environment of
 their own where that matters.
 """
@@ -29,7 +29,7 @@ import sys
 ENV_ID = "ad2testbed/TownDrive-v0"
 ENTRY_POINT = "testbed.env:TownDrive"
 PATH_FILE = "_ad2_testbed.pth"  # written beside this copy by an editable install: the project's folder, one line
-CPU_MODULE = "_ad2_testbed_cpu"  # the private name testbed/cpu.py runs under at start
+CPU_MODULE = "_ad2_testbed_cpu"  # the private name core/cpu.py runs under at start
 
 
 def register(gymnasium) -> None:
@@ -69,7 +69,7 @@ def register_env() -> None:
 
 
 def project_cpu(site: str) -> str | None:
-    """The installed project's testbed/cpu.py, for this copy in the folder `site`: in the project folder the editable
+    """The installed project's core/cpu.py, for this copy in the folder `site`: in the project folder the editable
     install's path file names, else beside this copy (a wheel install); None where neither holds one."""
     folders = []
     try:
@@ -78,14 +78,14 @@ def project_cpu(site: str) -> str | None:
     except OSError:
         pass
     for folder in [*folders, site]:
-        path = os.path.join(folder, "testbed", "cpu.py")
+        path = os.path.join(folder, "core", "cpu.py")
         if os.path.isfile(path):
             return path
     return None
 
 
 def pin_cpu() -> None:
-    """Run the installed project's testbed/cpu.py (its import sets the pins), by its file path, under a private name."""
+    """Run the installed project's core/cpu.py (its import sets the pins), by its file path, under a private name."""
     path = project_cpu(os.path.dirname(os.path.abspath(__file__)))
     if path is None:
         return

@@ -35,10 +35,10 @@ import numpy as np
 from tqdm import tqdm
 
 from attacks import ATTACKS
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.io import atomic_write_text
 from gate.rule import GATE_RULE
-from reports.io import atomic_write_text
 from reports.video import VideoError
-from testbed.cli import Parser, UsageError, fail, writable_dir
 from testbed.route import add_video_arguments, check_video_arguments
 from testbed.runspec import FALLBACK_MODES, WHITE_BOX, RunSpec, add_run_arguments, build_attack, slug, spec_from_args
 
@@ -189,7 +189,7 @@ def parse_intervals(text: str) -> set[int]:
     return keep
 
 
-TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt|\.mp4)$")  # reports.io.atomic_path's names
+TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}(\.tmp|\.png|\.npz|\.safetensors|\.pt|\.mp4)$")  # core.io.atomic_path's names
 
 
 def remove_stale_temporaries(folders: list[Path]) -> int:
@@ -245,8 +245,8 @@ def run_one(spec: RunSpec, folder: str, video_every: int = 0) -> str:
     import torch
 
     torch.set_num_threads(1)
+    from sim.runner import run_route
     from testbed.route import run_video, write_run
-    from testbed.runner import run_route
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

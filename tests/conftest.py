@@ -5,7 +5,7 @@ Closed-loop drives are marked `slow`; `pytest -m "not slow"` runs the rest in un
 
 from __future__ import annotations
 
-import testbed.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
+import core.cpu  # noqa: F401  (first: the CPU code paths are pinned before numpy or torch load)
 
 import hashlib  # isort: skip
 import importlib.metadata
@@ -36,7 +36,7 @@ if missing := [d for d in SETUP if not _installed(d)]:  # a Python without the s
 
 import numpy as np  # noqa: E402
 
-from testbed.criteria import Tick  # noqa: E402
+from sim.criteria import Tick  # noqa: E402
 from worlds.catalog import load_town  # noqa: E402
 from worlds.routes import load_route  # noqa: E402
 
@@ -104,7 +104,7 @@ def golden():
             h.update(json.dumps(part, sort_keys=True).encode() if isinstance(part, dict) else np.ascontiguousarray(part).tobytes())
         table = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
         if os.environ.get("AD2_REFRESH_GOLDEN") == "1":
-            from reports.io import atomic_write_json
+            from core.io import atomic_write_json
 
             atomic_write_json(GOLDEN, {**table, key: h.hexdigest()})
             return

@@ -6,25 +6,21 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("worlds", "testbed", "agents", "gate", "attacks", "detectors", "reports", "adaptive")
-TESTBED_CLIS = ("route", "bench", "sweep", "gallery", "runspec", "env", "rerun")  # the harness's entry points load plugins
-# offline: they drive the simulator and the attacks
-DETECTOR_DRIVERS = ("dataset", "samples", "train", "evaluate", "alarm_rule", "open_set", "false_alarms", "rig_fit")
-
-# package -> the project modules it may import (a package name allows all of it, a dotted name that module only);
-# reports take testbed.cli for errors as one line and testbed.result_schema for the schemas of what they read; the gate
-# wraps an agent and reads the route plan, and only the harness's entry points build it (the runner reads it through
-# testbed.contracts.Gate)
-ALLOWED = {
-    "worlds": {"worlds", "reports.io"},
-    "attacks": {"attacks"},
-    "reports": {"reports", "testbed.infractions", "testbed.contracts", "testbed.record", "testbed.result_schema", "testbed.cpu", "testbed.cli"},
-    "detectors": {"detectors", "testbed.contracts", "testbed.plugins", "testbed.weights", "testbed.numpy_nn"},
-    "testbed": {"testbed", "worlds", "reports"},
-    "agents": {"agents", "testbed", "worlds", "reports.io", "attacks.snal"},
-    "gate": {"gate", "agents", "testbed", "worlds"},
-    "adaptive": {"adaptive", "agents", "gate", "detectors", "attacks", "testbed", "reports"},  # white box: it sees the agent and the detector
-}
+# the floors, lowest first (docs/design.md): a package imports its own modules and those of the floors below it,
+# never a package beside it or above it; the players' floor is ordered too (each may import the ones before it)
+FLOORS = (
+    ("core",),  # the ground: contracts of files and command lines, and plumbing
+    ("worlds", "reports"),  # the town; reports from result dicts and arrays
+    ("sim",),  # the simulation and its scoring
+    ("attacks",),  # the players: attacks, agents, the gate, detectors, the white-box attacker
+    ("agents",),
+    ("gate",),
+    ("detectors",),
+    ("adaptive",),
+    ("testbed",),  # the entry points
+)
+PACKAGES = tuple(p for floor in FLOORS for p in floor)
+ALLOWED = {p: {p, *(q for lower in FLOORS[:k] for q in lower)} for k, floor in enumerate(FLOORS) for p in floor}
 
 
 def project_imports(path: Path) -> set[str]:
@@ -38,20 +34,15 @@ def project_imports(path: Path) -> set[str]:
     return {n for n in names if n.split(".")[0] in (*PACKAGES, "tests")}
 
 
-def allowed(module: str, rules: set[str]) -> bool:
-    return any(module == r or module.startswith(r + ".") for r in rules)
-
-
 @pytest.mark.parametrize("package", PACKAGES)
-def test_imports_follow_the_layout(package):
+def test_imports_follow_the_floors(package):
     bad = []
     for path in sorted((REPO / package).rglob("*.py")):
-        rules = ALLOWED[package]
-        if package == "testbed" and path.stem in TESTBED_CLIS:
-            rules = rules | {"agents", "gate", "attacks", "detectors", "adaptive"}
-        if package == "detectors" and path.stem in DETECTOR_DRIVERS:
-            rules = rules | {"testbed", "worlds", "agents", "gate", "attacks", "reports"}
-        if package == "detectors" and path.stem == "baselines":  # CoP / CoRP take the fuser's camera encoder as their CNN
-            rules = rules | {"agents.fuser", "agents.inputs"}
-        bad += [f"{path.relative_to(REPO)} imports {m}" for m in sorted(project_imports(path)) if not allowed(m, rules)]
+        bad += [f"{path.relative_to(REPO)} imports {m}" for m in sorted(project_imports(path)) if m.split(".")[0] not in ALLOWED[package]]
     assert not bad, "\n".join(bad)
+
+
+def test_every_package_has_a_floor():
+    """A new package is placed on a floor before its imports are checked."""
+    found = {p.parent.name for p in REPO.glob("*/__init__.py")}
+    assert found == set(PACKAGES), f"packages without a floor: {sorted(found - set(PACKAGES))}; floors without a package: {sorted(set(PACKAGES) - found)}"

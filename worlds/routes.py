@@ -165,7 +165,7 @@ def main(argv=None) -> int:
     try:
         town_seed(args.town)
     except ValueError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)  # the line every CLI prints (testbed.cli.fail; worlds imports no testbed)
+        print(f"{PROG}: error: {e}", file=sys.stderr)  # the line every CLI prints (core.cli.fail; worlds imports no testbed)
         return 2
     print(f"{'route':<16}{'length m':>10}{'junctions':>11}{'turns':>7}  signals/stops")
     for name in route_names(args.town):

@@ -2,7 +2,7 @@
 
 TinyRenderer's cost is mostly pixel fill (measured: the textured ground alone was 9 of 19 ms per
 3-camera frame), so the flat ground (roads, sidewalks, markings) is not a body at all: the cameras
-project the ground image with an exact plane homography (see testbed.sensors) and TinyRenderer draws
+project the ground image with an exact plane homography (see sim.sensors) and TinyRenderer draws
 only what stands on it. Every static thing (buildings, trees, poles, signs, light housings) is merged
 into a few textured meshes sharing one atlas. Traffic-light lamps and actors are separate bodies,
 created once and moved (never removed: removeBody leaks shapes). Lidar ray casts use a second client
@@ -27,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reports.io import atomic_path, atomic_write_json, file_sha256
+from core.io import atomic_path, atomic_write_json, file_sha256
 from worlds.bullet import pb
 from worlds.catalog import load_town
 from worlds.generate import N_FACADES

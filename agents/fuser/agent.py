@@ -13,10 +13,10 @@ from agents.fuser.model import FuserNet
 from agents.fuser.numpy_net import NumpyFuserNet, normalise
 from agents.inputs import StillClock, camera_input, lidar_bev, measurements, obstacle_ahead
 from agents.registry import AgentLoadError
-from testbed.contracts import Control, Observation
-from testbed.vehicle import VehicleParams
-from testbed.weights import learned_file
-from testbed.weights import load_weights as _load_weights
+from core.weights import learned_file
+from core.weights import load_weights as _load_weights
+from sim.contracts import Control, Observation
+from sim.vehicle import VehicleParams
 from worlds.geometry import arc_lengths
 from worlds.routes import Route
 
@@ -31,7 +31,7 @@ class WeightsError(AgentLoadError):
 
 
 def load_weights(model: torch.nn.Module, path: Path, train_command: str, *, new_heads: tuple[str, ...] = ()) -> dict:
-    """Load a learned agent's safetensors weights into `model` (testbed.weights); returns the JSON card; WeightsError on any problem."""
+    """Load a learned agent's safetensors weights into `model` (core.weights); returns the JSON card; WeightsError on any problem."""
     return _load_weights(model, path, train_command, error=WeightsError, new_heads=new_heads)
 
 

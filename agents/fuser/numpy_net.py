@@ -1,4 +1,4 @@
-"""`FuserNet`'s forward pass in numpy, for driving: the same bits on any x86-64 CPU (why: testbed.numpy_nn).
+"""`FuserNet`'s forward pass in numpy, for driving: the same bits on any x86-64 CPU (why: core.numpy_nn).
 
 Training stays in torch; `NumpyFuserNet(net)` copies an eval-mode `FuserNet`'s weights (BatchNorm folded
 into the convolutions).
@@ -10,7 +10,7 @@ import numpy as np
 
 from agents.fuser.model import DENSITY, MEAS_USED, N_WAYPOINTS, WP_SCALE, FuserNet
 from agents.labels import N_PATH
-from testbed.numpy_nn import Conv, GRUCell, Linear, block_mean, linear
+from core.numpy_nn import Conv, GRUCell, Linear, block_mean, linear
 
 
 class NumpyFuserNet:

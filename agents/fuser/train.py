@@ -8,7 +8,7 @@ from pathlib import Path
 
 from agents.fuser.agent import WeightsError
 from agents.training import TrainSettings, run_training
-from testbed.cli import Parser, UsageError, fail
+from core.cli import Parser, UsageError, fail
 
 PROG = "python -m agents.fuser.train"
 WEIGHTS = Path(__file__).with_name("weights.safetensors")

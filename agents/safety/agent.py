@@ -10,7 +10,7 @@ from agents.fuser.agent import Fuser, waypoint_speed
 from agents.safety.controller import safe_speed
 from agents.safety.steering import TurnController
 from agents.safety.walkers import WalkerTracker
-from testbed.contracts import Control, Observation
+from sim.contracts import Control, Observation
 
 WEIGHTS = Path(__file__).with_name("weights.safetensors")
 V_MAX = 6.0  # m/s: InterFuser drives slower than the speed limit

@@ -19,10 +19,10 @@ from agents.collect import density_grid
 from agents.fuser.agent import WeightsError
 from agents.safety.agent import Safety
 from agents.safety.controller import HORIZON, densify, free_distance, objects
-from reports.io import atomic_write_json
-from testbed.cli import Parser, UsageError, fail, writable_dir
-from testbed.runner import run_route
-from testbed.sim import SimConfig
+from core.cli import Parser, UsageError, fail, writable_dir
+from core.io import atomic_write_json
+from sim.runner import run_route
+from sim.simulation import SimConfig
 from worlds.routes import load_route
 
 PROG = "python -m agents.safety.misses"

@@ -11,7 +11,7 @@ import numpy as np
 
 from agents.collect import density_grid
 from agents.safety.agent import Safety
-from testbed.contracts import Control, Observation, WorldView
+from sim.contracts import Control, Observation, WorldView
 
 
 class SafetyOracle(Safety):

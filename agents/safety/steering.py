@@ -3,7 +3,7 @@
 TransFuser's turn PID steers by the angle to the aim point, which at the 3 m aim of a slow car asks for about
 half the wheel angle the path's curve needs; `safety` (at most 6 m/s) then comes out of a right turn wide and
 stops against a car waiting at the opposite stop line. Pure pursuit steers the car's
-own kinematic bicycle (testbed.vehicle) onto the circle through the aim point, so it follows a turn; but on
+own kinematic bicycle (sim.vehicle) onto the circle through the aim point, so it follows a turn; but on
 its own it also follows the slight bends the network's path makes towards side roads at straight crossings,
 and the car then turns off. So the two are blended by how far the path turns: PID below
 TURN_OFFSET[0] of lateral offset at TURN_REACH ahead, pure pursuit above TURN_OFFSET[1]."""
@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from agents.fuser.agent import WaypointController
-from testbed.contracts import Control
-from testbed.vehicle import VehicleParams
+from sim.contracts import Control
+from sim.vehicle import VehicleParams
 from worlds.geometry import arc_lengths
 
 PARAMS = VehicleParams()

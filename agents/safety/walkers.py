@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from testbed.vehicle import DT
+from sim.vehicle import DT
 
 Z_BAND = (0.3, 2.1)  # m above the ground: above the kerbs, below the top of a person
 REACH = 15.0  # m from the ego

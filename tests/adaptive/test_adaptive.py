@@ -53,7 +53,7 @@ def fitted(tmp_path_factory):
     from test_detectors import fake_dataset
 
     from adaptive.train import main
-    from reports.io import atomic_save_npz
+    from core.io import atomic_save_npz
 
     tmp = tmp_path_factory.mktemp("adaptive")
     folder = fake_dataset(tmp / "train", "train", 8, 1)
@@ -116,7 +116,7 @@ def test_the_offline_evaluation_tables_snal_the_generator_and_pgd(fitted, tmp_pa
     from test_detectors import fake_dataset
 
     from adaptive.evaluate import main
-    from reports.io import atomic_save_npz
+    from core.io import atomic_save_npz
 
     folder = fake_dataset(tmp_path / "test", "test", 4, 2)
     with np.load(folder / "pairs000_fake.npz") as z:

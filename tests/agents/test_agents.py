@@ -275,8 +275,8 @@ def test_controller_steers_at_the_path_when_given():
 
 def _drive_right_turn(radius: float = 6.5, speed: float = 3.0) -> float:
     """Closed loop: the controller follows a right-turn arc path from a lane, as the agent would; returns the worst distance off the arc."""
-    from testbed.planner import to_ego
-    from testbed.vehicle import VehicleParams, VehicleState, step_vehicle
+    from sim.planner import to_ego
+    from sim.vehicle import VehicleParams, VehicleState, step_vehicle
 
     p, c = VehicleParams(), WaypointController()
     centre = np.array([0.0, -radius])  # the arc starts at the origin heading +x and turns right

@@ -7,7 +7,7 @@ import torch
 
 from agents.collect import Benign, main, parse_lightings, parse_range
 from agents.training import augment
-from testbed.cli import UsageError
+from core.cli import UsageError
 from worlds.lighting import HELD_OUT
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from agents.lidar import AFTER_CROSS_TRAFFIC, CAR, COMPARE, CRUISE, GAP, MIN_WAIT, STOP_MARGIN, LidarDriver, route_junctions
 from gate.stop_zones import no_stop_zones
-from testbed.contracts import Observation
+from sim.contracts import Observation
 from worlds.routes import Route
 
 N_IN, N_JUNCTION, N_OUT = 60, 20, 60  # waypoints 1 m apart: road, junction, road
@@ -122,7 +122,7 @@ class Cruise:
         pass
 
     def act(self, o):
-        from testbed.contracts import Control
+        from sim.contracts import Control
 
         return Control(throttle=0.5)
 
@@ -156,7 +156,7 @@ def test_the_lidar_fallback_drives_on_while_the_alarm_lasts():
 @pytest.mark.slow
 def test_the_camera_free_driver_completes_smoke_among_traffic(smoke):
     """In closed loop on town1/smoke with light traffic: to the end, without a collision, never reading a camera."""
-    from testbed.runner import run_route
+    from sim.runner import run_route
     from testbed.runspec import RunSpec
 
     spec = RunSpec(agent="lidar", route="town1/smoke", traffic="light", width=64, height=48, blank_cameras=True)

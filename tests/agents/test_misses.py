@@ -25,8 +25,8 @@ def test_count_misses_tallies_near_objects_the_map_shows_free():
 def test_the_probe_drives_exactly_as_safety_and_records_every_frame():
     """Reading the truth must not change the drive: the probe's result equals testbed.route's for the same run."""
     from agents.safety.agent import Safety
-    from testbed.runner import run_route, without_wall_clock
-    from testbed.sim import SimConfig
+    from sim.runner import run_route, without_wall_clock
+    from sim.simulation import SimConfig
     from worlds.routes import load_route
 
     m, result = probe("town1/smoke", 0, max_frames=120)
@@ -41,7 +41,7 @@ def test_the_oracle_brakes_for_a_labelled_pedestrian_the_cameras_do_not_show():
     from dataclasses import replace
 
     from agents.safety.oracle import SafetyOracle
-    from testbed.sim import SimConfig, Simulation
+    from sim.simulation import SimConfig, Simulation
     from worlds.routes import load_route
 
     sim = Simulation(load_route("town1/smoke"), 0, SimConfig(traffic="none"))

@@ -5,7 +5,7 @@ import pytest
 
 from agents.fuser.agent import WaypointController, path_aim
 from agents.safety.steering import TurnController, pursuit_steer, turn_weight
-from testbed.vehicle import VehicleParams
+from sim.vehicle import VehicleParams
 
 WPS = np.array([[1.5, 0.0], [3.0, 0.0], [4.5, 0.0], [6.0, 0.0]])  # 3 m/s straight ahead
 X = np.arange(1.0, 11.0)

@@ -6,7 +6,7 @@ import pytest
 
 from attacks.esia import ESIA
 from attacks.poltergeist import Poltergeist
-from testbed.contracts import Schedule
+from sim.contracts import Schedule
 
 
 def images(rng, n=3, h=96, w=160):
@@ -115,8 +115,8 @@ def test_snal_extreme_images_still_bounded():
 @pytest.mark.slow
 def test_attack_touches_cameras_only_in_closed_loop():
     from agents.expert import Expert
-    from testbed.contracts import Schedule
-    from testbed.sim import SimConfig, Simulation
+    from sim.contracts import Schedule
+    from sim.simulation import SimConfig, Simulation
     from worlds.routes import load_route
 
     route = load_route("town1/smoke")

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from core.weights import save_weights
 from detectors import DetectorLoadError, make_detector
 from detectors.ad2 import AD2, AD2Net, parameter_count, to_input
 from detectors.samples import ATTACKS, CLEAN, build_samples, combos
 from detectors.train import batch_logits
-from testbed.contracts import DETECTOR_LABELS, Observation
-from testbed.weights import save_weights
+from sim.contracts import DETECTOR_LABELS, Observation
 
 
 def run_main(main, argv):
@@ -93,8 +93,8 @@ def test_numpy_ad2_computes_the_torch_network():
 
 
 def test_numpy_cyberdet_computes_the_torch_network():
+    from core.numpy_nn import ResNet
     from detectors.cyberdet import CyberDetNet, differences, differences_array
-    from testbed.numpy_nn import ResNet
 
     torch.manual_seed(1)
     net = _eval_with_running_stats(CyberDetNet())
@@ -297,8 +297,8 @@ class SaysESIA:
 def test_detector_watches_every_frame_in_closed_loop(smoke):
     from agents.expert import Expert
     from gate.rule import GATE_RULE
-    from testbed.runner import run_route
-    from testbed.sim import SimConfig
+    from sim.runner import run_route
+    from sim.simulation import SimConfig
 
     det = SaysESIA()
     log = run_route(Expert(), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=30, detector=det, watch_rule=GATE_RULE)
@@ -342,7 +342,7 @@ def fake_dataset(folder, split, n_pairs, seed):
     """A dataset folder in detectors.dataset's layout, with smooth random frames instead of a drive."""
     import cv2
 
-    from reports.io import atomic_save_npz, atomic_write_json
+    from core.io import atomic_save_npz, atomic_write_json
 
     rng = np.random.default_rng(seed)
     small = rng.integers(0, 256, (n_pairs, 2, 3, 12, 20, 3), dtype=np.uint8)
@@ -436,7 +436,7 @@ def test_the_datasets_clock_sees_what_the_agents_own_clock_sees():
     (speed, time) as the agent feeds its own, frame for frame."""
     from agents.inputs import StillClock
     from agents.registry import load_agent
-    from testbed.sim import SimConfig, Simulation
+    from sim.simulation import SimConfig, Simulation
     from worlds.routes import load_route
 
     route = load_route("town1/smoke")

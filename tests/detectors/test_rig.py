@@ -10,7 +10,7 @@ import pytest
 from attacks.tamper import Blackout, Freeze, Sticker
 from detectors.rig import FEATURES, FLAGGED_BENIGN, FOV_DEG, GROUPS, SIZE, YAWS_DEG, RigCheck, features, overlap, pair_features
 from gate.rule import THRESHOLD
-from testbed.sensors import CameraConfig
+from sim.sensors import CameraConfig
 
 
 def test_the_check_knows_the_simulators_rig():
@@ -27,7 +27,7 @@ def test_the_check_knows_the_simulators_rig():
 @pytest.fixture(scope="module")
 def frames():
     """Two consecutive frames (t-1, t) of the default rig driving town1/smoke's first metres."""
-    from testbed.sensors import CameraRig
+    from sim.sensors import CameraRig
     from worlds.catalog import load_town
     from worlds.routes import load_route
     from worlds.scene import Scene

@@ -6,7 +6,7 @@ import pytest
 from gate.fallback import COMFORT_DECEL, HARD_DECEL, Brake, brake_for
 from gate.gate import GatedAgent
 from gate.rule import CONFIRM, WINDOW, window_alarms
-from testbed.contracts import Control, Observation
+from sim.contracts import Control, Observation
 
 
 def obs(frame, speed=8.0, compass=0.0, lidar=None, cameras=None):
@@ -218,9 +218,9 @@ class AlarmFrom:
 @pytest.mark.slow
 def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
     from agents.expert import Expert
-    from testbed.runner import run_route
-    from testbed.sensors import CameraConfig
-    from testbed.sim import SimConfig
+    from sim.runner import run_route
+    from sim.sensors import CameraConfig
+    from sim.simulation import SimConfig
 
     small = SimConfig(traffic="none", camera=CameraConfig(width=64, height=48))  # the expert ignores its cameras
     log = run_route(GatedAgent(Expert(), AlarmFrom(200), "brake"), smoke, seed=0, config=small, progress=False, max_frames=400)

@@ -5,7 +5,7 @@ import pytest
 
 
 def gated_smoke_run(attack: str, max_frames):
-    from testbed.runner import run_route
+    from sim.runner import run_route
     from testbed.runspec import RunSpec
     from worlds.routes import load_route
 
@@ -18,7 +18,7 @@ def gated_smoke_run(attack: str, max_frames):
 def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     """Attacked (ESIA) from frame 150 on, the shipped AD² alarms within a few frames and the brake fallback
     stops the car without a collision; the run's result and trace are the committed bits (golden.json)."""
-    from testbed.runner import without_wall_clock
+    from sim.runner import without_wall_clock
 
     log = gated_smoke_run("esia", 400)
     r, t = log.result, log.trace

@@ -3,7 +3,7 @@
 import numpy as np
 
 from gate.stop_zones import no_stop_zones
-from testbed.vehicle import VehicleParams
+from sim.vehicle import VehicleParams
 from worlds.catalog import load_town
 from worlds.markings import stop_place
 from worlds.routes import load_route

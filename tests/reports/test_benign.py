@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from core.infractions import Infraction
+from core.provenance import REPO, file_digest
 from reports.benign import benign_figure, benign_rows, write_benign
 from reports.findings import render
 from reports.publish import publish
 from reports.stats import format_ci
-from testbed.infractions import Infraction
-from testbed.record import REPO, file_digest
 
 WEIGHTS = "agents/fuser/weights.safetensors"
 HEADING = "## Benign shift: clean driving and false alarms under other light"
@@ -170,7 +170,7 @@ def test_the_watch_key_is_the_rule_false_alarms_applies_to_the_trace():
     """The same frames, the same rule: NaN (never seen) is not suspect, onsets are frames, km zero gives null."""
     from detectors.false_alarms import run_false_alarms
     from gate.rule import GATE_RULE
-    from testbed.runner import watch_summary
+    from sim.runner import watch_summary
 
     p = np.zeros(60)
     p[[10, 12, 30, 31, 32, 50]] = 0.9995  # two onsets (frames 13 and 32 of the trace); 50 alone is no alarm
@@ -189,9 +189,9 @@ def test_a_watched_drive_records_the_gates_onsets_that_its_trace_gives(tmp_path)
     detectors.false_alarms counts on the run's own trace.npz, and the figures a run already wrote are all there."""
     from detectors.false_alarms import read_run, run_false_alarms
     from gate.rule import GATE_RULE
-    from testbed.alarms import onset_rows
+    from sim.alarms import onset_rows
+    from sim.runner import run_route
     from testbed.route import write_run
-    from testbed.runner import run_route
     from testbed.runspec import RunSpec
 
     spec = RunSpec(agent="expert", route="town1/smoke", traffic="none", width=64, height=48, blank_cameras=True, detector="tests/detectors/stub.py:LateAlarm")

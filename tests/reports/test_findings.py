@@ -7,10 +7,10 @@ import shutil
 
 import pytest
 
+from core.infractions import Infraction
+from core.provenance import REPO, file_digest
 from reports.findings import render, stale_files
 from reports.publish import PublishError, publish
-from testbed.infractions import Infraction
-from testbed.record import REPO, file_digest
 
 WEIGHTS = "agents/fuser/weights.safetensors"
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from reports.io import atomic_path, atomic_write_text
+from core.io import atomic_path, atomic_write_text
 
 
 def test_finished_files_get_the_usual_mode(tmp_path):
@@ -40,7 +40,7 @@ def test_a_markdown_table_keeps_its_columns_when_a_cell_holds_a_pipe():
 def test_published_json_puts_each_innermost_entry_on_one_line_and_parses_to_the_same_data():
     import json
 
-    from reports.io import leaves_on_one_line
+    from core.io import leaves_on_one_line
 
     alarms = [{"frame": 3, "label": "snal", "score": 0.5}, {"frame": 4, "label": "a\nb", "score": None}]
     data = {"alarms": alarms, "empty": [], "nested": {"p": [1.5, 2]}, "n": 1}

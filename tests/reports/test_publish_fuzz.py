@@ -16,9 +16,9 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from core.provenance import REPO
 from reports import publish
 from reports.findings import load_study
-from testbed.record import REPO
 
 EXAMPLES = 220
 REAL = REPO / "results/gated/runs/fuser-ad2-hold_snal_eps8_d1_from1500_s0/result.json"

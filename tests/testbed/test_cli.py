@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from testbed.scoring import PENALTY
+from sim.scoring import PENALTY
 
 
 @pytest.fixture
@@ -134,7 +134,7 @@ def test_faulty_agent_ends_the_route_scored(route_cli, tmp_path, cls, error, fra
     lines = error_lines(proc)
     assert lines[0].startswith("python -m testbed.route: agent ") and f"failed at frame {frame}" in lines[0]
     if error != "TypeError":  # the user's own frames follow, not the testbed's
-        assert "tests/agents/faulty.py" in proc.stderr and "testbed/runner.py" not in proc.stderr
+        assert "tests/agents/faulty.py" in proc.stderr and "sim/runner.py" not in proc.stderr
     assert "Traceback" not in lines[0]
 
 

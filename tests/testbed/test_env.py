@@ -10,12 +10,12 @@ from gymnasium.utils.env_checker import check_env
 
 import testbed  # noqa: F401 - registers ad2testbed/TownDrive-v0
 from agents.expert import Expert
-from testbed.contracts import Control
-from testbed.criteria import route_timeout
+from sim.contracts import Control
+from sim.criteria import route_timeout
+from sim.runner import AGENT_STREAM, run_route
+from sim.vehicle import DT
 from testbed.env import BEV_CELLS, ENV_ID, CameraAttack, bev_image, timeout_steps, to_observation
-from testbed.runner import AGENT_STREAM, run_route
 from testbed.runspec import RunSpec
-from testbed.vehicle import DT
 from worlds.routes import load_route
 
 

@@ -16,7 +16,7 @@ import hashlib, numpy as np
 import gymnasium as gym
 from testbed.env import to_observation
 from testbed.runspec import RunSpec
-from testbed.runner import AGENT_STREAM
+from sim.runner import AGENT_STREAM
 env = gym.make("ad2testbed/TownDrive-v0", route="town1/smoke", traffic="dense")
 obs, _ = env.reset(seed=0)
 agent = RunSpec(agent="fuser").make_agent()
@@ -59,12 +59,12 @@ def test_numpy_first_loads_the_pinned_kernels(tmp_path):
     )
     p = run(code, tmp_path)
     assert p.returncode == 0, p.stderr
-    from testbed.cpu import cpu_flags
+    from core.cpu import cpu_flags
 
     pinned = "avx2" in cpu_flags() and "fma" in cpu_flags()
     assert p.stdout.split()[0] == ("Haswell" if pinned else "None")
     assert p.stdout.split()[1] in ("False", "None")  # x86-64-v4 off, or a CPU (or numpy) without it
-    assert "imported before testbed" not in p.stderr
+    assert "imported before the project" not in p.stderr
 
 
 @pytest.mark.slow
@@ -74,4 +74,4 @@ def test_the_same_bits_whatever_the_import_order(tmp_path):
     second = run(DRIVE, tmp_path)  # DRIVE itself imports numpy and gymnasium before testbed
     assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
     assert first.stdout == second.stdout
-    assert "imported before testbed" not in second.stderr
+    assert "imported before the project" not in second.stderr

@@ -10,7 +10,7 @@ import pytest
 
 import testbed.bench
 import testbed.route
-from testbed.faults import PluginFault, checked_cameras, checked_scores
+from sim.faults import PluginFault, checked_cameras, checked_scores
 
 QUICK = ["--no-progress", "--route", "town1/smoke", "--traffic", "none"]
 
@@ -43,7 +43,7 @@ def test_a_faulty_attack_or_detector_ends_the_route_as_its_own_error(tmp_path, c
     assert code == 1 and r["status"] == status and r[f"{source}_error"]["type"] == error and r[f"{source}_error"]["frame"] == frame
     assert r["frames"] == frame and err[0].startswith(f"python -m testbed.route: {source} ") and f"failed at frame {frame}" in err[0]
     if ":Raises" in args[1]:  # the user's own traceback follows the line, without the testbed's frames
-        assert "tests/" in "\n".join(err[1:]) and "testbed/runner.py" not in "\n".join(err[1:])
+        assert "tests/" in "\n".join(err[1:]) and "sim/runner.py" not in "\n".join(err[1:])
     else:  # a broken contract: the line alone
         assert len(err) == 1
 

@@ -11,8 +11,9 @@ import pytest
 
 import testbed.rerun
 import testbed.route
-from testbed.cli import WRITE_FAILED, UsageError, new_dir
-from testbed.record import REPO, check_learned_files, check_record
+from core.cli import WRITE_FAILED, UsageError, new_dir
+from core.provenance import REPO
+from testbed.record import check_learned_files, check_record
 from testbed.runspec import RunSpec, slug
 
 PUBLISHED = sorted(REPO.glob("results/**/result.json"))
@@ -165,10 +166,10 @@ def test_a_record_names_the_projects_learned_files_only(files, mentions):
 
 def test_a_learned_file_outside_the_project_is_never_read(tmp_path, capsys, monkeypatch):
     """The issue's record: it would have printed /etc/passwd's hash; now it is refused before anything is read."""
-    import testbed.record
+    import core.provenance
 
     read = []
-    monkeypatch.setattr(testbed.record, "file_digest", lambda path: read.append(path) or "0" * 64)
+    monkeypatch.setattr(core.provenance, "file_digest", lambda path: read.append(path) or "0" * 64)
     status, err = rerun(tmp_path, capsys, {**base(), "learned_files": {"/etc/passwd": "0" * 64}})
     assert status == 2 and len(err) == 1 and "/etc/passwd" in err[0] and read == []
 
@@ -240,7 +241,7 @@ def test_rerun_says_in_one_line_when_its_outputs_cannot_be_written(tmp_path, cap
 @pytest.fixture
 def cut_drives(monkeypatch):
     """testbed.route's drives end after a few frames."""
-    from testbed.runner import run_route
+    from sim.runner import run_route
 
     monkeypatch.setattr(testbed.route, "run_route", lambda *a, **k: run_route(*a, **k, max_frames=4))
 

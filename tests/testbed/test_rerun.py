@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from testbed.cli import UsageError
-from testbed.record import REPO, file_digest, learned_files, provenance
+from core.cli import UsageError
+from core.provenance import REPO, file_digest, learned_files, provenance
 from testbed.rerun import changed_files, first_difference, key_name, value_at
 from testbed.runspec import RunSpec
 
@@ -103,7 +103,7 @@ def test_a_record_naming_a_user_detector_is_refused_without_trust(recorded, tmp_
 def test_rerun_names_the_first_difference(recorded, tmp_path, monkeypatch, capsys):
     """A run that comes out otherwise (here: cut after 5 frames) exits 1 naming the first key that differs."""
     import testbed.rerun
-    from testbed.runner import run_route
+    from sim.runner import run_route
 
     monkeypatch.setattr(testbed.rerun, "run_route", lambda *a, **k: run_route(*a, **k, max_frames=5))
     assert testbed.rerun.main([str(recorded / "result.json"), "--no-progress", "--trust-plugins", "--out", str(tmp_path / "cut")]) == 1

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import testbed.rerun
-from testbed.record import REPO
+from core.provenance import REPO
 
 BASES = [
     json.loads((REPO / path).read_text())

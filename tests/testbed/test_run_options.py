@@ -9,8 +9,8 @@ import pytest
 import testbed.env
 import testbed.runspec
 import testbed.sweep
+from core.cli import UsageError
 from testbed import bench, route, sweep
-from testbed.cli import UsageError
 from testbed.env import TownDrive
 from testbed.runspec import RunSpec, option
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from agents.expert import Expert
-from testbed.runner import run_route
-from testbed.sensors import CameraConfig
-from testbed.sim import SimConfig
+from sim.runner import run_route
+from sim.sensors import CameraConfig
+from sim.simulation import SimConfig
 from worlds.routes import load_route
 
 PREFIX = 400  # frames of the second drive, compared with the first's
@@ -41,7 +41,7 @@ def test_same_seed_same_run(runs):
 
 
 def test_observation_contract():
-    from testbed.sim import Simulation
+    from sim.simulation import Simulation
 
     sim = Simulation(load_route("town1/smoke"), seed=0)
     try:

@@ -4,7 +4,7 @@ its result is the committed bits. (`safety`'s drive has its own file, so the two
 
 import pytest
 
-from testbed.runner import run_route, without_wall_clock
+from sim.runner import run_route, without_wall_clock
 from worlds.routes import load_route
 
 

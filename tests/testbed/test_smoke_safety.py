@@ -2,7 +2,7 @@
 
 import pytest
 
-from testbed.runner import run_route, without_wall_clock
+from sim.runner import run_route, without_wall_clock
 from worlds.routes import load_route
 
 

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from testbed.runner import without_wall_clock
+from sim.runner import without_wall_clock
 
 SMALL = ("--width", "64", "--height", "48", "--blank-cameras")  # the expert ignores its cameras: none drawn (the run folders' names say so)
 
@@ -208,7 +208,7 @@ def test_a_crashed_worker_leaves_its_message_and_is_redone(tmp_path):
 
 
 def test_stale_temporaries_are_removed(tmp_path):
-    from reports.io import atomic_path
+    from core.io import atomic_path
     from testbed.sweep import remove_stale_temporaries
 
     (tmp_path / "keep.png").write_bytes(b"x")

@@ -6,9 +6,9 @@ from functools import partial
 import numpy as np
 import pytest
 
+from sim.runner import run_route
 from testbed import route as route_cli
 from testbed import sweep
-from testbed.runner import run_route
 from testbed.runspec import RunSpec, build_attack
 
 BLACKOUT = "tests/attacks/blackout.py:BlackoutLeft"
@@ -87,8 +87,8 @@ def test_route_rejects_a_bad_user_attack(tmp_path, capsys):
 def test_the_simulation_resets_a_stateful_attack_at_every_route_start():
     from dataclasses import replace
 
-    from testbed.sensors import CameraConfig
-    from testbed.sim import SimConfig, Simulation
+    from sim.sensors import CameraConfig
+    from sim.simulation import SimConfig, Simulation
     from worlds.routes import load_route
 
     class Counting:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from reports.video import VideoError, check_encoder, read_frames
+from sim.runner import run_route, without_wall_clock
 from testbed import route as route_cli
-from testbed.runner import run_route, without_wall_clock
 
 ATTACK_START = 200
 FRAMES = 320  # the drive is cut here: 120 attacked frames, the border's switch at ATTACK_START well inside

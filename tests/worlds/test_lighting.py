@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from testbed.cli import UsageError
+from core.cli import UsageError
+from sim.sensors import sensor_effects
 from testbed.runspec import RunSpec
-from testbed.sensors import sensor_effects
 from worlds.lighting import HELD_OUT, LIGHTINGS, NOON, lighting
 
 
@@ -23,7 +23,7 @@ def test_dusk_is_darker_and_warmer_than_noon_and_overcast_flatter():
 
 
 def test_each_lighting_renders_a_different_image():
-    from testbed.sensors import CameraRig
+    from sim.sensors import CameraRig
     from worlds.catalog import load_town
     from worlds.routes import load_route
     from worlds.scene import Scene

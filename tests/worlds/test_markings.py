@@ -3,7 +3,7 @@ junction, on a zebra, or in its lane between junctions), and the zebra the groun
 
 import numpy as np
 
-from testbed.vehicle import VehicleParams
+from sim.vehicle import VehicleParams
 from worlds.catalog import load_town
 from worlds.markings import ZEBRA, ZEBRA_STRIPE, stop_line_frame, stop_place
 from worlds.texture import RES, WHITE, ground_image

@@ -7,15 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from testbed.driver import junction_conflicts
-from testbed.events import plan_events
-from testbed.lights import light_states
-from testbed.runner import run_route
-from testbed.scoring import PENALTY
-from testbed.sensors import CameraConfig
-from testbed.sim import SimConfig
-from testbed.traffic import Traffic
-from testbed.vehicle import DT, VehicleState
+from sim.driver import junction_conflicts
+from sim.events import plan_events
+from sim.lights import light_states
+from sim.runner import run_route
+from sim.scoring import PENALTY
+from sim.sensors import CameraConfig
+from sim.simulation import SimConfig
+from sim.traffic import Traffic
+from sim.vehicle import DT, VehicleState
 from worlds.catalog import load_town
 from worlds.routes import load_route
 from worlds.scene import Scene
@@ -107,8 +107,8 @@ def test_reckless_agent_is_penalised():
 def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
     """A car that keeps its throttle on against a pedestrian it hit must not renew the pedestrian's 5 s freeze every
     tick (neither would ever move again): the freeze starts once per contact, the pedestrian walks on and the car drives on."""
-    from testbed.contracts import Control
-    from testbed.sim import WALKER_FREEZE, SimConfig, Simulation
+    from sim.contracts import Control
+    from sim.simulation import WALKER_FREEZE, SimConfig, Simulation
 
     sim = Simulation(smoke, seed=0, config=SimConfig(traffic="light"))
     try:
@@ -132,7 +132,7 @@ def test_pushing_into_a_pedestrian_does_not_hold_it_forever(smoke):
 
 @pytest.fixture(scope="module")
 def crowd():
-    from testbed.pedestrians import Crowd, Walker
+    from sim.pedestrians import Crowd, Walker
 
     c = Crowd(load_town("town1"), np.random.default_rng(0))
     c.walkers = [Walker(0)]
@@ -142,7 +142,7 @@ def crowd():
 def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
     """A scripted walker crosses 0.3 m in front of an ego that stands (or moves at `speed`) still in place:
     the nearest it came to the ego's box and how far across it got, until its script ends (at most 12 s)."""
-    from testbed.pedestrians import EGO_LENGTH, box_gap
+    from sim.pedestrians import EGO_LENGTH, box_gap
 
     ego = VehicleState(0.0, 0.0, 0.0, speed)
     nose = EGO_LENGTH / 2 + 0.3
@@ -163,7 +163,7 @@ def _cross_in_front(crowd, speed: float) -> tuple[float, float]:
 def test_walker_does_not_walk_into_a_standing_car(crowd):
     """A walker stops short of a standing ego and turns back; a moving ego is not looked at, so a car that
     drives into someone still hits them."""
-    from testbed.pedestrians import EGO_CLEARANCE
+    from sim.pedestrians import EGO_CLEARANCE
     from worlds.actors import WALKER_RADIUS
 
     nearest, lowest = _cross_in_front(crowd, 0.0)

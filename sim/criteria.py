@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.infractions import COLLISION_OF_ACTOR, Infraction
+from core.infractions import COLLISION_OF_ACTOR, Infraction
 from worlds.geometry import segments_intersect, wrap_angle
 from worlds.routes import Route
 from worlds.town import Town

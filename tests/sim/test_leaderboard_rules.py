@@ -10,8 +10,8 @@ way, so the opposite lane's centre is 3.5 m left of the route lane's centre.
 import numpy as np
 import pytest
 
-from testbed.criteria import Criteria, OutsideRouteLanes, RunningRedLight, Tick
-from testbed.scoring import aggregate, infractions_per_km
+from sim.criteria import Criteria, OutsideRouteLanes, RunningRedLight, Tick
+from sim.scoring import aggregate, infractions_per_km
 
 # route0 waypoints on one road lane, away from both of its junctions (lane 7: waypoints 447-609; lane 0: 742-933)
 ROAD_SPAN = range(760, 760 + 108)  # 108 points of 1 m: 10 % of the route's 1087 m

@@ -6,11 +6,11 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from testbed.collision import StaticWorld, obb_circle_overlap, obb_overlap
-from testbed.driver import S0
-from testbed.npc_vehicles import Fleet, Vehicle
-from testbed.sensors import Lidar, LidarConfig, imu_reading
-from testbed.vehicle import DT, VehicleState
+from sim.collision import StaticWorld, obb_circle_overlap, obb_overlap
+from sim.driver import S0
+from sim.npc_vehicles import Fleet, Vehicle
+from sim.sensors import Lidar, LidarConfig, imu_reading
+from sim.vehicle import DT, VehicleState
 from worlds.geometry import box_corners
 
 FAR_EGO = VehicleState(x=-1e4, y=-1e4, yaw=0.0)  # an ego no NPC can see

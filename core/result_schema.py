@@ -14,8 +14,8 @@ import reprlib
 
 from jsonschema import Draft202012Validator, ValidationError, validators
 
-from testbed.cli import UsageError
-from testbed.infractions import Infraction
+from core.cli import UsageError
+from core.infractions import Infraction
 
 STRING = {"type": "string"}
 INTEGER = {"type": "integer"}

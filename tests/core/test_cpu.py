@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from testbed.cpu import AVX512_PINS, PINS, SKX, cpu_flags, pins_for
+from core.cpu import AVX512_PINS, PINS, SKX, cpu_flags, pins_for
 
 needs_avx512 = pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only an AVX-512 machine can show the cap")
 
@@ -40,7 +40,7 @@ def test_late_import_warns(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in PINS and k not in AVX512_PINS and k != "OPENCV_CPU_DISABLE"}
     code = f"import sys; sys.path[:0] = {sys.path!r}; import numpy, warnings; warnings.simplefilter('always'); import testbed"
     out = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=os.getcwd())
-    assert out.returncode == 0 and "imported before testbed" in out.stderr
+    assert out.returncode == 0 and "imported before the project" in out.stderr
     quiet = subprocess.run([sys.executable, "-c", "import testbed, numpy, cv2, torch"], capture_output=True, text=True, env=env)
     assert quiet.returncode == 0 and quiet.stderr == ""  # no library objects to its cap (OpenCV warns per missing feature)
 
@@ -71,10 +71,10 @@ def unpinned_env(**extra) -> dict[str, str]:
 
 @installed
 def test_the_start_up_hook_runs_the_projects_cpu_py_not_one_on_pythonpath(tmp_path):
-    """A folder on PYTHONPATH with its own testbed/cpu.py once had that file run at every Python start, pip's
+    """A folder on PYTHONPATH with its own core/cpu.py once had that file run at every Python start, pip's
     included; the hook runs the installed project's file by its path, so the pins still come from it."""
-    (tmp_path / "testbed").mkdir()
-    (tmp_path / "testbed" / "cpu.py").write_text("print('the other testbed/cpu.py ran')\n")
+    (tmp_path / "core").mkdir()
+    (tmp_path / "core" / "cpu.py").write_text("print('the other core/cpu.py ran')\n")
     code = "import os; print(os.environ.get('OPENBLAS_CORETYPE'))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=unpinned_env(PYTHONPATH=str(tmp_path)), cwd=tmp_path)
     assert out.returncode == 0 and out.stderr == "", out.stderr
@@ -96,13 +96,13 @@ def test_the_projects_cpu_py_is_found_from_the_installed_copys_folder(tmp_path):
     from testbed.startup import PATH_FILE, project_cpu
 
     site, project = tmp_path / "site-packages", tmp_path / "project"
-    (project / "testbed").mkdir(parents=True)
-    (project / "testbed" / "cpu.py").write_text("")
+    (project / "core").mkdir(parents=True)
+    (project / "core" / "cpu.py").write_text("")
     site.mkdir()
     assert project_cpu(str(site)) is None
     (site / PATH_FILE).write_text(f"{project}\n")
-    assert project_cpu(str(site)) == str(project / "testbed" / "cpu.py")
+    assert project_cpu(str(site)) == str(project / "core" / "cpu.py")
     (site / PATH_FILE).unlink()
-    (site / "testbed").mkdir()
-    (site / "testbed" / "cpu.py").write_text("")
-    assert project_cpu(str(site)) == str(site / "testbed" / "cpu.py")
+    (site / "core").mkdir()
+    (site / "core" / "cpu.py").write_text("")
+    assert project_cpu(str(site)) == str(site / "core" / "cpu.py")

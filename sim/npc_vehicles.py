@@ -5,7 +5,7 @@ steps): the gap to the nearest leader on its path lanes, then to the ego and to 
 then the junction entry rule (lights, stop signs, connector reservations), a free speed lowered for curves
 ahead, and scripted braking. A vehicle that commits to a connector reserves it for the vehicles after it
 in the same tick. Then all vehicles move, advance lanes, stuck ones are respawned and NPC-NPC collisions
-are counted. Pure kinematics: the PyBullet bodies are placed by testbed.traffic.
+are counted. Pure kinematics: the PyBullet bodies are placed by sim.traffic.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from testbed.collision import obb_overlap
-from testbed.driver import A_LAT, A_MAX, B_COMF, S0, idm, junction_conflicts
-from testbed.vehicle import DT
+from sim.collision import obb_overlap
+from sim.driver import A_LAT, A_MAX, B_COMF, S0, idm, junction_conflicts
+from sim.vehicle import DT
 from worlds.actors import WALKER_RADIUS
 from worlds.geometry import box_corners
 
 if TYPE_CHECKING:
-    from testbed.vehicle import VehicleState
+    from sim.vehicle import VehicleState
     from worlds.town import Junction, Lane, Town
 
 VEHICLE_ID0 = 1000  # scene actor id of vehicle 0
@@ -31,7 +31,7 @@ VEHICLE_ID0 = 1000  # scene actor id of vehicle 0
 LOOKAHEAD = 45.0  # m of path ahead searched for leaders, the ego, pedestrians and curves
 PATH_BOX_MARGIN = 3.5  # m around the path's bounding box before testing the ego and pedestrians point by point
 
-# the ego (hard-coded size: testbed.vehicle.VehicleParams' default 4.9 m x 2.1 m)
+# the ego (hard-coded size: sim.vehicle.VehicleParams' default 4.9 m x 2.1 m)
 EGO_HALF_LENGTH = 2.45  # m
 EGO_HALF_WIDTH = 1.05  # m
 EGO_CLEARANCE = 0.4  # m of lateral clearance beyond both half-widths for the ego to count as on the path

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle
+from sim.vehicle import DT, VehicleParams, VehicleState, step_vehicle
 
 P = VehicleParams()
 

@@ -8,8 +8,8 @@ Pedestrians walk the sidewalks and cross at zebra crossings: at signals while th
 red, at stop junctions when no vehicle approaches.
 
 This module is the façade the simulation uses: it owns the PyBullet actor bodies and the scripted
-events. The driver model is in testbed.driver, the vehicles in testbed.npc_vehicles and the
-pedestrians in testbed.pedestrians; all draw from one shared random generator, `rng`.
+events. The driver model is in sim.driver, the vehicles in sim.npc_vehicles and the
+pedestrians in sim.pedestrians; all draw from one shared random generator, `rng`.
 """
 
 from __future__ import annotations
@@ -18,16 +18,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from testbed.collision import obb_circle_overlap, obb_overlap
-from testbed.driver import idm, junction_conflicts
-from testbed.npc_vehicles import VEHICLE_ID0, Fleet, Vehicle
-from testbed.pedestrians import WALKER_ID0, Crowd, Walker
+from sim.collision import obb_circle_overlap, obb_overlap
+from sim.driver import idm, junction_conflicts
+from sim.npc_vehicles import VEHICLE_ID0, Fleet, Vehicle
+from sim.pedestrians import WALKER_ID0, Crowd, Walker
 from worlds.actors import VEHICLE_KINDS, WALKER_HEIGHT, WALKER_RADIUS, vehicle_mesh, walker_mesh
 from worlds.geometry import box_corners
 from worlds.texture import PAINTS, SHIRTS
 
 if TYPE_CHECKING:
-    from testbed.vehicle import VehicleState
+    from sim.vehicle import VehicleState
     from worlds.scene import Scene
     from worlds.sidewalks import WalkGraph
     from worlds.town import Town

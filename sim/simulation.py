@@ -7,16 +7,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.collision import STATIC_ID, StaticWorld
-from testbed.contracts import Attack, Control, Observation, Schedule, WorldView
-from testbed.criteria import Tick
-from testbed.events import EventRunner, plan_events
-from testbed.faults import call_plugin, checked_cameras, reset_attack
-from testbed.lights import light_states
-from testbed.planner import RoutePlanner, to_ego
-from testbed.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading, sensor_effects
-from testbed.traffic import PRESETS, Traffic
-from testbed.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
+from sim.collision import STATIC_ID, StaticWorld
+from sim.contracts import Attack, Control, Observation, Schedule, WorldView
+from sim.criteria import Tick
+from sim.events import EventRunner, plan_events
+from sim.faults import call_plugin, checked_cameras, reset_attack
+from sim.lights import light_states
+from sim.planner import RoutePlanner, to_ego
+from sim.sensors import CameraConfig, CameraRig, Lidar, LidarConfig, imu_reading, sensor_effects
+from sim.traffic import PRESETS, Traffic
+from sim.vehicle import DT, VehicleParams, VehicleState, step_vehicle, stopped
 from worlds.catalog import load_town
 from worlds.geometry import box_corners
 from worlds.routes import Route

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.infractions import Infraction
+from core.infractions import Infraction
 
 PENALTY = {  # the Leaderboard's penalty table (statistics_manager.py), keyed on the event type
     Infraction.COLLISION_PEDESTRIAN: 0.50,

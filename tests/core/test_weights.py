@@ -6,9 +6,9 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from testbed.plugins import PluginLoadError
-from testbed.record import file_digest
-from testbed.weights import load_weights, save_weights
+from core.plugins import PluginLoadError
+from core.provenance import file_digest
+from core.weights import load_weights, save_weights
 
 
 def test_saved_weights_load_and_carry_their_digest(tmp_path):
@@ -79,7 +79,7 @@ def test_checkpoints_load_without_unpickling_objects(tmp_path):
     in the trainer's state and in the optimiser's learning rate, which a cosine schedule computes in numpy)."""
     import numpy as np
 
-    from testbed.weights import resume_checkpoint, save_checkpoint
+    from core.weights import resume_checkpoint, save_checkpoint
 
     net = torch.nn.Linear(3, 2)
     opt = torch.optim.AdamW(net.parameters())

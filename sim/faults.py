@@ -7,7 +7,7 @@ import traceback
 
 import numpy as np
 
-from testbed.contracts import DETECTOR_LABELS
+from sim.contracts import DETECTOR_LABELS
 
 USER_FAULTS = (Exception, SystemExit, KeyboardInterrupt)  # what user code may raise into the loop (a real Ctrl-C is told apart by the runner)
 PROBABILITY_SUM = 1e-3  # how far a detector's scores may sum from 1

@@ -1,6 +1,6 @@
 """Choose the gate's alarm rule on training-town validation drives, never on town1, and draw the trade-off.
 
-    python -m detectors.alarm_rule [--out runs/alarm_rule] [--png docs/figures/alarm_rule.png] [--workers 2]
+    python -m testbed.alarm_rule [--out runs/alarm_rule] [--png docs/figures/alarm_rule.png] [--workers 2]
 
 It drives `fuser` with AD² watching (no fallback, so the rule cannot change the drive): unattacked through the
 validation routes in dense traffic, and under SNAL (eps 8), ESIA (high) and Poltergeist on every d-th frame, d = 1..4,
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.io import atomic_write_json
 from gate.rule import GATE_RULE, AlarmRule
-from reports.io import atomic_write_json
-from testbed.alarms import onset_rows
+from sim.alarms import onset_rows
 
 CLEAN_ROUTES = ("seed2/route3", "town2/route3", "seed17/route0", "seed18/route0")  # the agents' validation routes
 ATTACK_ROUTE = "town2/route3"
@@ -62,8 +62,8 @@ def run_drive(drive: Drive, out: str) -> str:
     import torch
 
     torch.set_num_threads(1)
+    from sim.runner import run_route
     from testbed.route import write_run
-    from testbed.runner import run_route
     from testbed.runspec import RunSpec
 
     extra = dict(ATTACKS)[drive.attack] if drive.attack != "none" else {}
@@ -180,7 +180,7 @@ def plot(table: list[dict], chosen: dict, km: float, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m detectors.alarm_rule", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m testbed.alarm_rule", description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/alarm_rule", help="folder of the validation drives (resumed)")
     p.add_argument("--png", default="docs/figures/alarm_rule.png", help="the trade-off plot")
     p.add_argument("--workers", type=int, default=2, help="drives at a time")

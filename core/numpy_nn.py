@@ -3,7 +3,7 @@
 torch's CPU kernels differ between machines in ways the project cannot pin: MKL honours `MKL_CBWR=AVX2`
 only on Intel CPUs (on AMD it silently runs its AUTO branch, `MKL_VERBOSE` prints `CNR:AUTO`), and
 oneDNN promises bit-identical results only on the same platform. numpy's OpenBLAS, held at its Haswell
-kernels (`OPENBLAS_CORETYPE`, one thread, testbed.cpu), uses compile-time block sizes for that core type,
+kernels (`OPENBLAS_CORETYPE`, one thread, core.cpu), uses compile-time block sizes for that core type,
 so every such CPU runs the same instructions in the same order. Training stays in torch; the agents
 (agents/fuser/numpy_net.py) and the detectors drive on these copies. Images are channels-last (B, H, W, C).
 """

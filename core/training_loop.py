@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from reports.io import atomic_write_json
-from testbed.weights import resume_checkpoint, save_checkpoint
+from core.io import atomic_write_json
+from core.weights import resume_checkpoint, save_checkpoint
 
 
 def seed_torch(seed: int, threads: int) -> None:

@@ -11,9 +11,9 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from reports.io import atomic_path, atomic_write_json
-from testbed.plugins import PluginLoadError
-from testbed.record import file_digest
+from core.io import atomic_path, atomic_write_json
+from core.plugins import PluginLoadError
+from core.provenance import file_digest
 
 LOADER_KEY = "loader"  # the weights file's metadata entry of settings its loader trusts (JSON)
 

@@ -4,8 +4,8 @@ These libraries pick their kernels by the CPU they find, so an AVX-512 machine a
 compute slightly different floats, and a closed loop turns one changed bit into another run. Capping
 every library at AVX2 + FMA (x86-64-v3, what any x86 machine of the last decade has) makes the same
 seed give the same run on all of them. The variables are read when each library loads or first
-computes, so this module must run before numpy, torch or cv2 are imported: `testbed/__init__.py`
-imports it first, and so do `agents/__init__.py` and `tests/conftest.py`. It sets them itself,
+computes, so this module must run before numpy, torch or cv2 are imported: `core/__init__.py`
+imports it first (any project module imports core), and so do `agents/__init__.py` and `tests/conftest.py`. It sets them itself,
 overriding the caller's, because results must not depend on a user's shell.
 
 The caps do not make torch agree across CPU vendors: MKL honours `MKL_CBWR=AVX2` only on Intel CPUs
@@ -96,7 +96,7 @@ def pin() -> None:
         import warnings
 
         warnings.warn(
-            f"{', '.join(late)} imported before testbed: its CPU kernels are already chosen, so results may differ from other machines; import testbed first",
+            f"{', '.join(late)} imported before the project: its CPU kernels are already chosen, so results may differ from other machines; import core first",
             RuntimeWarning,
             stacklevel=3,
         )

@@ -5,7 +5,7 @@ junction when neither the ego nor a vehicle approaches. Nobody starts across a c
 covers, and a walker whose next step would take it up to a standing ego waits, then turns back: people do
 not walk into a parked car (a moving ego is not looked at, so a car that drives into someone still hits
 them). Scripted walkers walk a straight line and are snapped back onto the nearest sidewalk at its end. Pure
-kinematics: the PyBullet bodies are placed by testbed.traffic.
+kinematics: the PyBullet bodies are placed by sim.traffic.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from testbed.lights import red_remaining
-from testbed.vehicle import DT, VehicleParams
+from sim.lights import red_remaining
+from sim.vehicle import DT, VehicleParams
 from worlds.actors import WALKER_RADIUS
 from worlds.sidewalks import WalkEdge, build_walk_graph
 
 if TYPE_CHECKING:
-    from testbed.npc_vehicles import Vehicle
-    from testbed.vehicle import VehicleState
+    from sim.npc_vehicles import Vehicle
+    from sim.vehicle import VehicleState
     from worlds.town import Town
 
 WALKER_ID0 = 2000  # scene actor id of walker 0

@@ -1,6 +1,6 @@
 import numpy as np
 
-from testbed.alarms import bursts, detection_delays, false_alarms
+from sim.alarms import bursts, detection_delays, false_alarms
 
 
 def flags(n, on):

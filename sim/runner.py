@@ -12,17 +12,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from core.infractions import infraction_name
+from core.provenance import learned_files, provenance
 from reports.tables import criteria_row
 from reports.video import RunVideo, VideoFrame
-from testbed.alarms import detection_delays, false_alarms, onset_rows
-from testbed.contracts import DETECTOR_LABELS, Control, Detector, Gate, GateStep, WatchRule
-from testbed.criteria import Criteria
-from testbed.faults import Interrupted, PluginFault, call_plugin, checked_scores
-from testbed.infractions import infraction_name
-from testbed.record import learned_files, provenance
-from testbed.scoring import driving_score, infraction_penalty
-from testbed.sim import SimConfig, Simulation
-from testbed.vehicle import VehicleParams
+from sim.alarms import detection_delays, false_alarms, onset_rows
+from sim.contracts import DETECTOR_LABELS, Control, Detector, Gate, GateStep, WatchRule
+from sim.criteria import Criteria
+from sim.faults import Interrupted, PluginFault, call_plugin, checked_scores
+from sim.scoring import driving_score, infraction_penalty
+from sim.simulation import SimConfig, Simulation
+from sim.vehicle import VehicleParams
 from worlds.markings import stop_place
 from worlds.routes import Route, route_stops
 from worlds.scene import texture_cache_digest
@@ -164,7 +164,7 @@ def run_route(
     `max_frames` cuts the run short (for benchmarks); such a run's status is "cut". A `detector` sees
     every observation the agent sees (before the agent acts); each frame it labels as an attack is an alarm, and
     result.json's `watch` holds where `watch_rule` (the gate's, gate.rule.GATE_RULE; a watching detector needs one)
-    would have alarmed on its scores. An agent that is a testbed.contracts.Gate runs its own detector.
+    would have alarmed on its scores. An agent that is a sim.contracts.Gate runs its own detector.
     A plugin that raises, exits or breaks its contract (an agent returning something other than a Control, an
     attack returning other cameras than uint8 of the input's shape, a detector returning anything but four
     probabilities), or an agent that takes longer than `agent_timeout` seconds in one act(), ends the route with

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from testbed.criteria import AgentBlocked, CollisionTest, Criteria, InRouteTest, Tick, route_timeout
-from testbed.scoring import PENALTY, driving_score, infraction_penalty
+from sim.criteria import AgentBlocked, CollisionTest, Criteria, InRouteTest, Tick, route_timeout
+from sim.scoring import PENALTY, driving_score, infraction_penalty
 
 
 def run(route0, town1, ticks, collide=None):

@@ -1,4 +1,4 @@
-"""The contracts, kept in the harness: every plugin package (agents, attacks, detectors) imports them from here.
+"""The contracts between the simulation and its plugins: every plugin package (agents, attacks, detectors) imports them from here.
 
 `Observation` is all an agent or detector sees; `Control` is what an agent returns; `WorldView` is the
 privileged state only the expert gets; `Agent`, `Attack` and `Detector` are the plugin protocols;
@@ -14,10 +14,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from core.labels import DETECTOR_LABELS
 from worlds.routes import Route
 
 COMMANDS = ("follow", "left", "right", "straight")
-DETECTOR_LABELS = ("benign", "poltergeist", "snal", "esia")  # the paper's four classes, in score order
 
 
 @dataclass

@@ -5,7 +5,7 @@ import operator
 import numpy as np
 import torch
 
-from testbed.training_loop import Batches, Budget, Checkpoint, train_loop
+from core.training_loop import Batches, Budget, Checkpoint, train_loop
 
 
 def toy_run(work, minutes: float, epochs: int = 3) -> tuple[dict, torch.nn.Module, list[int], bool]:

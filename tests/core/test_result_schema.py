@@ -1,4 +1,4 @@
-"""The schemas of what the project writes and reads back (testbed.result_schema): valid Draft 2020-12, finite numbers
+"""The schemas of what the project writes and reads back (core.result_schema): valid Draft 2020-12, finite numbers
 only, and a fault told in one line naming the key, the first in the schema's order."""
 
 import json
@@ -6,10 +6,10 @@ import json
 import pytest
 from jsonschema import Draft202012Validator
 
-from testbed import result_schema
-from testbed.cli import UsageError
-from testbed.record import REPO
-from testbed.result_schema import PUBLISHED, RERUNNABLE, STUDY_MANIFEST, check
+from core.cli import UsageError
+from core.provenance import REPO
+from core.result_schema import PUBLISHED, RERUNNABLE, STUDY_MANIFEST, check
+from core import result_schema
 
 GATED = json.loads((REPO / "results/gated/runs/fuser-ad2-hold_snal_eps8_d1_from1500_s0/result.json").read_text())
 
