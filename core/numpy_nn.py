@@ -10,11 +10,8 @@ so every such CPU runs the same instructions in the same order. Training stays i
 
 from __future__ import annotations
 
-from functools import reduce
-
 import numpy as np
 import torch
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import erf
 from torch import nn
 
@@ -37,14 +34,45 @@ class Conv:
         self.w = np.ascontiguousarray(w.transpose(2, 3, 1, 0).reshape(-1, w.shape[0]), dtype=np.float32)  # (k*k*Cin, Cout)
         self.b = b.astype(np.float32)
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """(B, H, W, Cin) -> (B, H', W', Cout)."""
+    def __call__(self, x: np.ndarray, columns: np.ndarray | None = None) -> np.ndarray:
+        """(B, H, W, Cin) -> (B, H', W', Cout); `columns`: `self.columns(x)` where the caller already has them."""
+        b, h, w = x.shape[0], *self.out_size(x.shape)
+        y = (self.columns(x) if columns is None else columns) @ self.w
+        y += self.b
+        if self.relu:
+            np.maximum(y, 0.0, out=y)
+        return y.reshape(b, h, w, -1)
+
+    def out_size(self, shape: tuple[int, ...]) -> tuple[int, int]:
+        """The output's (H', W') for an input of `shape` (B, H, W, Cin)."""
         p, k, s = self.pad, self.k, self.stride
-        b, h, w = x.shape[0], (x.shape[1] + 2 * p - k) // s + 1, (x.shape[2] + 2 * p - k) // s + 1
-        xp = np.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
-        windows = sliding_window_view(xp, (k, k), axis=(1, 2))[:, : s * h : s, : s * w : s]  # (B, H', W', Cin, k, k), a view
-        y = windows.transpose(0, 1, 2, 4, 5, 3).reshape(b * h * w, -1) @ self.w + self.b  # columns in (i, j, Cin) order
-        return (np.maximum(y, 0.0) if self.relu else y).reshape(b, h, w, -1)
+        return (shape[1] + 2 * p - k) // s + 1, (shape[2] + 2 * p - k) // s + 1
+
+    def columns(self, x: np.ndarray) -> np.ndarray:
+        """im2col: (B, H, W, Cin) -> (B * H' * W', k * k * Cin), each row one window in (i, j, Cin) order. Two
+        convolutions of the same kernel, stride and padding share them (a block's first convolution and its shortcut)."""
+        k, s = self.k, self.stride
+        (b, _, _, c), (h, w) = x.shape, self.out_size(x.shape)
+        xp = padded(x, self.pad, 0.0)
+        sb, sh, sw, sc = xp.strides
+        windows = np.ndarray((b, h, w, k, k, c), xp.dtype, xp, 0, (sb, s * sh, s * sw, sh, sw, sc))  # a view of xp
+        cols = np.empty((b * h * w, k * k * c), xp.dtype)
+        cols.reshape(windows.shape)[...] = windows  # one copy, no temporaries
+        return cols
+
+    def same_columns(self, other: Conv) -> bool:
+        """Whether `other` reads the same im2col columns of an input as this convolution."""
+        return (self.k, self.stride, self.pad) == (other.k, other.stride, other.pad)
+
+
+def padded(x: np.ndarray, pad: int, value: float) -> np.ndarray:
+    """(B, H, W, C) with `pad` rows and columns of `value` on each side (np.pad's constant mode, in one copy), C-contiguous."""
+    if pad == 0:
+        return np.ascontiguousarray(x)
+    b, h, w, c = x.shape
+    out = np.full((b, h + 2 * pad, w + 2 * pad, c), value, x.dtype)
+    out[:, pad : pad + h, pad : pad + w] = x
+    return out
 
 
 class BasicBlock:
@@ -56,15 +84,22 @@ class BasicBlock:
         self.down = None if block.down is None else Conv(block.down[0], block.down[1], relu=False)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        out = self.conv2(self.conv1(x))
-        return np.maximum(out + (x if self.down is None else self.down(x)), 0.0)
+        shared = self.down is not None and self.conv1.same_columns(self.down)
+        columns = self.conv1.columns(x) if shared else None
+        out = self.conv2(self.conv1(x, columns))
+        out += x if self.down is None else self.down(x, columns)
+        return np.maximum(out, 0.0, out=out)
 
 
 def max_pool(x: np.ndarray, k: int, stride: int, pad: int) -> np.ndarray:
     """MaxPool2d(k, stride, pad) on (B, H, W, C): the maximum over the window, padding counts as -inf."""
     h, w = (x.shape[1] + 2 * pad - k) // stride + 1, (x.shape[2] + 2 * pad - k) // stride + 1
-    xp = np.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-np.inf)
-    return reduce(np.maximum, (xp[:, i : i + stride * h : stride, j : j + stride * w : stride] for i in range(k) for j in range(k)))
+    xp = padded(x, pad, -np.inf)
+    windows = [xp[:, i : i + stride * h : stride, j : j + stride * w : stride] for i in range(k) for j in range(k)]
+    out = windows[0].copy()
+    for window in windows[1:]:  # the maximum is exact: the order is free, and each step writes in place
+        np.maximum(out, window, out=out)
+    return out
 
 
 class ResNet:

@@ -123,9 +123,16 @@ def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.nda
         flat = cameras.reshape(-1, h, w, 3).astype(np.float32) / np.float32(255.0)
         x = np.stack([cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in flat]).reshape(*cameras.shape[:-3], *size, 3)
     else:  # equal blocks (1 x 1 where the size is the cameras'): their sums are exact in uint16
-        total = sum(cameras[..., i::fh, j::fw, :].astype(np.uint16) for i in range(fh) for j in range(fw))
-        x = total.astype(np.float32) / np.float32(255.0 * fh * fw)
-    return (x - np.float32(MEAN)) / np.float32(STD)
+        wide = cameras.astype(np.uint16)
+        parts = [wide[..., i::fh, j::fw, :] for i in range(fh) for j in range(fw)]
+        total = parts[0].copy()
+        for part in parts[1:]:
+            total += part
+        x = total.astype(np.float32)
+        x /= np.float32(255.0 * fh * fw)
+    x -= np.float32(MEAN)
+    x /= np.float32(STD)
+    return x
 
 
 def to_input(cameras: np.ndarray, size: tuple[int, int] | None = None) -> torch.Tensor:

@@ -78,24 +78,72 @@ def overlap(height: int, width: int, side: int) -> Overlap:
     return Overlap(us.astype(np.float32), vs.astype(np.float32), valid, blocks)
 
 
+@dataclass(frozen=True)
+class Crop:
+    """An overlap as `pair_features` reads it: the centre image's columns it spans, the remap maps for those columns
+    alone, and, as flat indices into an image of those columns, its pixels inside the side image and each block's
+    (in row-major order, as a boolean mask picks them)."""
+
+    cols: slice
+    map_x: np.ndarray
+    map_y: np.ndarray
+    valid: np.ndarray
+    blocks: tuple[np.ndarray, ...]
+
+
+@lru_cache(maxsize=8)
+def crop(height: int, width: int, side: int) -> Crop:
+    """The `side` camera's overlap (`overlap`) cut to the columns its pixels and blocks span: a remap or a difference
+    there gives each pixel the same bits as over the whole image, in a fraction of the time."""
+    o = overlap(height, width, side)
+    inside = np.flatnonzero(o.valid.any(0))
+    lo = min(int(inside[0]), *(cols.start for _, cols in o.blocks))
+    hi = max(int(inside[-1]) + 1, *(cols.stop for _, cols in o.blocks))
+    n = hi - lo
+
+    def flat(rows: slice, cols: slice) -> np.ndarray:
+        r, c = np.nonzero(o.valid[rows, cols])
+        return (r + rows.start) * n + c + cols.start - lo
+
+    maps = (np.ascontiguousarray(m[:, lo:hi]) for m in (o.map_x, o.map_y))
+    return Crop(slice(lo, hi), *maps, flat(slice(0, height), slice(lo, hi)), tuple(flat(rows, cols) for rows, cols in o.blocks))
+
+
 PER_SIDE = ("mean", *(f"block{k}" for k in range(GRID[0] * GRID[1])), "motion", "motion_other")
 FEATURES = tuple(f"{side}_{name}" for side in ("left", "right") for name in PER_SIDE)
 
 
+def any_channel(x: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (...,): whether any of a pixel's three channels is nonzero."""
+    return (x[..., 0] != 0) | (x[..., 1] != 0) | (x[..., 2] != 0)
+
+
+def channel_mean(x: np.ndarray) -> np.ndarray:
+    """(..., 3) float32 -> (...,): x.mean(-1) to the bit (numpy sums a short last axis in order, then divides by 3),
+    without its slow reduction over three values."""
+    total = x[..., 0] + x[..., 1]
+    total += x[..., 2]
+    total /= 3
+    return total
+
+
 def pair_features(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
-    """One pair of frames (3, H, W, 3) uint8 at t-1 and t -> its features (len(FEATURES),), in FEATURES' order."""
+    """One pair of frames (3, H, W, 3) uint8 at t-1 and t -> its features (len(FEATURES),), in FEATURES' order.
+    Only each overlap's columns are read: the remaps, differences and means see the same pixels in the same order
+    as over the whole image."""
     h, w = SIZE
     if prev.shape[1:3] != SIZE:  # another camera size: compare at the default one, where the thresholds hold
         prev, cur = (np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in x]) for x in (prev, cur))
-    p, c = prev.astype(np.float32), cur.astype(np.float32)
     out = []
     for side in SIDES:
-        o = overlap(h, w, side)
-        diff = np.abs(cv2.remap(c[side], o.map_x, o.map_y, cv2.INTER_LINEAR) - c[1]).mean(-1)
+        o = crop(h, w, side)
+        now = cv2.remap(cur[side].astype(np.float32), o.map_x, o.map_y, cv2.INTER_LINEAR)
+        diff = channel_mean(np.abs(now - cur[1, :, o.cols].astype(np.float32))).ravel()
         out.append(diff[o.valid].mean())
-        out += [diff[rows, cols][o.valid[rows, cols]].mean() for rows, cols in o.blocks]
-        moved_centre = (c[1] != p[1]).any(-1)[o.valid]
-        moved_side = np.abs(cv2.remap(c[side] - p[side], o.map_x, o.map_y, cv2.INTER_LINEAR)).max(-1)[o.valid] > 0
+        out += [diff[block].mean() for block in o.blocks]
+        moved_centre = any_channel(cur[1, :, o.cols] != prev[1, :, o.cols]).ravel()[o.valid]
+        change = cv2.remap(np.subtract(cur[side], prev[side], dtype=np.float32), o.map_x, o.map_y, cv2.INTER_LINEAR)  # exact: integers
+        moved_side = any_channel(change).ravel()[o.valid]
         for moved, still in ((moved_centre, moved_side), (moved_side, moved_centre)):
             share = moved.mean()
             out.append(share if share >= MOVED and not still.any() else 0.0)
