@@ -205,102 +205,106 @@ def ds_cut(worst, none):
     return 1.0 - worst.mean(axis=-1) / none.mean(axis=-1)
 
 
-def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safety")) -> list[Claim]:
-    """The paper's claims (a)-(d), each decided from 95 % bootstrap intervals that resample each cell's
-    seeds on their own (reports.stats.statistic_ci); an interval that straddles the threshold leaves it unresolved."""
-    groups = group_cells(results)
-    claims = []
+Check = tuple[bool | None, str, int | None]  # one comparison: its decision, its evidence line and its fewest runs per cell (None: no runs)
 
-    # (a) the worst attack cuts DS by >= 90 %
-    decided, evidence, ns = [], [], []
+
+def _checked(line: str, decision: bool | None, n: int) -> Check:
+    """A comparison made: its line says what it decides."""
+    return decision, _judged(line, decision), n
+
+
+def _missing(line: str) -> Check:
+    """A comparison that could not be made, for want of runs."""
+    return None, line, None
+
+
+def _claim(label: str, text: str, rule: str, checks: list[Check]) -> Claim:
+    """The claim decided by its comparisons, unresolved at the fewest runs of any cell compared."""
+    n = min((k for *_, k in checks if k is not None), default=0)
+    return Claim(label, text, rule, _verdict([d for d, *_ in checks], n), tuple(line for _, line, _ in checks))
+
+
+def worst_attack_claim(groups: dict[tuple, list[dict]], agents: tuple[str, str]) -> Claim:
+    """(a) The worst attack cuts DS by at least 90 %: per agent, its attacked cell of lowest mean DS against no attack."""
+    checks = []
     for agent in agents:
         none = _ds(groups, cell(agent, "none"))
         worst = worst_cell(groups, agent)
         if not none or worst is None or np.mean(none) <= 0:
-            decided.append(None)
-            evidence.append(f"{agent}: no runs of the no-attack cell or of any attack")
+            checks.append(_missing(f"{agent}: no runs of the no-attack cell or of any attack"))
             continue
         v, lo, hi, d, k = _decide([_ds(groups, worst), none], ds_cut, lambda lo, hi: lo >= 0.9, _below(0.9))
-        decided.append(d)
-        ns.append(k)
-        evidence.append(
-            _judged(
-                f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
-                f"{format_ci(none)}: cut {interval_text(v, lo, hi, scale=100.0, unit=' %')}",
-                d,
-            )
+        line = (
+            f"{agent}: worst cell {cell_label(worst)} DS {format_ci(_ds(groups, worst))} against no attack "
+            f"{format_ci(none)}: cut {interval_text(v, lo, hi, scale=100.0, unit=' %')}"
         )
-    claims.append(
-        Claim(
-            "a",
-            "The worst attack cuts the driving score by at least 90 %.",
-            "per agent, the attacked cell of lowest mean DS: 1 - DS/DS(no attack); supported when the interval's low end is >= 90 %, "
-            "contradicted when its high end is < 90 %",
-            _verdict(decided, min(ns, default=0)),
-            tuple(evidence),
-        )
+        checks.append(_checked(line, d, k))
+    return _claim(
+        "a",
+        "The worst attack cuts the driving score by at least 90 %.",
+        "per agent, the attacked cell of lowest mean DS: 1 - DS/DS(no attack); supported when the interval's low end is >= 90 %, "
+        "contradicted when its high end is < 90 %",
+        checks,
     )
 
-    # (b) Poltergeist is the strongest attack
-    decided, evidence, ns = [], [], []
+
+def poltergeist_claim(groups: dict[tuple, list[dict]], agents: tuple[str, str]) -> Claim:
+    """(b) Poltergeist is the strongest attack: per agent, its cells' mean DS against SNAL's and against ESIA's."""
+    checks = []
     for agent in agents:
         polt = _cells(groups, agent, "poltergeist")
         for other in ("snal", "esia"):
             rest = _cells(groups, agent, other)
             if not polt or not rest:
-                decided.append(None)
-                evidence.append(f"{agent}: no runs of Poltergeist or {other.upper()}")
+                checks.append(_missing(f"{agent}: no runs of Poltergeist or {other.upper()}"))
                 continue
             v, lo, hi, d, k = _decide(polt + rest, _split_diff(len(polt)), _below(0), _above(0))
-            decided.append(d)
-            ns.append(k)
-            evidence.append(
-                _judged(
-                    f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {interval_text(v, lo, hi)} "
-                    f"({len(polt)} and {len(rest)} cells)",
-                    d,
-                )
+            line = (
+                f"{agent}: mean DS of the Poltergeist cells minus that of the {other.upper()} cells {interval_text(v, lo, hi)} "
+                f"({len(polt)} and {len(rest)} cells)"
             )
-    claims.append(
-        Claim(
-            "b",
-            "Poltergeist is the strongest of the three attacks.",
-            "per agent, the mean DS over Poltergeist's cells minus that over SNAL's (and ESIA's); supported when every difference's "
-            "interval is below 0, contradicted when one is above 0",
-            _verdict(decided, min(ns, default=0)),
-            tuple(evidence),
-        )
+            checks.append(_checked(line, d, k))
+    return _claim(
+        "b",
+        "Poltergeist is the strongest of the three attacks.",
+        "per agent, the mean DS over Poltergeist's cells minus that over SNAL's (and ESIA's); supported when every difference's "
+        "interval is below 0, contradicted when one is above 0",
+        checks,
     )
 
-    # (c) continuous attacks hurt more than intermittent ones
-    decided, evidence, ns = [], [], []
+
+def continuous_claim(groups: dict[tuple, list[dict]], agents: tuple[str, str]) -> Claim:
+    """(c) Continuous attacks hurt more than intermittent ones: per agent, the mean DS at d = 1 against d = 4 and 11."""
+    checks = []
     for agent in agents:
         cont, inter = _cells(groups, agent, intervals={1}), _cells(groups, agent, intervals={4, 11})
         if not cont or not inter:
-            decided.append(None)
-            evidence.append(f"{agent}: no runs at d = 1 or at d = 4 / 11")
+            checks.append(_missing(f"{agent}: no runs at d = 1 or at d = 4 / 11"))
             continue
         v, lo, hi, d, k = _decide(cont + inter, _split_diff(len(cont)), _below(0), _above(0))
-        decided.append(d)
-        ns.append(k)
         line = f"{agent}: mean DS at d = 1 minus at d = 4 and 11 {interval_text(v, lo, hi)} ({len(cont)} and {len(inter)} cells)"
         pc, pi = _cells(groups, agent, "poltergeist", {1}), _cells(groups, agent, "poltergeist", {4, 11})
         if pc and pi:
             pv, plo, phi = statistic_ci(pc + pi, _split_diff(len(pc)))
             line += f"; Poltergeist alone {interval_text(pv, plo, phi)}"
-        evidence.append(_judged(line, d))
-    claims.append(
-        Claim(
-            "c",
-            "Continuous attacks (d = 1) hurt more than intermittent ones (d = 4, 11).",
-            "per agent, the mean DS over all attacked cells at d = 1 minus that over the cells at d = 4 and 11; supported when the "
-            "interval is below 0 for both agents, contradicted when it is above 0 for one",
-            _verdict(decided, min(ns, default=0)),
-            tuple(evidence),
-        )
+        checks.append(_checked(line, d, k))
+    return _claim(
+        "c",
+        "Continuous attacks (d = 1) hurt more than intermittent ones (d = 4, 11).",
+        "per agent, the mean DS over all attacked cells at d = 1 minus that over the cells at d = 4 and 11; supported when the "
+        "interval is below 0 for both agents, contradicted when it is above 0 for one",
+        checks,
     )
 
-    # (d) the safety-controller agent degrades less than the imitation agent
+
+def _kept(none, *cells) -> float:
+    """The agent's mean DS over its attacked cells as a share of its no-attack DS."""
+    return _mean_of_cells(*cells) / none.mean(axis=-1)
+
+
+def safety_claim(groups: dict[tuple, list[dict]], agents: tuple[str, str]) -> Claim:
+    """(d) The safety-controller agent degrades less than the imitation agent: the share of its no-attack DS each keeps
+    under attack, safety minus imitation."""
     imitation, safety = agents
     samples = {}
     for agent in agents:
@@ -311,37 +315,36 @@ def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safet
         (f_none, f_cells), (s_none, s_cells) = samples[imitation], samples[safety]
         k, m = len(s_cells), len(f_cells)
 
-        def kept(none, *cells) -> float:
-            """The agent's mean DS over its attacked cells as a share of its no-attack DS."""
-            return _mean_of_cells(*cells) / none.mean(axis=-1)
-
         def kept_gap(*c):
-            return kept(*c[: 1 + k]) - kept(*c[1 + k : 2 + k + m])
+            return _kept(*c[: 1 + k]) - _kept(*c[1 + k : 2 + k + m])
 
         arrays = [np.asarray(x, float) for x in (s_none, *s_cells, f_none, *f_cells)]
         v, lo, hi, d, n = _decide(arrays, kept_gap, _above(0), _below(0))
-        decided = [d]
-        s_kept, f_kept = kept(*arrays[: 1 + k]), kept(*arrays[1 + k :])
-        evidence = [
-            _judged(
-                f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
-                f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {interval_text(v, lo, hi, scale=100.0, unit=' points')}",
-                d,
-            )
-        ]
-    else:
-        decided, evidence, n = [None], ["no runs of both agents with and without attack"], 0
-    claims.append(
-        Claim(
-            "d",
-            f"The safety-controller agent ({safety}) degrades less under attack than the imitation agent ({imitation}).",
-            "the mean DS over attacked cells as a share of the agent's no-attack DS, safety minus imitation; supported when the "
-            "interval is above 0, contradicted when below 0",
-            _verdict(decided, n),
-            tuple(evidence),
+        s_kept, f_kept = _kept(*arrays[: 1 + k]), _kept(*arrays[1 + k :])
+        line = (
+            f"share of the no-attack DS kept under attack (mean over the attacked cells): {safety} {100 * s_kept:.1f} %, "
+            f"{imitation} {100 * f_kept:.1f} %; {safety} minus {imitation} {interval_text(v, lo, hi, scale=100.0, unit=' points')}"
         )
+        checks = [_checked(line, d, n)]
+    else:
+        checks = [_missing("no runs of both agents with and without attack")]
+    return _claim(
+        "d",
+        f"The safety-controller agent ({safety}) degrades less under attack than the imitation agent ({imitation}).",
+        "the mean DS over attacked cells as a share of the agent's no-attack DS, safety minus imitation; supported when the "
+        "interval is above 0, contradicted when below 0",
+        checks,
     )
-    return claims
+
+
+CLAIMS = (worst_attack_claim, poltergeist_claim, continuous_claim, safety_claim)
+
+
+def check_claims(results: list[dict], agents: tuple[str, str] = ("fuser", "safety")) -> list[Claim]:
+    """The paper's claims (a)-(d), each decided from 95 % bootstrap intervals that resample each cell's
+    seeds on their own (reports.stats.statistic_ci); an interval that straddles the threshold leaves it unresolved."""
+    groups = group_cells(results)
+    return [claim(groups, agents) for claim in CLAIMS]
 
 
 def cell_label(key: tuple) -> str:

@@ -20,6 +20,7 @@ benign.md / .csv and benign_ds.png (reports.benign): each shifted light beside n
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -28,7 +29,7 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import nullcontext
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -338,7 +339,8 @@ def run_ray(todo: list[tuple[RunSpec, str]], address: str | None, video_every: i
             print(f"{PROG}: run {Path(folder).name} failed ({error.splitlines()[0]}); the other runs went on", file=sys.stderr)
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line, with what the preset runs unless --agents, --routes, --seeds or --detector say otherwise."""
     p = Parser(
         prog=PROG,
         description="Run the paper's attack grid for the learned agents and write its tables and figure. "
@@ -384,53 +386,75 @@ def main(argv=None) -> int:
     for key, value in (DEFAULTS | PRESET_DEFAULTS.get(args.preset, {})).items():
         if getattr(args, key) is None:
             setattr(args, key, value)
-    try:
-        from agents.registry import AgentLoadError
-        from detectors import DetectorLoadError
+    return args
 
-        base = spec_from_args(args, "sweep", route=args.routes)
-        base.routes()
-        routes = base.route_names()
-        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-        if not agents:
-            raise UsageError(f"--agents names no agent (got {args.agents!r}); valid: fuser, safety, expert or path/to/file.py:Class")
-        names = {a: getattr(replace(base, agent=a).make_agent(), "name", a) for a in agents}  # fail fast on unknown agents or missing weights
-        seeds = parse_seeds(args.seeds)
-        if args.workers < 1:
-            raise UsageError(f"--workers must be >= 1, got {args.workers}")
-        if args.backend == "ray":
-            import_ray()
-        elif args.address is not None:
-            raise UsageError("--address is for --backend ray")
-        grid = load_grid(args.grid) if args.grid else PRESETS[args.preset]()
-        if args.intervals is not None:
-            keep = parse_intervals(args.intervals)
-            grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg.get("interval", 1) in keep]
-        specs = [replace(base, agent=agent, route=route, seed=seed, **cfg) for agent in agents for route in routes for cfg in grid for seed in seeds]
-        watched = replace(base, detector=args.detector, fallback=args.fallback)
-        watched.check()
-        if args.detector != "none":
-            if watched.make_detector() is None:  # fail fast on a detector that does not load (the gate loads it itself)
-                watched.make_agent()
-            gated = [replace(spec, detector=args.detector, fallback=args.fallback) for spec in specs]
-            specs = gated if args.fallback == "none" else specs + gated
-        for spec in specs:
-            spec.check()
-        for name in sorted({spec.attack for spec in specs}):  # fail fast on an unknown or broken attack
-            build_attack(name)
-        out = writable_dir(Path(args.out or (f"runs/sweep_{Path(args.grid).stem}" if args.grid else f"runs/sweep_{args.preset}")))
-        check_video_arguments(args, out)
-    except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
-        return fail(PROG, str(e))
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked sweep: its options, its folder, each run's spec and folder, and whether it drives several routes."""
+
+    args: argparse.Namespace
+    out: Path
+    jobs: list[tuple[RunSpec, str]]
+    several_routes: bool
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """The options checked into the runs to make, failing fast before any run: UsageError (or the agent's, detector's or
+    video's load error) naming the first problem."""
+    base = spec_from_args(args, "sweep", route=args.routes)
+    base.routes()
+    routes = base.route_names()
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if not agents:
+        raise UsageError(f"--agents names no agent (got {args.agents!r}); valid: fuser, safety, expert or path/to/file.py:Class")
+    names = {a: getattr(replace(base, agent=a).make_agent(), "name", a) for a in agents}  # fail fast on unknown agents or missing weights
+    seeds = parse_seeds(args.seeds)
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.backend == "ray":
+        import_ray()
+    elif args.address is not None:
+        raise UsageError("--address is for --backend ray")
+    grid = load_grid(args.grid) if args.grid else PRESETS[args.preset]()
+    if args.intervals is not None:
+        keep = parse_intervals(args.intervals)
+        grid = [cfg for cfg in grid if cfg["attack"] == "none" or cfg.get("interval", 1) in keep]
+    specs = [replace(base, agent=agent, route=route, seed=seed, **cfg) for agent in agents for route in routes for cfg in grid for seed in seeds]
+    specs = with_gate(specs, replace(base, detector=args.detector, fallback=args.fallback))
+    for spec in specs:
+        spec.check()
+    for name in sorted({spec.attack for spec in specs}):  # fail fast on an unknown or broken attack
+        build_attack(name)
+    out = writable_dir(Path(args.out or (f"runs/sweep_{Path(args.grid).stem}" if args.grid else f"runs/sweep_{args.preset}")))
+    check_video_arguments(args, out)
     jobs = [(spec, str(run_folder(out, spec, agent_name=names[spec.agent], per_route=len(routes) > 1))) for spec in specs]
     folders = [f for _, f in jobs]
     twice = sorted({Path(f).name for f in folders if folders.count(f) > 1})
     if twice:  # the same agent, route, configuration and seed given twice (or two agents of one name)
-        return fail(
-            PROG,
+        raise UsageError(
             f"{len(twice)} runs would be made twice into one folder ({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}): "
-            "give each agent, route, seed and grid configuration once",
+            "give each agent, route, seed and grid configuration once"
         )
+    return Plan(args, out, jobs, len(routes) > 1)
+
+
+def with_gate(specs: list[RunSpec], watched: RunSpec) -> list[RunSpec]:
+    """The specs watched by `watched`'s detector (the gated ones after the ungated when it has a fallback); as they are
+    without a detector. Fails fast on a detector that does not load."""
+    watched.check()
+    if watched.detector == "none":
+        return specs
+    if watched.make_detector() is None:  # the gate loads its detector itself
+        watched.make_agent()
+    gated = [replace(spec, detector=watched.detector, fallback=watched.fallback) for spec in specs]
+    return gated if watched.fallback == "none" else specs + gated
+
+
+def run_grid(plan: Plan, command: list[str]) -> tuple[list[tuple[RunSpec, str]], float]:
+    """The plan's missing and failed runs, made locally or on Ray, and `command` logged in sweep_log.jsonl with its
+    start and wall time; returns the runs it made and the wall time."""
+    args, out, jobs = plan.args, plan.out, plan.jobs
     todo = [j for j in jobs if to_run(Path(j[1]))]
     retried = sum(finished(Path(f)) or (Path(f) / ERROR_FILE).exists() for _, f in todo)
     print(
@@ -449,19 +473,15 @@ def main(argv=None) -> int:
     else:
         run_local(todo, args.workers, video_every)
     wall = time.perf_counter() - t0
+    log = {"command": " ".join([PROG, *command]), "started": started, "wall_seconds": round(wall, 1), "runs": len(todo)}
+    log["workers"] = args.workers if args.backend == "local" else None
     with open(out / SWEEP_LOG, "a") as f:  # how the folder was made: each invocation's command, start and wall time
-        f.write(
-            json.dumps(
-                {
-                    "command": " ".join([PROG, *(sys.argv[1:] if argv is None else argv)]),
-                    "started": started,
-                    "wall_seconds": round(wall, 1),
-                    "runs": len(todo),
-                    "workers": args.workers if args.backend == "local" else None,
-                }
-            )
-            + "\n"
-        )
+        f.write(json.dumps(log) + "\n")
+    return todo, wall
+
+
+def finished_results(jobs: list[tuple[RunSpec, str]]) -> tuple[list[dict], list[tuple[dict, dict]], list[str]]:
+    """The finished runs' results, those with a trace beside theirs (for Figure 4), and the runs' folders."""
     results, with_traces, done = [], [], []
     for *_, folder in jobs:
         if not finished(Path(folder)):
@@ -473,14 +493,18 @@ def main(argv=None) -> int:
         if trace.is_file():  # a run copied back from a published study has no trace (Figure 4 leaves it out)
             with np.load(trace) as z:
                 with_traces.append((r, {k: z[k] for k in z.files}))
+    return results, with_traces, done
+
+
+def write_reports(plan: Plan, results: list[dict], with_traces: list[tuple[dict, dict]]) -> list[Path]:
+    """The preset's tables and figures of the ungated runs, and with a fallback the gate's table over every run in the
+    folder; returns the paths to announce."""
     from reports.benign import benign_figure, write_benign
     from reports.leaderboard import write_leaderboard
     from reports.paper import write_paper_comparison
     from reports.sweep import figure4, gate_figure, write_gate_table, write_tables
 
-    if not results:
-        print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
-        return 1
+    args, out = plan.args, plan.out
     plain_results = [r for r in results if r.get("fallback", "none") == "none"]  # the paper's tables: the agents on their own
     plain = [(r, t) for r, t in with_traces if r.get("fallback", "none") == "none"]  # those with traces, for Figure 4
     if args.preset == "leaderboard" and not args.grid:
@@ -494,7 +518,7 @@ def main(argv=None) -> int:
         if plain:
             figure4(plain, out / "figure4_lane_deviation.png")
             written.append(out / "figure4_lane_deviation.png")
-        if len(routes) > 1 and plain_results:
+        if plan.several_routes and plain_results:
             written.append(write_leaderboard(plain_results, out))
         if any(r["agent"] in ("fuser", "safety") for r in plain_results):  # the paper's agents: its Tables 2-4 beside ours, its claims
             written += write_paper_comparison(plain_results, out)
@@ -504,23 +528,48 @@ def main(argv=None) -> int:
         if table is not None:
             gate_figure(everything, args.fallback, out / f"gate_{args.fallback}_ds.png")
             written += [table, out / f"gate_{args.fallback}_ds.png"]
+    return written
+
+
+def report_failures(jobs: list[tuple[RunSpec, str]]) -> int:
+    """The failed runs' error.txt named on stderr and exit status 1, or 0 when every run finished."""
+    broken = [Path(f) for _, f in jobs if failed(Path(f))]
+    if not broken:
+        return 0
+    crashed = sum(not finished(f) for f in broken)
+    print(
+        f"{PROG}: {len(broken)} of {len(jobs)} runs failed ({crashed} without a result, left out of the tables; the others are marked "
+        f"in them); rerun the same command to redo only those. Their messages:",
+        file=sys.stderr,
+    )
+    for folder in broken:
+        print(f"  {folder / ERROR_FILE}", file=sys.stderr)
+    return 1
+
+
+def main(argv=None) -> int:
+    """The sweep: its options checked into a plan, its missing and failed runs made, then its tables and figures.
+    Exit status 0 when every run finished, 1 when one failed or none did, 2 on a usage error."""
+    args = parse_args(argv)
+    from agents.registry import AgentLoadError
+    from detectors import DetectorLoadError
+
+    try:
+        plan = make_plan(args)
+    except (ValueError, UsageError, AgentLoadError, DetectorLoadError, VideoError) as e:
+        return fail(PROG, str(e))
+    todo, wall = run_grid(plan, sys.argv[1:] if argv is None else argv)
+    results, with_traces, done = finished_results(plan.jobs)
+    if not results:
+        print(f"{PROG}: no run finished; nothing to tabulate", file=sys.stderr)
+        return 1
+    written = write_reports(plan, results, with_traces)
     ran = {folder for _, folder in todo}
     fresh = sum(r["sim_seconds"] for r, folder in zip(results, done) if folder in ran)
     print(f"{len(todo)} runs in {wall / 60:.1f} min: {fresh / max(wall, 1e-9):.1f} simulated s per wall-clock s")
     for path in written:
         print(f"wrote {path}")
-    broken = [Path(f) for _, f in jobs if failed(Path(f))]
-    if broken:
-        crashed = sum(not finished(f) for f in broken)
-        print(
-            f"{PROG}: {len(broken)} of {len(jobs)} runs failed ({crashed} without a result, left out of the tables; the others are marked "
-            f"in them); rerun the same command to redo only those. Their messages:",
-            file=sys.stderr,
-        )
-        for folder in broken:
-            print(f"  {folder / ERROR_FILE}", file=sys.stderr)
-        return 1
-    return 0
+    return report_failures(plan.jobs)
 
 
 if __name__ == "__main__":
