@@ -10,6 +10,8 @@ are counted. Pure kinematics: the PyBullet bodies are placed by sim.traffic.
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -19,7 +21,7 @@ from sim.collision import obb_overlap
 from sim.driver import A_LAT, A_MAX, B_COMF, S0, idm, junction_conflicts
 from sim.vehicle import DT
 from worlds.actors import WALKER_RADIUS
-from worlds.geometry import box_corners
+from worlds.geometry import box_corners, interp_at
 
 if TYPE_CHECKING:
     from sim.vehicle import VehicleState
@@ -46,6 +48,7 @@ EGO_APPROACH_SPEED = 1.0  # m/s the ego must exceed to count as about to enter
 # pedestrians
 WALKER_CLEARANCE = 0.6  # m of lateral clearance beyond the vehicle half-width and the walker radius
 WALKER_STOP_GAP = 1.0  # m between the front bumper and a pedestrian on the path
+WALKER_PAD = 1e-6  # m added to the clearance when ruling pedestrians out by the path's box (rounding is ~1e-13 m)
 
 # junction entry
 YELLOW_MARGIN = 0.5  # m added to the distance to the line when deciding whether a yellow can be stopped for
@@ -79,6 +82,7 @@ STUCK_RESPAWN = 40.0  # s standing still before a vehicle is respawned
 RESPAWN_EGO_HIDDEN = 30.0  # m from the ego beyond which a stuck vehicle may be respawned
 RESPAWN_EGO_CLEAR = 40.0  # m from the ego, least distance of a respawn spot
 COLLISION_CHECK_RADIUS = 5.5  # m between centres below which two vehicles' boxes are tested for overlap
+FAR_MARGIN = 1e-6  # m beyond a radius past which a cheap distance pre-test may skip the exact one (rounding is ~1e-14 m)
 
 
 @dataclass
@@ -101,9 +105,7 @@ class Vehicle:
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
-    _path_key: tuple | None = None
-    _path_pts: np.ndarray | None = None
-    _path_dist: np.ndarray | None = None
+    _corridor: _Corridor | None = None
 
     @property
     def actor_id(self) -> int:
@@ -111,9 +113,95 @@ class Vehicle:
         return VEHICLE_ID0 + self.idx
 
 
+Box = tuple[float, float, float, float]  # x min, y min, x max, y max
+
+
+class _Corridor:
+    """A vehicle's planned lanes as points about 1 m apart with their distances along the path (its lane's start is 0).
+
+    Built once per (lane, path). The distances never decrease, so the samples ahead within LOOKAHEAD are found by
+    bisection, as one run [i0, i1) of samples; their bounding box comes from a table of minima and maxima over
+    power-of-two runs, exactly (min and max do not round), and is kept while the window stays the same."""
+
+    def __init__(self, key: tuple, pts: np.ndarray, dist: np.ndarray) -> None:
+        self.key, self.pts, self.dist = key, pts, dist
+        self.sorted = bool(np.all(dist[1:] >= dist[:-1]))
+        self._dist = dist.tolist()
+        self._runs = _run_extrema(pts) if self.sorted else []
+        self._last: tuple[int, int, Box] | None = None  # the last window and its box
+        self._ahead: tuple[float, slice | np.ndarray, Box | None] | None = None  # the last s, its window and box
+
+    def ahead(self, s: float) -> tuple[slice | np.ndarray, Box | None]:
+        """The window and box of the samples ahead of s (kept for a vehicle that stands still)."""
+        last = self._ahead
+        if last is None or last[0] != s:
+            win = self.window(s)
+            last = self._ahead = (s, win, self.box(win))
+        return last[1], last[2]
+
+    def window(self, s: float) -> slice | np.ndarray:
+        """The samples with 0 < distance - s < LOOKAHEAD, as the boolean test on every sample selects them.
+
+        For sorted distances a - s > 0 exactly when a > s, and a - s grows with a, so both ends are bisections."""
+        if not self.sorted:
+            d = self.dist - s
+            return np.flatnonzero((d > 0) & (d < LOOKAHEAD))
+        dist = self._dist
+        i0 = bisect_right(dist, s)
+        i1 = bisect_left(dist, s + LOOKAHEAD)  # a guess at the first sample with a - s >= LOOKAHEAD, then exactly:
+        while i1 > i0 and dist[i1 - 1] - s >= LOOKAHEAD:
+            i1 -= 1
+        while i1 < len(dist) and dist[i1] - s < LOOKAHEAD:
+            i1 += 1
+        return slice(i0, max(i0, i1))
+
+    def box(self, win: slice | np.ndarray) -> Box | None:
+        """The x min, y min, x max, y max of the window's samples, the values of their min(0) and max(0); None when
+        the window is empty."""
+        if isinstance(win, np.ndarray):
+            if not len(win):
+                return None
+            sel = self.pts[win]
+            lo, hi = sel.min(0), sel.max(0)
+            return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+        i0, i1 = win.start, win.stop
+        if i1 <= i0:
+            return None
+        last = self._last
+        if last is not None and last[0] == i0 and last[1] == i1:
+            return last[2]
+        k = (i1 - i0).bit_length() - 1
+        j = i1 - (1 << k)
+        xmin, ymin, xmax, ymax = self._runs[k]
+        box = min(xmin[i0], xmin[j]), min(ymin[i0], ymin[j]), max(xmax[i0], xmax[j]), max(ymax[i0], ymax[j])
+        self._last = (i0, i1, box)
+        return box
+
+    def samples(self, win: slice | np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The window's points and their distances ahead of s."""
+        return self.pts[win], self.dist[win] - s
+
+
+def _run_extrema(pts: np.ndarray) -> list[tuple[list[float], list[float], list[float], list[float]]]:
+    """For k = 0, 1, ...: x min, y min, x max, y max of pts[i : i + 2**k] for every i (a sparse table)."""
+    lo, hi = pts, pts
+    xs, ys = pts[:, 0].tolist(), pts[:, 1].tolist()
+    runs = [(xs, ys, xs, ys)]
+    step = 1
+    while 2 * step <= len(pts):
+        lo, hi = np.minimum(lo[:-step], lo[step:]), np.maximum(hi[:-step], hi[step:])
+        runs.append((lo[:, 0].tolist(), lo[:, 1].tolist(), hi[:, 0].tolist(), hi[:, 1].tolist()))
+        step *= 2
+    return runs
+
+
 @dataclass
 class _Tick:
-    """What every vehicle's decision sees in one tick; `occupied` grows as vehicles commit to connectors."""
+    """What every vehicle's decision sees in one tick; `occupied` grows as vehicles commit to connectors.
+
+    `ahead` holds, per vehicle index with path samples ahead, its corridor, the window of those samples and whether
+    the ego is inside their box (widened by PATH_BOX_MARGIN); `walkers_near` the pedestrians inside each of those
+    boxes (only for vehicles with any)."""
 
     time: float
     ego: VehicleState
@@ -124,6 +212,44 @@ class _Tick:
     on_lane: dict[int, list[Vehicle]]
     ego_cov: set[int]
     ego_app: set[int]
+    ahead: dict[int, tuple[_Corridor, slice | np.ndarray, bool]] = field(default_factory=dict)
+    walkers_near: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _stacked(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The parts' points stacked, and each part's first row (for per-part reductions)."""
+    return np.concatenate(parts), np.cumsum([0] + [len(q) for q in parts[:-1]])
+
+
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) squared distances between the rows of a (N, 2) and b (M, 2): dx * dx + dy * dy, the same values as
+    ((a[:, None] - b[None]) ** 2).sum(2) without the slow reduction over a length-2 axis."""
+    dx = a[:, None, 0] - b[None, :, 0]
+    dy = a[:, None, 1] - b[None, :, 1]
+    return dx * dx + dy * dy
+
+
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) distances between the rows of a and b: the same values as np.linalg.norm(a[:, None] - b[None], axis=2),
+    which is the square root of the same sum of squares."""
+    return np.sqrt(_squared_distances(a, b))
+
+
+def _walkers_in_boxes(walker_xy: np.ndarray, boxes: list[tuple[Vehicle, Box]]) -> dict[int, np.ndarray]:
+    """Per vehicle index, the pedestrians (rows of walker_xy, in order) that may stand on its path: inside the box of
+    its path samples ahead widened by PATH_BOX_MARGIN (the corridor test), and within the clearance of that box.
+
+    A pedestrian farther than the clearance (plus WALKER_PAD) from the box is farther than it from every sample, so
+    it never meets the point-by-point test; leaving it out changes no result. Both tests in one: a box widened by
+    the smaller of the two widths (subtraction rounds monotonically, so the narrower box is inside the wider)."""
+    vehicles = [v for v, _ in boxes]
+    box = np.array([b for _, b in boxes])  # x min, y min, x max, y max
+    clearance = [v.width / 2 + WALKER_RADIUS + WALKER_CLEARANCE + WALKER_PAD for v in vehicles]
+    pad = np.minimum(clearance, PATH_BOX_MARGIN)[:, None]
+    lo_x, lo_y, hi_x, hi_y = (box[:, i : i + 1] for i in range(4))
+    wx, wy = walker_xy[None, :, 0], walker_xy[None, :, 1]
+    inside = (wx >= lo_x - pad) & (wy >= lo_y - pad) & (wx <= hi_x + pad) & (wy <= hi_y + pad)
+    return {vehicles[r].idx: walker_xy[inside[r]] for r in np.flatnonzero(inside.any(1)).tolist()}
 
 
 def _nearer(current: tuple[float, float], candidate: tuple[float, float] | None) -> tuple[float, float]:
@@ -162,11 +288,15 @@ class Fleet:
         self.road_lanes = [l.id for l in t.lanes if not l.in_junction and l.length > ROAD_LANE_MIN_LENGTH]
         self._pts = [l.points[::2] for l in t.lanes]  # ~1 m apart, for path corridors
         self._ss = [l.s[::2] for l in t.lanes]
+        self._length = [l.length for l in t.lanes]
+        self._profile = [(l.s.tolist(), l.points[:, 0].tolist(), l.points[:, 1].tolist(), self.heading[l.id].tolist()) for l in t.lanes]
+        self._junction_xy = [(float(j.pos[0]), float(j.pos[1])) for j in t.junctions]
+        self._connector_pts = {j: _stacked([self._pts[c] for c in cs]) for j, cs in self.junction_connectors.items() if cs}
 
     def pose(self, lane: int, s: float) -> tuple[float, float, float]:
-        """x, y, yaw of the lane centre `s` metres along `lane`."""
-        l = self.town.lanes[lane]
-        return float(np.interp(s, l.s, l.points[:, 0])), float(np.interp(s, l.s, l.points[:, 1])), float(np.interp(s, l.s, self.heading[lane]))
+        """x, y, yaw of the lane centre `s` metres along `lane` (np.interp's values)."""
+        x, y, yaw = interp_at(s, *self._profile[lane])
+        return float(x), float(y), float(yaw)
 
     # ---- spawning -----------------------------------------------------------------------------
     def extend_path(self, v: Vehicle) -> None:
@@ -227,11 +357,25 @@ class Fleet:
         self._count_npc_collisions()
 
     def _tick(self, time: float, ego: VehicleState, walker_xy: np.ndarray, light_states: list[str]) -> _Tick:
-        """The shared view of this tick: reserved connectors (the ego's included), vehicles per lane, the ego."""
+        """The shared view of this tick: reserved connectors (the ego's included), vehicles per lane, the ego, and
+        each vehicle's path ahead with the pedestrians near it (no decision moves a vehicle or changes its path)."""
         occupied, on_lane = self._occupancy()
         ego_cov, ego_app = self._ego_connectors(ego)
         occupied |= ego_cov
-        return _Tick(time, ego, np.array([ego.x, ego.y]), walker_xy, light_states, occupied, on_lane, ego_cov, ego_app)
+        tick = _Tick(time, ego, np.array([ego.x, ego.y]), walker_xy, light_states, occupied, on_lane, ego_cov, ego_app)
+        x, y, m, boxes = ego.x, ego.y, PATH_BOX_MARGIN, []
+        for v in self.vehicles:
+            if v.lane < 0:
+                continue
+            corridor = self._corridor(v)
+            win, box = corridor.ahead(v.s)
+            if box is not None:
+                boxes.append((v, box))
+                ego_in = box[0] - m <= x <= box[2] + m and box[1] - m <= y <= box[3] + m  # np.all(ego_xy >= lo) and ...
+                tick.ahead[v.idx] = (corridor, win, ego_in)
+        if len(walker_xy) and boxes:
+            tick.walkers_near = _walkers_in_boxes(walker_xy, boxes)
+        return tick
 
     def _occupancy(self) -> tuple[set[int], dict[int, list[Vehicle]]]:
         """Connectors held by vehicles (on, committed to, or just leaving one) and the vehicles on each lane."""
@@ -256,11 +400,14 @@ class Fleet:
         h = np.array([np.cos(ego.yaw), np.sin(ego.yaw)])
         probes = np.stack([p, p + h * ego.speed * EGO_PROBE_NEAR_T + h * EGO_PROBE_NEAR_AHEAD, p + h * ego.speed * EGO_PROBE_FAR_T + h * EGO_PROBE_FAR_AHEAD])
         for j in t.junctions:
-            if np.linalg.norm(j.pos - p) > EGO_JUNCTION_RADIUS:
+            if self._surely_far(j.id, ego.x, ego.y) or np.linalg.norm(j.pos - p) > EGO_JUNCTION_RADIUS:
                 continue
-            for c in self.junction_connectors[j.id]:
-                pts = t.lanes[c].points[::2]
-                if np.min(np.linalg.norm(pts[:, None, :] - probes[None, :, :], axis=2)) < EGO_COVER_DISTANCE:
+            if j.id not in self._connector_pts:
+                continue
+            pts, starts = self._connector_pts[j.id]
+            near = (_distances(pts, probes) < EGO_COVER_DISTANCE).any(1)
+            for c, hit in zip(self.junction_connectors[j.id], np.logical_or.reduceat(near, starts).tolist()):
+                if hit:  # the connector's least probe distance is under EGO_COVER_DISTANCE
                     covered.add(c)
         lane_id, dist, _ = t.nearest_lane(p, ego.yaw)
         lane = t.lanes[lane_id]
@@ -272,6 +419,27 @@ class Fleet:
                     approaching.add(c)
         return covered, approaching
 
+    def _surely_far(self, junction: int, x: float, y: float) -> bool:
+        """Whether the junction is certainly beyond EGO_JUNCTION_RADIUS of (x, y): a cheap pre-test with a margin far
+        wider than any rounding, so that only junctions near the radius need the exact distance."""
+        jx, jy = self._junction_xy[junction]
+        dx, dy = jx - x, jy - y
+        return dx * dx + dy * dy > (EGO_JUNCTION_RADIUS + FAR_MARGIN) ** 2
+
+    def _corridor(self, v: Vehicle) -> _Corridor:
+        """The vehicle's path samples, rebuilt only when its lane or path changes."""
+        key = (v.lane, tuple(v.path))
+        if v._corridor is None or v._corridor.key != key:
+            pts, dist, base = [], [], 0.0
+            for lane_id in [v.lane] + v.path:
+                pts.append(self._pts[lane_id])
+                dist.append(self._ss[lane_id] + base)
+                base += self.town.lanes[lane_id].length
+                if base > LOOKAHEAD + self.town.lanes[v.lane].length:
+                    break
+            v._corridor = _Corridor(key, np.concatenate(pts), np.concatenate(dist))
+        return v._corridor
+
     # ---- one vehicle's decision -------------------------------------------------------------------
     def _accel(self, v: Vehicle, tick: _Tick) -> float:
         """IDM acceleration toward the free speed behind the nearest obstacle, with the junction rules and scripts."""
@@ -281,7 +449,7 @@ class Fleet:
         gap, v_lead, s0 = self._junction_entry(v, lane, tick, gap, v_lead)
         a = idm(v.v, self._free_speed(v, lane), gap, v_lead, s0)
         a = self._scripted_accel(v, tick.time, a)
-        return float(np.clip(a, A_MIN, A_MAX))
+        return float(min(max(a, A_MIN), A_MAX))  # np.clip's value, NaN kept
 
     def _leader_gap(self, v: Vehicle, on_lane: dict[int, list[Vehicle]]) -> tuple[float, float]:
         """Bumper gap to, and speed of, the nearest vehicle ahead on the vehicle's lane and path lanes."""
@@ -294,59 +462,47 @@ class Fleet:
                 d = base + o.s - (v.length + o.length) / 2
                 if (lane_id != v.lane or o.s > v.s) and d < gap:
                     gap, v_lead = d, o.v
-            base += self.town.lanes[lane_id].length
+            base += self._length[lane_id]
             if base > LOOKAHEAD:
                 break
         return gap, v_lead
 
-    def _path_samples(self, v: Vehicle) -> tuple[np.ndarray, np.ndarray]:
-        """Points (1 m apart) along the vehicle's path ahead and their path distances.
-
-        The concatenated lanes are cached per vehicle until its lane or path changes."""
-        key = (v.lane, tuple(v.path))
-        if v._path_key != key:
-            pts, dist, base = [], [], 0.0
-            for lane_id in [v.lane] + v.path:
-                pts.append(self._pts[lane_id])
-                dist.append(self._ss[lane_id] + base)
-                base += self.town.lanes[lane_id].length
-                if base > LOOKAHEAD + self.town.lanes[v.lane].length:
-                    break
-            v._path_key, v._path_pts, v._path_dist = key, np.concatenate(pts), np.concatenate(dist)
-        d = v._path_dist - v.s
-        keep = (d > 0) & (d < LOOKAHEAD)
-        return v._path_pts[keep], d[keep]
-
     def _path_obstacle_gap(self, v: Vehicle, tick: _Tick, gap: float, v_lead: float) -> tuple[float, float]:
-        """Tighten (gap, v_lead) with the ego, then with pedestrians, where they stand on the path ahead."""
-        pts, pdist = self._path_samples(v)
-        if len(pts):
-            lo, hi = pts.min(0) - PATH_BOX_MARGIN, pts.max(0) + PATH_BOX_MARGIN
-            gap, v_lead = _nearer((gap, v_lead), self._ego_on_path(v, pts, pdist, lo, hi, tick))
-            if len(tick.walker_xy):
-                gap, v_lead = _nearer((gap, v_lead), self._walker_on_path(v, pts, pdist, lo, hi, tick.walker_xy))
+        """Tighten (gap, v_lead) with the ego, then with pedestrians, where they stand on the path ahead.
+
+        Only the ego or pedestrians inside the box of the path samples ahead (widened by PATH_BOX_MARGIN) are
+        tested point by point."""
+        ahead = tick.ahead.get(v.idx)
+        if ahead is None:
+            return gap, v_lead
+        corridor, win, ego_in = ahead
+        near = tick.walkers_near.get(v.idx)
+        if not ego_in and near is None:
+            return gap, v_lead
+        pts, pdist = corridor.samples(win, v.s)
+        if ego_in:
+            gap, v_lead = _nearer((gap, v_lead), self._ego_on_path(v, pts, pdist, tick))
+        if near is not None:
+            gap, v_lead = _nearer((gap, v_lead), self._walker_on_path(v, pts, pdist, near))
         return gap, v_lead
 
-    def _ego_on_path(self, v: Vehicle, pts: np.ndarray, pdist: np.ndarray, lo: np.ndarray, hi: np.ndarray, tick: _Tick) -> tuple[float, float] | None:
-        """Bumper gap to the ego and its speed along the vehicle's heading, if the ego is on the path corridor."""
+    def _ego_on_path(self, v: Vehicle, pts: np.ndarray, pdist: np.ndarray, tick: _Tick) -> tuple[float, float] | None:
+        """Bumper gap to the ego and its speed along the vehicle's heading, if the ego (inside the path's box) is on the
+        path corridor."""
         ego, ego_xy = tick.ego, tick.ego_xy
-        if np.all(ego_xy >= lo) and np.all(ego_xy <= hi):
-            de = ((pts - ego_xy) ** 2).sum(1)
-            k = int(np.argmin(de))
-            if de[k] < (v.width / 2 + EGO_HALF_WIDTH + EGO_CLEARANCE) ** 2:
-                return pdist[k] - v.length / 2 - EGO_HALF_LENGTH, max(0.0, ego.speed * float(np.cos(ego.yaw - v.yaw)))
+        de = _squared_distances(pts, ego_xy[None, :])[:, 0]
+        k = int(np.argmin(de))
+        if de[k] < (v.width / 2 + EGO_HALF_WIDTH + EGO_CLEARANCE) ** 2:
+            return pdist[k] - v.length / 2 - EGO_HALF_LENGTH, max(0.0, ego.speed * float(np.cos(ego.yaw - v.yaw)))
         return None
 
-    def _walker_on_path(
-        self, v: Vehicle, pts: np.ndarray, pdist: np.ndarray, lo: np.ndarray, hi: np.ndarray, walker_xy: np.ndarray
-    ) -> tuple[float, float] | None:
-        """Stopping gap before the first pedestrian on the path corridor (standing, speed 0), if any."""
-        near = walker_xy[np.all((walker_xy >= lo) & (walker_xy <= hi), axis=1)]
-        if len(near):
-            dw = ((pts[:, None, :] - near[None, :, :]) ** 2).sum(2)
-            hit = np.flatnonzero(dw.min(1) < (v.width / 2 + WALKER_RADIUS + WALKER_CLEARANCE) ** 2)
-            if len(hit):
-                return pdist[hit[0]] - v.length / 2 - WALKER_STOP_GAP, 0.0
+    def _walker_on_path(self, v: Vehicle, pts: np.ndarray, pdist: np.ndarray, near: np.ndarray) -> tuple[float, float] | None:
+        """Stopping gap before the first pedestrian (of those that may reach it) on the path corridor (standing, speed 0),
+        if any."""
+        dw = _squared_distances(pts, near)
+        hit = np.flatnonzero(dw.min(1) < (v.width / 2 + WALKER_RADIUS + WALKER_CLEARANCE) ** 2)
+        if len(hit):
+            return pdist[hit[0]] - v.length / 2 - WALKER_STOP_GAP, 0.0
         return None
 
     def _junction_entry(self, v: Vehicle, lane: Lane, tick: _Tick, gap: float, v_lead: float) -> tuple[float, float, float]:
@@ -409,8 +565,8 @@ class Fleet:
         for lane_id in v.path:
             if base > LOOKAHEAD:
                 break
-            v0 = min(v0, float(np.sqrt(self.v_curve[lane_id] ** 2 + 2 * CURVE_DECEL * max(base, 0.0))))
-            base += self.town.lanes[lane_id].length
+            v0 = min(v0, math.sqrt(self.v_curve[lane_id] ** 2 + 2 * CURVE_DECEL * max(base, 0.0)))  # IEEE sqrt, as np.sqrt
+            base += self._length[lane_id]
         return min(v0, self.v_curve[v.lane]) if lane.in_junction else v0
 
     @staticmethod
@@ -471,11 +627,15 @@ class Fleet:
         if len(act) < 2:
             return
         xy = np.array([[v.x, v.y] for v in act])
-        d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
-        now = set()
-        for i, j in zip(*np.nonzero(np.triu(d < COLLISION_CHECK_RADIUS, 1))):
+        ii, jj = np.nonzero(_distances(xy, xy) < COLLISION_CHECK_RADIUS)
+        upper = ii < jj  # each pair once, in row order
+        now, corners = set(), {}
+        for i, j in zip(ii[upper].tolist(), jj[upper].tolist()):
             a, b = act[i], act[j]
-            if obb_overlap(box_corners(a.x, a.y, a.yaw, a.length, a.width), box_corners(b.x, b.y, b.yaw, b.length, b.width)):
+            for k, o in ((i, a), (j, b)):
+                if k not in corners:
+                    corners[k] = box_corners(o.x, o.y, o.yaw, o.length, o.width)
+            if obb_overlap(corners[i], corners[j]):
                 key = (min(a.idx, b.idx), max(a.idx, b.idx))
                 now.add(key)
                 if key not in self._overlaps:

@@ -10,6 +10,7 @@ kinematics: the PyBullet bodies are placed by sim.traffic.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -18,6 +19,7 @@ import numpy as np
 from sim.lights import red_remaining
 from sim.vehicle import DT, VehicleParams
 from worlds.actors import WALKER_RADIUS
+from worlds.geometry import interp_at
 from worlds.sidewalks import WalkEdge, build_walk_graph
 
 if TYPE_CHECKING:
@@ -84,6 +86,8 @@ class Crowd:
         self.walk = build_walk_graph(town)
         self.walkers: list[Walker] = []
         self._crossing_points: dict[int, np.ndarray] = {}
+        self._profiles: dict[int, tuple[list[float], list[float], list[float]]] = {}  # edge id: s, x, y as lists
+        self._chords: dict[tuple[int, int], float] = {}  # (edge id, point): heading of the chord around the point
 
     def positions(self) -> np.ndarray:
         """(M, 2) walker positions, the obstacles vehicles brake for."""
@@ -114,12 +118,27 @@ class Crowd:
             w.yaw = float(np.arctan2(*(b - a)[::-1]))
             return
         e = self.walk.edges[w.edge]
-        s = w.s if w.forward else e.length - w.s
-        w.x = float(np.interp(s, e.s, e.points[:, 0]))
-        w.y = float(np.interp(s, e.s, e.points[:, 1]))
-        k = min(int(np.searchsorted(e.s, s)), len(e.points) - 1)
-        d = e.points[min(k + 1, len(e.points) - 1)] - e.points[max(k - 1, 0)]
-        w.yaw = float(np.arctan2(d[1], d[0]) + (0.0 if w.forward else np.pi))
+        es, ex, ey = self._profile(e)
+        s = w.s if w.forward else es[-1] - w.s
+        x, y = interp_at(s, es, ex, ey)
+        w.x, w.y = float(x), float(y)
+        k = len(es) if s != s else bisect_left(es, s)  # np.searchsorted (a NaN sorts last)
+        w.yaw = float(self._chord_heading(e, min(k, len(es) - 1)) + (0.0 if w.forward else np.pi))
+
+    def _profile(self, e: WalkEdge) -> tuple[list[float], list[float], list[float]]:
+        """The edge's arc lengths and point coordinates as lists, for per-tick interpolation."""
+        if e.id not in self._profiles:
+            self._profiles[e.id] = (e.s.tolist(), e.points[:, 0].tolist(), e.points[:, 1].tolist())
+        return self._profiles[e.id]
+
+    def _chord_heading(self, e: WalkEdge, k: int) -> float:
+        """Heading of the chord from the point before point k to the one after it (computed once per point)."""
+        key = (e.id, k)
+        if key not in self._chords:
+            n = len(e.points)
+            d = e.points[min(k + 1, n - 1)] - e.points[max(k - 1, 0)]
+            self._chords[key] = np.arctan2(d[1], d[0])
+        return self._chords[key]
 
     def may_cross(self, edge: WalkEdge, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> bool:
         """Whether a walker waiting at this crossing may start: red long enough at a signal, no traffic at a stop junction."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bisect import bisect_right
+
 import numpy as np
 
 
@@ -81,18 +83,53 @@ def fillet_polyline(corners: np.ndarray, radius: float, step: float = 1.0) -> np
     return np.asarray(out, dtype=float)
 
 
-def project(points: np.ndarray, p: np.ndarray, i_lo: int = 0, i_hi: int | None = None):
-    """Project point p onto polyline segments [i_lo, i_hi); returns (segment index, t, distance)."""
-    i_hi = len(points) - 1 if i_hi is None else min(i_hi, len(points) - 1)
-    a = points[i_lo:i_hi]
-    b = points[i_lo + 1 : i_hi + 1]
+def project_segments(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project point p onto each segment a[i]-b[i] (both (N, 2)); returns (t, distance) per segment.
+
+    Row by row the same arithmetic as `project`, so a batch of segments gives the same values as one at a time."""
     ab = b - a
     L2 = np.maximum((ab**2).sum(1), 1e-12)
     t = np.clip(((p - a) * ab).sum(1) / L2, 0.0, 1.0)
     q = a + t[:, None] * ab
-    d = np.linalg.norm(q - p, axis=1)
+    return t, np.linalg.norm(q - p, axis=1)
+
+
+def project(points: np.ndarray, p: np.ndarray, i_lo: int = 0, i_hi: int | None = None):
+    """Project point p onto polyline segments [i_lo, i_hi); returns (segment index, t, distance)."""
+    i_hi = len(points) - 1 if i_hi is None else min(i_hi, len(points) - 1)
+    t, d = project_segments(points[i_lo:i_hi], points[i_lo + 1 : i_hi + 1], p)
     k = int(np.argmin(d))
     return i_lo + k, float(t[k]), float(d[k])
+
+
+def interp_at(x: float, xp: list[float], *fps: list[float]) -> tuple[float, ...]:
+    """np.interp(x, xp, fp) for one x and each fp, on Python lists: the same IEEE values without numpy's per-call
+    overhead (the sample interval is found once for all fps).
+
+    Follows numpy's rules step by step: x below xp gives the first value, at or above the last sample the last
+    value (a NaN x gives NaN, except with a single sample), on a sample point that sample, else
+    slope * (x - xp[j]) + fp[j], retried from the right end of the interval when that is NaN. `xp` must be
+    non-decreasing and non-empty."""
+    n = len(xp)
+    j = bisect_right(xp, x) - 1  # the j with xp[j] <= x < xp[j + 1], as numpy's binary search finds it (NaN: n - 1)
+    if j < 0:
+        return tuple(fp[0] for fp in fps)
+    if j >= n - 1:
+        return tuple(x for _ in fps) if x != x and n > 1 else tuple(fp[n - 1] for fp in fps)
+    x0, x1 = xp[j], xp[j + 1]
+    if x0 == x:
+        return tuple(fp[j] for fp in fps)
+    out = []
+    for fp in fps:
+        y0, y1 = fp[j], fp[j + 1]
+        slope = (y1 - y0) / (x1 - x0)
+        y = slope * (x - x0) + y0
+        if y != y:
+            y = slope * (x - x1) + y1
+            if y != y and y0 == y1:
+                y = y0
+        out.append(y)
+    return tuple(out)
 
 
 def segments_intersect(p1, p2, q1, q2) -> bool:

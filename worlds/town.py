@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from worlds.geometry import project
+from worlds.geometry import project_segments
 
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 3.0
@@ -138,6 +138,10 @@ class Town:
         self._owner = np.concatenate(owner)
         self._idx = np.concatenate(idx)
         self._tree = cKDTree(self._pts)
+        self._lane_size = np.array([len(lane.points) for lane in self.lanes])
+        self._lane_start = np.concatenate([[0], np.cumsum(self._lane_size)[:-1]]).astype(int)
+        self._last_query: tuple | None = None  # (query, answer) of the last nearest_lane call
+        self._last_near: tuple | None = None  # (point, candidates) of the last nearest_lane call
         self.light_of_lane = {l.lane: l for l in self.lights}
         self.sign_of_lane = {s.lane: s for s in self.stop_signs}
 
@@ -145,21 +149,59 @@ class Town:
         """Nearest driving lane to point p: (lane id, distance to its centre, lane heading there).
 
         With `heading`, ties between overlapping junction connectors go to the best-aligned one.
+        The last answer, and the last point's candidates, are kept: the traffic and the criteria ask about the same
+        point several times per tick (with and without a heading).
         """
         p = np.asarray(p, dtype=float)
-        _, ii = self._tree.query(p, k=k)
+        where = (p.tobytes(), k)
+        query = (where, heading)
+        last = self._last_query
+        if last is not None and last[0] == query:
+            return last[1]
+        near = self._last_near
+        if near is None or near[0] != where:
+            _, ii = self._tree.query(p, k=k)
+            near = (where, self._candidates(np.atleast_1d(ii), p))
+            self._last_near = near
         best = None
-        for i in np.atleast_1d(ii):
-            lane = self.lanes[self._owner[i]]
-            j = self._idx[i]
-            seg, t, d = project(lane.points, p, max(j - 1, 0), j + 1)
-            h = lane.heading[seg] if t < 0.5 else lane.heading[min(seg + 1, len(lane.points) - 1)]
+        for lane_id, d, h in near[1]:
             key = d
             if heading is not None:
                 key = d + 0.5 * abs(((heading - h) + np.pi) % (2 * np.pi) - np.pi)
             if best is None or key < best[0]:
-                best = (key, lane.id, d, float(h))
-        return best[1], best[2], best[3]
+                best = (key, lane_id, d, h)
+        answer = best[1], best[2], best[3]
+        self._last_query = (query, answer)
+        return answer
+
+    def _candidates(self, ii: np.ndarray, p: np.ndarray) -> list[tuple[int, float, float]]:
+        """For each nearby lane point (index into the stacked lane points): its lane, the distance from p to the
+        nearer of the lane's segments either side of the point (the first on a tie), and the lane heading at the
+        segment end nearer p's projection, as (lane id, distance, heading).
+
+        All candidates' segments go through worlds.geometry's projection in one batch, row by row the same
+        arithmetic as projecting onto each lane's one or two segments separately."""
+        owner, j = self._owner[ii], self._idx[ii]
+        size = self._lane_size[owner]
+        lo = np.maximum(j - 1, 0)
+        two = np.minimum(j + 1, size - 1) - lo == 2  # the point has a segment on either side
+        g = self._lane_start[owner] + lo
+        last = len(self._pts) - 1
+        a = self._pts[np.concatenate([g, g + 1])]
+        b = self._pts[np.minimum(np.concatenate([g + 1, g + 2]), last)]
+        t, d = project_segments(a, b, p)
+        n = len(ii)
+        t, d = t.tolist(), d.tolist()
+        out = []
+        for c, (lane_id, seg, second) in enumerate(zip(owner.tolist(), lo.tolist(), two.tolist())):
+            d0, d1 = d[c], d[n + c]
+            tc, dc = t[c], d0
+            if second and (d1 < d0 or (d1 != d1 and d0 == d0)):  # np.argmin: the smaller, a NaN first
+                seg, tc, dc = seg + 1, t[n + c], d1
+            heading = self.lanes[lane_id].heading
+            h = heading[seg] if tc < 0.5 else heading[min(seg + 1, len(heading) - 1)]
+            out.append((lane_id, dc, float(h)))
+        return out
 
     def distance_to_lanes(self, p) -> float:
         """Distance from p to the closest driving-lane centre line."""

@@ -6,10 +6,10 @@ import json
 import pytest
 from jsonschema import Draft202012Validator
 
+from core import result_schema
 from core.cli import UsageError
 from core.provenance import REPO
 from core.result_schema import PUBLISHED, RERUNNABLE, STUDY_MANIFEST, check
-from core import result_schema
 
 GATED = json.loads((REPO / "results/gated/runs/fuser-ad2-hold_snal_eps8_d1_from1500_s0/result.json").read_text())
 
