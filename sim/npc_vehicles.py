@@ -21,7 +21,7 @@ from sim.collision import obb_overlap
 from sim.driver import A_LAT, A_MAX, B_COMF, S0, idm, junction_conflicts
 from sim.vehicle import DT
 from worlds.actors import WALKER_RADIUS
-from worlds.geometry import box_corners, interp_at
+from worlds.geometry import Profile, box_corners
 
 if TYPE_CHECKING:
     from sim.vehicle import VehicleState
@@ -289,14 +289,13 @@ class Fleet:
         self._pts = [l.points[::2] for l in t.lanes]  # ~1 m apart, for path corridors
         self._ss = [l.s[::2] for l in t.lanes]
         self._length = [l.length for l in t.lanes]
-        self._profile = [(l.s.tolist(), l.points[:, 0].tolist(), l.points[:, 1].tolist(), self.heading[l.id].tolist()) for l in t.lanes]
+        self._profile = [Profile(l.s.tolist(), l.points[:, 0].tolist(), l.points[:, 1].tolist(), self.heading[l.id].tolist()) for l in t.lanes]
         self._junction_xy = [(float(j.pos[0]), float(j.pos[1])) for j in t.junctions]
         self._connector_pts = {j: _stacked([self._pts[c] for c in cs]) for j, cs in self.junction_connectors.items() if cs}
 
     def pose(self, lane: int, s: float) -> tuple[float, float, float]:
         """x, y, yaw of the lane centre `s` metres along `lane` (np.interp's values)."""
-        x, y, yaw = interp_at(s, *self._profile[lane])
-        return float(x), float(y), float(yaw)
+        return self._profile[lane].at(s)
 
     # ---- spawning -----------------------------------------------------------------------------
     def extend_path(self, v: Vehicle) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from sim.lights import red_remaining
 from sim.vehicle import DT, VehicleParams
 from worlds.actors import WALKER_RADIUS
-from worlds.geometry import interp_at
+from worlds.geometry import Profile
 from worlds.sidewalks import WalkEdge, build_walk_graph
 
 if TYPE_CHECKING:
@@ -78,6 +78,29 @@ class Walker:
         return WALKER_ID0 + self.idx
 
 
+class _EdgeTrack:
+    """A walk edge as walkers follow it: its points' x, y over the arc length (for interpolation), its length, and per
+    point and direction the walker's yaw there (the heading of the chord around the point, turned half a turn when
+    walking the edge backward), each yaw computed on first use."""
+
+    def __init__(self, e: WalkEdge) -> None:
+        self.points = e.points
+        self.profile = Profile(e.s.tolist(), e.points[:, 0].tolist(), e.points[:, 1].tolist())
+        self.s = self.profile.xp
+        self.n = len(self.s)
+        self.length = self.s[-1]  # WalkEdge.length's value
+        self._yaws: dict[bool, list[float | None]] = {True: [None] * self.n, False: [None] * self.n}
+
+    def yaw(self, k: int, forward: bool) -> float:
+        """The yaw of a walker at point k walking forward or backward."""
+        yaws = self._yaws[forward]
+        yaw = yaws[k]
+        if yaw is None:
+            d = self.points[min(k + 1, self.n - 1)] - self.points[max(k - 1, 0)]
+            yaw = yaws[k] = float(np.arctan2(d[1], d[0]) + (0.0 if forward else np.pi))
+        return yaw
+
+
 class Crowd:
     """All pedestrians of one run on the town's walk graph: placement, stepping, crossing rules, snapping."""
 
@@ -86,8 +109,7 @@ class Crowd:
         self.walk = build_walk_graph(town)
         self.walkers: list[Walker] = []
         self._crossing_points: dict[int, np.ndarray] = {}
-        self._profiles: dict[int, tuple[list[float], list[float], list[float]]] = {}  # edge id: s, x, y as lists
-        self._chords: dict[tuple[int, int], float] = {}  # (edge id, point): heading of the chord around the point
+        self._tracks: dict[int, _EdgeTrack] = {}
 
     def positions(self) -> np.ndarray:
         """(M, 2) walker positions, the obstacles vehicles brake for."""
@@ -117,28 +139,18 @@ class Crowd:
             w.x, w.y = float(p[0]), float(p[1])
             w.yaw = float(np.arctan2(*(b - a)[::-1]))
             return
-        e = self.walk.edges[w.edge]
-        es, ex, ey = self._profile(e)
-        s = w.s if w.forward else es[-1] - w.s
-        x, y = interp_at(s, es, ex, ey)
-        w.x, w.y = float(x), float(y)
-        k = len(es) if s != s else bisect_left(es, s)  # np.searchsorted (a NaN sorts last)
-        w.yaw = float(self._chord_heading(e, min(k, len(es) - 1)) + (0.0 if w.forward else np.pi))
+        track = self._track(w.edge)
+        s = w.s if w.forward else track.length - w.s
+        w.x, w.y = track.profile.at(s)
+        k = track.n if s != s else bisect_left(track.s, s)  # np.searchsorted (a NaN sorts last)
+        w.yaw = track.yaw(min(k, track.n - 1), w.forward)
 
-    def _profile(self, e: WalkEdge) -> tuple[list[float], list[float], list[float]]:
-        """The edge's arc lengths and point coordinates as lists, for per-tick interpolation."""
-        if e.id not in self._profiles:
-            self._profiles[e.id] = (e.s.tolist(), e.points[:, 0].tolist(), e.points[:, 1].tolist())
-        return self._profiles[e.id]
-
-    def _chord_heading(self, e: WalkEdge, k: int) -> float:
-        """Heading of the chord from the point before point k to the one after it (computed once per point)."""
-        key = (e.id, k)
-        if key not in self._chords:
-            n = len(e.points)
-            d = e.points[min(k + 1, n - 1)] - e.points[max(k - 1, 0)]
-            self._chords[key] = np.arctan2(d[1], d[0])
-        return self._chords[key]
+    def _track(self, edge: int) -> _EdgeTrack:
+        """The walk edge's interpolation profile and yaws, built on first use."""
+        track = self._tracks.get(edge)
+        if track is None:
+            track = self._tracks[edge] = _EdgeTrack(self.walk.edges[edge])
+        return track
 
     def may_cross(self, edge: WalkEdge, time: float, ego: VehicleState, light_states: list[str], vehicles: list[Vehicle]) -> bool:
         """Whether a walker waiting at this crossing may start: red long enough at a signal, no traffic at a stop junction."""
@@ -228,11 +240,12 @@ class Crowd:
                 else:
                     continue
             w.s += w.v * DT
-            if near and w.s < e.length:
+            length = self._track(e.id).length
+            if near and w.s < length:
                 self.pose(w)
                 if self._held(w, before, ego, time):
                     continue
-            if w.s >= e.length:
+            if w.s >= length:
                 node = e.nodes[1] if w.forward else e.nodes[0]
                 options = [k for k in self.walk.node_edges[node] if k != e.id] or [e.id]
                 nxt = self.walk.edges[int(options[int(self.rng.integers(len(options)))])]

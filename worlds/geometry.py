@@ -132,6 +132,54 @@ def interp_at(x: float, xp: list[float], *fps: list[float]) -> tuple[float, ...]
     return tuple(out)
 
 
+class Profile:
+    """Two or three functions sampled at the same non-decreasing abscissa (a lane's x, y and heading over its arc
+    length), interpolated at one point with the values of `interp_at`, each segment's slope computed once.
+
+    Inside a segment the value is slope * (x - xp[j]) + fp[j], the slope being interp_at's (fp[j + 1] - fp[j]) /
+    (xp[j + 1] - xp[j]); every other case (before the first sample, at or past the last, on a sample, a NaN) is
+    handed to interp_at itself."""
+
+    def __init__(self, xp: list[float], *fps: list[float]) -> None:
+        if len(fps) not in (2, 3):
+            raise ValueError(f"a profile interpolates 2 or 3 functions, got {len(fps)}")
+        self.xp, self.fps, self._last = xp, fps, len(xp) - 1
+        self._slopes = tuple(_slopes(xp, fp) for fp in fps)
+        self.at = self._at2 if len(fps) == 2 else self._at3
+
+    def _segment(self, x: float) -> int:
+        """The j with xp[j] < x < xp[j + 1], or -1 where interp_at's other rules apply."""
+        j = bisect_right(self.xp, x) - 1
+        return j if 0 <= j < self._last and self.xp[j] != x else -1
+
+    def _at2(self, x: float) -> tuple[float, float]:
+        """The two functions' values at x."""
+        j = self._segment(x)
+        if j >= 0:
+            d = x - self.xp[j]
+            (s0, s1), (f0, f1) = self._slopes, self.fps
+            y0, y1 = s0[j] * d + f0[j], s1[j] * d + f1[j]
+            if y0 == y0 and y1 == y1:
+                return y0, y1
+        return interp_at(x, self.xp, *self.fps)
+
+    def _at3(self, x: float) -> tuple[float, float, float]:
+        """The three functions' values at x."""
+        j = self._segment(x)
+        if j >= 0:
+            d = x - self.xp[j]
+            (s0, s1, s2), (f0, f1, f2) = self._slopes, self.fps
+            y0, y1, y2 = s0[j] * d + f0[j], s1[j] * d + f1[j], s2[j] * d + f2[j]
+            if y0 == y0 and y1 == y1 and y2 == y2:
+                return y0, y1, y2
+        return interp_at(x, self.xp, *self.fps)
+
+
+def _slopes(xp: list[float], fp: list[float]) -> list[float]:
+    """interp_at's slope of each segment of fp over xp (0 for an empty segment, which interpolation never uses)."""
+    return [(fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) if xp[j + 1] != xp[j] else 0.0 for j in range(len(xp) - 1)]
+
+
 def segments_intersect(p1, p2, q1, q2) -> bool:
     """True when segment p1-p2 and segment q1-q2 cross (2D)."""
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from itertools import accumulate
 
 import numpy as np
 from scipy.spatial import cKDTree
-
-from worlds.geometry import project_segments
 
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 3.0
@@ -129,17 +129,15 @@ class Town:
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax
 
     def __post_init__(self) -> None:
-        pts, owner, idx = [], [], []
-        for lane in self.lanes:
-            pts.append(lane.points)
-            owner.append(np.full(len(lane.points), lane.id))
-            idx.append(np.arange(len(lane.points)))
-        self._pts = np.concatenate(pts)
-        self._owner = np.concatenate(owner)
-        self._idx = np.concatenate(idx)
+        self._pts = np.concatenate([lane.points for lane in self.lanes])
         self._tree = cKDTree(self._pts)
-        self._lane_size = np.array([len(lane.points) for lane in self.lanes])
-        self._lane_start = np.concatenate([[0], np.cumsum(self._lane_size)[:-1]]).astype(int)
+        # per stacked lane point: its lane and index in it; per lane: its size, first stacked point and headings
+        self._owner_list = [lane.id for lane in self.lanes for _ in range(len(lane.points))]
+        self._idx_list = [i for lane in self.lanes for i in range(len(lane.points))]
+        self._lane_size_list = [len(lane.points) for lane in self.lanes]
+        self._lane_start_list = list(accumulate(self._lane_size_list, initial=0))[:-1]
+        self._heading_lists = [lane.heading.tolist() for lane in self.lanes]
+        self._xs, self._ys = self._pts[:, 0].tolist(), self._pts[:, 1].tolist()
         self._last_query: tuple | None = None  # (query, answer) of the last nearest_lane call
         self._last_near: tuple | None = None  # (point, candidates) of the last nearest_lane call
         self.light_of_lane = {l.lane: l for l in self.lights}
@@ -179,29 +177,34 @@ class Town:
         nearer of the lane's segments either side of the point (the first on a tie), and the lane heading at the
         segment end nearer p's projection, as (lane id, distance, heading).
 
-        All candidates' segments go through worlds.geometry's projection in one batch, row by row the same
-        arithmetic as projecting onto each lane's one or two segments separately."""
-        owner, j = self._owner[ii], self._idx[ii]
-        size = self._lane_size[owner]
-        lo = np.maximum(j - 1, 0)
-        two = np.minimum(j + 1, size - 1) - lo == 2  # the point has a segment on either side
-        g = self._lane_start[owner] + lo
-        last = len(self._pts) - 1
-        a = self._pts[np.concatenate([g, g + 1])]
-        b = self._pts[np.minimum(np.concatenate([g + 1, g + 2]), last)]
-        t, d = project_segments(a, b, p)
-        n = len(ii)
-        t, d = t.tolist(), d.tolist()
+        Each projection is worlds.geometry.project_segments' arithmetic on one segment, in Python floats."""
+        px, py = float(p[0]), float(p[1])
+        last = len(self._xs) - 1
         out = []
-        for c, (lane_id, seg, second) in enumerate(zip(owner.tolist(), lo.tolist(), two.tolist())):
-            d0, d1 = d[c], d[n + c]
-            tc, dc = t[c], d0
-            if second and (d1 < d0 or (d1 != d1 and d0 == d0)):  # np.argmin: the smaller, a NaN first
-                seg, tc, dc = seg + 1, t[n + c], d1
-            heading = self.lanes[lane_id].heading
-            h = heading[seg] if tc < 0.5 else heading[min(seg + 1, len(heading) - 1)]
-            out.append((lane_id, dc, float(h)))
+        for i in ii.tolist():
+            lane_id, j = self._owner_list[i], self._idx_list[i]
+            size = self._lane_size_list[lane_id]
+            seg = max(j - 1, 0)
+            g = self._lane_start_list[lane_id] + seg
+            tc, dc = self._project(g, min(g + 1, last), px, py)
+            if min(j + 1, size - 1) - seg == 2:  # the point has a segment on either side
+                t1, d1 = self._project(g + 1, min(g + 2, last), px, py)
+                if d1 < dc or (d1 != d1 and dc == dc):  # np.argmin: the smaller, a NaN first
+                    seg, tc, dc = seg + 1, t1, d1
+            heading = self._heading_lists[lane_id]
+            out.append((lane_id, dc, heading[seg] if tc < 0.5 else heading[min(seg + 1, len(heading) - 1)]))
         return out
+
+    def _project(self, ia: int, ib: int, px: float, py: float) -> tuple[float, float]:
+        """(t, distance) of p's projection onto the segment between stacked lane points ia and ib: project_segments'
+        operations in its order (a sum of two products as one addition, np.clip's bounds, the norm as the square
+        root of the sum of squares)."""
+        ax, ay, bx, by = self._xs[ia], self._ys[ia], self._xs[ib], self._ys[ib]
+        abx, aby = bx - ax, by - ay
+        L2 = max(abx * abx + aby * aby, 1e-12)
+        t = min(max(((px - ax) * abx + (py - ay) * aby) / L2, 0.0), 1.0)
+        dx, dy = ax + t * abx - px, ay + t * aby - py
+        return t, math.sqrt(dx * dx + dy * dy)
 
     def distance_to_lanes(self, p) -> float:
         """Distance from p to the closest driving-lane centre line."""
