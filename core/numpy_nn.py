@@ -40,7 +40,7 @@ class Conv:
         y = (self.columns(x) if columns is None else columns) @ self.w
         y += self.b
         if self.relu:
-            np.maximum(y, 0.0, out=y)
+            relu_(y)
         return y.reshape(b, h, w, -1)
 
     def out_size(self, shape: tuple[int, ...]) -> tuple[int, int]:
@@ -63,6 +63,27 @@ class Conv:
     def same_columns(self, other: Conv) -> bool:
         """Whether `other` reads the same im2col columns of an input as this convolution."""
         return (self.k, self.stride, self.pad) == (other.k, other.stride, other.pad)
+
+
+ZERO_RUN = 4096
+_ZEROS = np.zeros(ZERO_RUN, np.float32)  # read-only zeros for relu_, small enough to stay in cache
+_ZEROS.flags.writeable = False
+
+
+def relu_(x: np.ndarray) -> np.ndarray:
+    """ReLU in place, x returned: np.maximum(x, 0.0, out=x) to the bit (every float32 pattern checked, -0.0 and NaNs
+    included), against runs of zeros: numpy's maximum with a scalar operand has no vector loop (about 5x slower)."""
+    if x.dtype != np.float32 or not x.flags.c_contiguous or x.size < 512:  # small: the scalar's overhead is less
+        return np.maximum(x, 0.0, out=x)
+    flat = x.reshape(-1)
+    whole = len(flat) - len(flat) % ZERO_RUN
+    if whole:
+        runs = flat[:whole].reshape(-1, ZERO_RUN)
+        np.maximum(runs, _ZEROS, out=runs)
+    if whole < len(flat):
+        rest = flat[whole:]
+        np.maximum(rest, _ZEROS[: len(rest)], out=rest)
+    return x
 
 
 def padded(x: np.ndarray, pad: int, value: float) -> np.ndarray:
@@ -88,7 +109,7 @@ class BasicBlock:
         columns = self.conv1.columns(x) if shared else None
         out = self.conv2(self.conv1(x, columns))
         out += x if self.down is None else self.down(x, columns)
-        return np.maximum(out, 0.0, out=out)
+        return relu_(out)
 
 
 def max_pool(x: np.ndarray, k: int, stride: int, pad: int) -> np.ndarray:
@@ -168,8 +189,8 @@ class GRUCell:
     def __call__(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
         gi, gh = self.ih(x), self.hh(h)
         n_h = h.shape[1]
-        r = sigmoid(gi[:, :n_h] + gh[:, :n_h])
-        z = sigmoid(gi[:, n_h : 2 * n_h] + gh[:, n_h : 2 * n_h])
+        rz = sigmoid(gi[:, : 2 * n_h] + gh[:, : 2 * n_h])  # r and z in one pass: elementwise, each gate's values the same
+        r, z = rz[:, :n_h], rz[:, n_h:]
         n = np.tanh(gi[:, 2 * n_h :] + r * gh[:, 2 * n_h :])
         return (1.0 - z) * n + z * h
 

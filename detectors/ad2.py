@@ -122,12 +122,14 @@ def to_array(cameras: np.ndarray, size: tuple[int, int] | None = None) -> np.nda
     if fh * fw == 0 or fh * fw > 256 or (fh * size[0], fw * size[1]) != (h, w):
         flat = cameras.reshape(-1, h, w, 3).astype(np.float32) / np.float32(255.0)
         x = np.stack([cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in flat]).reshape(*cameras.shape[:-3], *size, 3)
-    else:  # equal blocks (1 x 1 where the size is the cameras'): their sums are exact in uint16
-        wide = cameras.astype(np.uint16)
-        parts = [wide[..., i::fh, j::fw, :] for i in range(fh) for j in range(fw)]
-        total = parts[0].copy()
-        for part in parts[1:]:
-            total += part
+    else:  # equal blocks (1 x 1 where the size is the cameras'): their sums are exact in uint16, in any order
+        rows = cameras[..., 0::fh, :, :].astype(np.uint16)  # each block's rows summed first: long contiguous runs
+        for i in range(1, fh):
+            rows += cameras[..., i::fh, :, :]
+        runs = rows.reshape(*rows.shape[:-2], size[1], fw * 3)  # then each block's columns, fw pixels in a row
+        total = runs[..., 0:3] if fw == 1 else np.add(runs[..., 0:3], runs[..., 3:6])
+        for j in range(2, fw):
+            total += runs[..., 3 * j : 3 * j + 3]
         x = total.astype(np.float32)
         x /= np.float32(255.0 * fh * fw)
     x -= np.float32(MEAN)

@@ -82,13 +82,19 @@ def overlap(height: int, width: int, side: int) -> Overlap:
 class Crop:
     """An overlap as `pair_features` reads it: the centre image's columns it spans, the remap maps for those columns
     alone, and, as flat indices into an image of those columns, its pixels inside the side image and each block's
-    (in row-major order, as a boolean mask picks them)."""
+    (in row-major order, as a boolean mask picks them). `inside` is `valid` as a mask of those columns;
+    `block_pixels` all blocks' indices one after the other, block k's at `block_ends[k - 1]:block_ends[k]`, and
+    `block_counts` their numbers of pixels."""
 
     cols: slice
     map_x: np.ndarray
     map_y: np.ndarray
     valid: np.ndarray
     blocks: tuple[np.ndarray, ...]
+    inside: np.ndarray
+    block_pixels: np.ndarray
+    block_ends: tuple[int, ...]
+    block_counts: np.ndarray
 
 
 @lru_cache(maxsize=8)
@@ -106,7 +112,10 @@ def crop(height: int, width: int, side: int) -> Crop:
         return (r + rows.start) * n + c + cols.start - lo
 
     maps = (np.ascontiguousarray(m[:, lo:hi]) for m in (o.map_x, o.map_y))
-    return Crop(slice(lo, hi), *maps, flat(slice(0, height), slice(lo, hi)), tuple(flat(rows, cols) for rows, cols in o.blocks))
+    blocks = tuple(flat(rows, cols) for rows, cols in o.blocks)
+    ends = tuple(np.cumsum([len(b) for b in blocks]).tolist())
+    counts = np.array([len(b) for b in blocks], np.float32)  # exact: far below 2**24
+    return Crop(slice(lo, hi), *maps, flat(slice(0, height), slice(lo, hi)), blocks, o.valid[:, lo:hi].copy(), np.concatenate(blocks), ends, counts)
 
 
 PER_SIDE = ("mean", *(f"block{k}" for k in range(GRID[0] * GRID[1])), "motion", "motion_other")
@@ -114,8 +123,28 @@ FEATURES = tuple(f"{side}_{name}" for side in ("left", "right") for name in PER_
 
 
 def any_channel(x: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (...,): whether any of a pixel's three channels is nonzero."""
-    return (x[..., 0] != 0) | (x[..., 1] != 0) | (x[..., 2] != 0)
+    """(..., 3) -> (...,): whether any of a pixel's three channels is nonzero (one comparison over the whole array,
+    then the channels' booleans or-ed: each channel's `!= 0` is the same)."""
+    nonzero = x if x.dtype == np.bool_ else np.not_equal(x, 0)
+    out = nonzero[..., 0] | nonzero[..., 1]
+    out |= nonzero[..., 2]
+    return out
+
+
+def block_means(values: np.ndarray, o: Crop) -> list[np.float32]:
+    """Each block's `values[block].mean()` to the bit, float32: its pixels gathered once for all blocks, each block's
+    run summed by np.add.reduce (the pairwise sum `mean` takes of a contiguous array), divided by its count."""
+    picked = values[o.block_pixels]
+    starts = (0, *o.block_ends[:-1])
+    sums = np.array([np.add.reduce(picked[a:b]) for a, b in zip(starts, o.block_ends)], np.float32)
+    return list(sums / o.block_counts)
+
+
+def share_moved(moved: np.ndarray, o: Crop) -> tuple[float, bool]:
+    """(The share of the overlap's pixels where `moved` (the crop's pixels) holds, whether it holds on any):
+    `moved.ravel()[o.valid]`'s mean and any, from a count (an exact integer, as the mean's sum of booleans)."""
+    count = int(np.count_nonzero(moved & o.inside))
+    return count / len(o.valid), count > 0
 
 
 def channel_mean(x: np.ndarray) -> np.ndarray:
@@ -138,15 +167,15 @@ def pair_features(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
     for side in SIDES:
         o = crop(h, w, side)
         now = cv2.remap(cur[side].astype(np.float32), o.map_x, o.map_y, cv2.INTER_LINEAR)
-        diff = channel_mean(np.abs(now - cur[1, :, o.cols].astype(np.float32))).ravel()
+        diff = np.subtract(now, cur[1, :, o.cols], dtype=np.float32)  # the centre's integers cast exactly, as astype
+        diff = channel_mean(np.abs(diff, out=diff)).ravel()
         out.append(diff[o.valid].mean())
-        out += [diff[block].mean() for block in o.blocks]
-        moved_centre = any_channel(cur[1, :, o.cols] != prev[1, :, o.cols]).ravel()[o.valid]
+        out += block_means(diff, o)
+        moved_centre = share_moved(any_channel(cur[1, :, o.cols] != prev[1, :, o.cols]), o)
         change = cv2.remap(np.subtract(cur[side], prev[side], dtype=np.float32), o.map_x, o.map_y, cv2.INTER_LINEAR)  # exact: integers
-        moved_side = any_channel(change).ravel()[o.valid]
-        for moved, still in ((moved_centre, moved_side), (moved_side, moved_centre)):
-            share = moved.mean()
-            out.append(share if share >= MOVED and not still.any() else 0.0)
+        moved_side = share_moved(any_channel(change), o)
+        for (share, _), (_, still) in ((moved_centre, moved_side), (moved_side, moved_centre)):
+            out.append(share if share >= MOVED and not still else 0.0)
     return np.array(out, np.float64)
 
 

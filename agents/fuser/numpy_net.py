@@ -10,7 +10,7 @@ import numpy as np
 
 from agents.fuser.model import DENSITY, MEAS_USED, N_WAYPOINTS, WP_SCALE, FuserNet
 from agents.labels import N_PATH
-from core.numpy_nn import Conv, GRUCell, Linear, block_mean, linear
+from core.numpy_nn import Conv, GRUCell, Linear, block_mean, linear, relu_
 
 
 class NumpyFuserNet:
@@ -36,7 +36,7 @@ class NumpyFuserNet:
         """The camera encoder: (N, H, W, 3) channels-last normalised images -> (N, F) features."""
         for conv in self.cam:
             x = conv(x)
-        return np.maximum(self.cam_fc(block_mean(x, self.cam_pool).transpose(0, 3, 1, 2).reshape(len(x), -1)), 0.0)
+        return relu_(self.cam_fc(block_mean(x, self.cam_pool).transpose(0, 3, 1, 2).reshape(len(x), -1)))
 
     def __call__(self, cams: np.ndarray, bev: np.ndarray, meas: np.ndarray) -> dict[str, np.ndarray]:
         """cams (B, 3 views, 3, H, W), bev (B, 2, 64, 64), meas (B, 8), as FuserNet.forward takes them."""
@@ -45,11 +45,11 @@ class NumpyFuserNet:
         y = bev.transpose(0, 2, 3, 1)
         for conv in self.bev:
             y = conv(y)
-        f_bev = np.maximum(self.bev_fc(y.transpose(0, 3, 1, 2).reshape(b, -1)), 0.0)
-        f_meas = np.maximum(self.meas(meas * self.meas_used), 0.0)
+        f_bev = relu_(self.bev_fc(y.transpose(0, 3, 1, 2).reshape(b, -1)))
+        f_meas = relu_(self.meas(meas * self.meas_used))
         h = np.concatenate([f_cam, f_bev, f_meas], axis=1)
         for layer in self.fuse:
-            h = np.maximum(layer(h), 0.0)
+            h = relu_(layer(h))
         target = meas[:, 1:3]
         res = {"waypoints": _decode(self.gru, self.delta, h, target, N_WAYPOINTS), "path": _decode(self.path_gru, self.path_delta, h, target, N_PATH)}
         if self.extra_heads:
