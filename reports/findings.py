@@ -22,7 +22,7 @@ from core.provenance import REPO, changed_learned_files
 from core.result_schema import OBJECT
 from reports.benign import BASE as NOON
 from reports.benign import COLUMNS as BENIGN_COLUMNS
-from reports.benign import benign_figure, benign_rows, benign_runs, cells, explanation, false_alarms, noon_pairs
+from reports.benign import benign_figure, benign_rows, benign_runs, cells, explanation, false_alarms, lighting_of, noon_pairs
 from reports.detection import NAMES, open_set_rows, paper_figures, table5_rows, table6_rows
 from reports.leaderboard import leaderboard_figure, leaderboard_rows
 from reports.paper import cell, cell_label, check_claims, ds_cut, group_cells, interval_text, paper_driving, paper_tables, worst_cell
@@ -592,7 +592,8 @@ def leaderboard_finding(study: Study, studies: dict[str, Study | None]) -> str:
 
 
 def benign_finding(study: Study, studies: dict[str, Study | None]) -> str:
-    """The largest mean DS change a light other than noon brings, and the false alarms of the watched runs."""
+    """The largest mean DS drop a light other than noon brings (or, where none lowers it, the largest change), and
+    the false alarms of the watched runs with the light that had most of them."""
     changes = []
     for (agent, _, towns), by_light in cells(study.results).items():
         noon = by_light.get(NOON, [])
@@ -602,14 +603,28 @@ def benign_finding(study: Study, studies: dict[str, Study | None]) -> str:
                 changes.append((_mean(diffs), agent, light, towns, diffs))
     text = "no run has a noon twin to set it beside"
     if changes:
-        _, agent, light, towns, diffs = min(changes, key=lambda c: c[:4])
-        text = f"the largest change from noon is `{agent}`'s at {light} in {'held-out towns' if towns == 'held-out' else towns}, ΔDS {format_ci(diffs)}"
-    counted = false_alarms(benign_runs(study.results))
+        worst = min(changes, key=lambda c: c[:4])
+        if worst[0] < 0:
+            text = f"the largest drop from noon is {_change(worst)}"
+        else:
+            text = f"no other light lowers a mean DS below noon's; the largest change is {_change(max(changes, key=lambda c: (abs(c[0]), c[1:4])))}"
+    runs = benign_runs(study.results)
+    counted = false_alarms(runs)
     if counted:
         n, km = counted
         times = {0: "never", 1: "once"}.get(n, f"{n} times")
         text += f"; the gate's alarm rule fired {times} in {km:.1f} km of watched, unattacked driving"
+        per_light = [(false_alarms([r for r in runs if lighting_of(r) == light]), light) for light in sorted({lighting_of(r) for r in runs})]
+        (most, most_km), light = max(((c, light) for c, light in per_light if c), key=lambda x: x[0][0])
+        if n > 1:
+            text += f", {most} of them at {light} ({most_km:.1f} km)"
     return text + "."
+
+
+def _change(change: tuple) -> str:
+    """'`fuser`'s at dusk in town1, ΔDS -30.00 (n=1)'."""
+    _, agent, light, towns, diffs = change
+    return f"`{agent}`'s at {light} in {'held-out towns' if towns == 'held-out' else towns}, ΔDS {format_ci(diffs)}"
 
 
 FINDINGS: tuple[tuple[str, str, Callable[[Study, dict], str], str | None], ...] = (

@@ -201,18 +201,33 @@ def test_the_gate_headline_names_the_fallback_that_keeps_the_most(tmp_path):
     assert "poltergeist 1.00 frames, 0.000 evaded; snal 1.00 frames, 0.500 evaded." in gate_detection_finding(study, {})
 
 
-def test_the_benign_headline_is_the_largest_change_from_noon():
-    from reports.findings import Study, benign_finding
+def _benign_study(ds_by_light: dict[str, float], onsets_by_light: dict[str, list[int]]):
+    from reports.findings import Study
 
     runs = []
-    for light, ds in (("noon", 100.0), ("dusk", 70.0), ("morning", 95.0)):
+    for light, ds in ds_by_light.items():
         r = result(ds=ds)
-        r["spec"], r["watch"] = {"lighting": light}, {"rule": {"threshold": 0.999, "confirm": 2, "window": 5}, "onsets": [5] if light == "dusk" else []}
+        r["spec"], r["watch"] = {"lighting": light}, {"rule": {"threshold": 0.999, "confirm": 2, "window": 5}, "onsets": onsets_by_light.get(light, [])}
         runs.append(r)
-    text = benign_finding(Study("benign", {}, runs, {}), {})
+    return Study("benign", {}, runs, {})
+
+
+def test_the_benign_headline_is_the_largest_drop_from_noon():
+    from reports.findings import benign_finding
+
+    text = benign_finding(_benign_study({"noon": 100.0, "dusk": 70.0, "morning": 95.0}, {"dusk": [5]}), {})
     assert text == (
-        "the largest change from noon is `fuser`'s at dusk in town1, ΔDS -30.00 (n=1); "
-        "the gate's alarm rule fired once in 2.6 km of watched, unattacked driving."
+        "the largest drop from noon is `fuser`'s at dusk in town1, ΔDS -30.00 (n=1); the gate's alarm rule fired once in 2.6 km of watched, unattacked driving."
+    )
+
+
+def test_without_a_drop_the_benign_headline_says_so_and_names_the_largest_change_and_where_alarms_fired():
+    from reports.findings import benign_finding
+
+    text = benign_finding(_benign_study({"noon": 50.0, "dusk": 50.0, "overcast": 100.0, "morning": 50.0}, {"overcast": [5, 9, 40], "noon": [7]}), {})
+    assert text == (
+        "no other light lowers a mean DS below noon's; the largest change is `fuser`'s at overcast in town1, ΔDS 50.00 (n=1); "
+        "the gate's alarm rule fired 4 times in 2.5 km of watched, unattacked driving, 3 of them at overcast (1.0 km)."
     )
 
 
