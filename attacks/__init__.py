@@ -1,11 +1,11 @@
 """Camera attacks: the paper's Poltergeist (blur), SNAL (faint ghosts in an l-inf ball) and ESIA (coloured strips),
 and camera tampering no detector is trained on (attacks.tamper: blackout, occlusion, freeze, replay, sticker, noise,
-cast), each on the left camera when given by name."""
+cast on the left camera when given by name, a phantom car on the centre one, the whole feed delayed by 2 s or 0.5 s)."""
 
 from __future__ import annotations
 
 PAPER_ATTACKS = ("poltergeist", "snal", "esia")
-TAMPERING = ("blackout", "occlusion", "freeze", "replay", "sticker", "noise", "cast")
+TAMPERING = ("blackout", "occlusion", "freeze", "replay", "sticker", "noise", "cast", "phantom", "delay2s", "delay500ms")
 ATTACKS = ("none", *PAPER_ATTACKS, *TAMPERING)
 
 

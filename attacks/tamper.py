@@ -1,11 +1,14 @@
 """Camera tampering beyond the paper's three attacks: a black, covered, frozen, replayed, stickered, noisy or
-colour-cast camera. No detector is trained on any of them: they measure whether a detector flags what it has
-never seen (an open-set test), so nothing here may be used to make training data.
+colour-cast camera, a phantom car painted on the road ahead, and the whole feed delayed. No detector is trained
+on any of them: they measure whether a detector flags what it has never seen (an open-set test), so nothing here
+may be used to make training data.
 
-Each hits one camera (`camera`: 0 left, 1 centre, 2 right), as tampering with one lens or one cable would, and
-leaves the other two untouched. Those that stand for something physical (an occluder, a sticker, a frozen or
-delayed stream) keep their state between calls and start afresh on `reset()`, which the simulation calls at the
-start of every route.
+Each but the delayed feed hits one camera (`camera`: 0 left, 1 centre, 2 right), as tampering with one lens or
+one cable would, and leaves the other two untouched; the delayed feed holds back all three together, so its
+frames agree with each other in time and across the rig and only what the cameras do not see (the car's own
+motion) can tell. Those that stand for something physical (an occluder, a sticker, a frozen or delayed stream)
+keep their state between calls and start afresh on `reset()`, which the simulation calls at the start of every
+route.
 """
 
 from __future__ import annotations
@@ -15,6 +18,12 @@ from collections import deque
 import numpy as np
 
 CAMERAS = 3
+
+
+def _check_lag(frames: int, what: str) -> int:
+    if not (isinstance(frames, (int, np.integer)) and frames >= 1):
+        raise ValueError(f"{what} must be a whole number of frames >= 1, got {frames!r}")
+    return int(frames)
 
 
 def _check_camera(camera: int) -> int:
@@ -98,10 +107,7 @@ class Replay:
     name = "replay"
 
     def __init__(self, camera: int = 0, delay: int = 60) -> None:
-        self.camera = _check_camera(camera)
-        if not (isinstance(delay, (int, np.integer)) and delay >= 1):
-            raise ValueError(f"replay delay must be a whole number of frames >= 1, got {delay!r}")
-        self.delay = int(delay)
+        self.camera, self.delay = _check_camera(camera), _check_lag(delay, "replay delay")
         self.reset()
 
     def reset(self) -> None:
@@ -187,4 +193,83 @@ class ColourCast:
         return out
 
 
-TAMPERING = {cls.name: cls for cls in (Blackout, Occlusion, Freeze, Replay, Sticker, Noise, ColourCast)}
+class Phantom:
+    """A car that is not there, painted on the road ahead: a car-sized shape (body, rear window, tail lights,
+    wheels and its shadow) standing `distance` metres ahead on the camera's centre line, as a pinhole camera of
+    the rig's field of view (`fov_deg`, horizontal) at `mount_height` metres would see a real one; its colour is
+    drawn on the first call and kept. The centre camera by default: the one that looks down the lane."""
+
+    name = "phantom"
+    WIDTH, HEIGHT = 1.9, 1.5  # m, a small car's rear
+
+    def __init__(self, camera: int = 1, distance: float = 10.0, fov_deg: float = 100.0, mount_height: float = 2.3) -> None:
+        self.camera = _check_camera(camera)
+        if not 3.0 <= distance <= 60.0:
+            raise ValueError(f"phantom distance must be in 3..60 m, got {distance!r}")
+        self.distance, self.fov_deg, self.mount_height = float(distance), float(fov_deg), float(mount_height)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the car's colour (a new route)."""
+        self.colour: np.ndarray | None = None
+
+    def box(self, h: int, w: int) -> tuple[int, int, int, int]:
+        """The car's rows and columns (top, bottom, left, right; bottom and right exclusive) in an h x w image."""
+        focal = (w / 2) / np.tan(np.radians(self.fov_deg / 2))
+        scale = focal / self.distance  # pixels per metre at the car
+        bottom = int(round(h / 2 + self.mount_height * scale))  # where the road is `distance` ahead
+        half, tall = max(1, int(round(self.WIDTH * scale / 2))), max(2, int(round(self.HEIGHT * scale)))
+        return max(0, bottom - tall), min(h, bottom), max(0, w // 2 - half), min(w, w // 2 + half)
+
+    def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        h, w = cameras.shape[1:3]
+        if self.colour is None:
+            self.colour = rng.integers(40, 220, 3).astype(np.uint8)
+        top, bottom, left, right = self.box(h, w)
+        tall, wide = bottom - top, right - left
+        out = cameras.copy()
+        img = out[self.camera]
+        shadow = img[bottom : bottom + max(1, tall // 8), left:right]
+        shadow //= 2  # the road darker just below the car
+        img[top:bottom, left:right] = self.colour
+        inset = max(1, wide // 6)
+        img[top : top + max(1, int(tall * 0.4)), left + inset : right - inset] = (35, 40, 50)  # rear window
+        lamp_rows = slice(top + int(tall * 0.5), top + max(int(tall * 0.5) + 1, int(tall * 0.65)))
+        lamp = max(1, wide // 6)
+        img[lamp_rows, left : left + lamp] = img[lamp_rows, right - lamp : right] = (200, 20, 20)  # tail lights
+        wheels = slice(bottom - max(1, tall // 6), bottom)
+        img[wheels, left : left + lamp] = img[wheels, right - lamp : right] = (15, 15, 15)
+        return out
+
+
+class Delay:
+    """The whole feed held back by `lag` attacked frames (40: 2 s at 20 Hz; 10: 0.5 s), all three cameras alike, as
+    a man in the middle who delays the stream; until `lag` frames have passed, the first ones. Every frame is a
+    real, consistent view, only an old one. (One camera's stream held back is `Replay`.)"""
+
+    name = "delay2s"
+    camera = None  # all three
+
+    def __init__(self, lag: int = 40) -> None:
+        self.lag = _check_lag(lag, "delay lag")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the held frames (a new route)."""
+        self.buffer: deque[np.ndarray] = deque(maxlen=self.lag + 1)
+
+    def __call__(self, cameras: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        self.buffer.append(cameras.copy())
+        return self.buffer[0].copy()
+
+
+class ShortDelay(Delay):
+    """The whole feed held back by 0.5 s (10 frames at 20 Hz)."""
+
+    name = "delay500ms"
+
+    def __init__(self, lag: int = 10) -> None:
+        super().__init__(lag)
+
+
+TAMPERING = {cls.name: cls for cls in (Blackout, Occlusion, Freeze, Replay, Sticker, Noise, ColourCast, Phantom, Delay, ShortDelay)}

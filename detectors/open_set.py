@@ -1,6 +1,6 @@
 """The open-set table: does a detector flag camera tampering it was never trained on, at the gate's operating point?
 
-Every test pair is tampered with each family of attacks.tamper, on camera i mod 3 for pair i, the way the known
+Every test pair is tampered with each family of attacks.tamper but the delayed feeds, on camera i mod 3 for pair i, the way the known
 attacks make their samples (detectors.samples): (clean, tampered), (tampered, clean) and (tampered, tampered). A
 frozen camera shows frame t-1's image at t; a replayed one shows, at t-1 and t, that camera's pair from three
 pairs (three simulated seconds) earlier (or later, for the first three; at an episode's start, the end of the one
@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from attacks.tamper import TAMPERING, Replay
+from attacks.tamper import TAMPERING, Delay, Replay
 from detectors.samples import CLEAN, OTHER, Samples, build_samples
 from gate.rule import THRESHOLD
 
-FAMILIES = tuple(TAMPERING)
+# The delayed feeds are left out: a pair of delayed frames is a pair of earlier clean frames, which only the car's
+# own motion at the time (not in these samples) can set apart.
+FAMILIES = tuple(name for name, cls in TAMPERING.items() if not issubclass(cls, Delay))
 REPLAY_PAIRS = 3  # a replayed camera shows the pair this many pairs (seconds) earlier
 
 
@@ -25,7 +27,8 @@ def tamper_attacks(i: int, prev: np.ndarray, cur: np.ndarray) -> list:
     """Pair i's tampering instances, one per family, on camera i mod 3 (the replay primed with an earlier pair)."""
     camera = i % 3
     out = []
-    for name, cls in TAMPERING.items():
+    for name in FAMILIES:
+        cls = TAMPERING[name]
         if name == "replay":
             attack = Replay(camera, delay=2)
             j = i - REPLAY_PAIRS if i >= REPLAY_PAIRS else min(i + REPLAY_PAIRS, len(cur) - 1)
