@@ -22,9 +22,11 @@ from dataclasses import replace
 import numpy as np
 
 from agents.lidar import LidarDriver
+from gate.challenge import ChallengeCheck, undo_gain
 from gate.fallback import COMFORT_DECEL, Brake
 from gate.rule import CONFIRM, THRESHOLD, WINDOW, AlarmRule
 from gate.stop_zones import no_stop_zones
+from sim.challenge import ExposureChallenge
 from sim.contracts import Control, GateReport, GateStep, Observation
 from sim.faults import call_plugin, checked_scores
 
@@ -50,6 +52,7 @@ class GatedAgent:
         window: int = WINDOW,
         release: int = RELEASE,
         hold_frames: int = HOLD_FRAMES,
+        challenge: ExposureChallenge | None = None,
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; valid: {', '.join(FALLBACKS)}")
@@ -61,6 +64,7 @@ class GatedAgent:
         self.name = f"{getattr(agent, 'name', type(agent).__name__)}+{getattr(detector, 'name', type(detector).__name__)}+{fallback}"
         self.privileged = bool(getattr(agent, "privileged", False))
         self.brake, self.driver = Brake(), LidarDriver()
+        self.check = None if challenge is None else ChallengeCheck(challenge)  # the camera challenge, when the run has one
         self.zones: list[tuple[float, float]] = []
         self.has_route = False  # reset() hands the route plan; without one (unit tests) the fallback is the stop in lane
         self.reset_state()
@@ -72,14 +76,22 @@ class GatedAgent:
 
     def settings(self) -> dict:
         """The gate's rule, as result.json records it."""
-        return {**self.rule.record(), "release": self.release, "hold_frames": self.hold_frames}
+        out = {**self.rule.record(), "release": self.release, "hold_frames": self.hold_frames}
+        return out if self.check is None else {**out, "challenge": self.check.challenge.delta}
 
     def last_step(self) -> GateStep:
         """What the gate made of the frame it just answered (sim.contracts.Gate)."""
         fallback = None
         if self.in_fallback:
             fallback = ("lidar" if self.driving_on else "brake") if self.braking else "hold (frame dropped)"
-        return GateStep(scores=self.scores, alarmed=self.alarmed, in_fallback=self.in_fallback, fallback=fallback, stopping=self.braking)
+        return GateStep(
+            scores=self.scores,
+            alarmed=self.alarmed,
+            in_fallback=self.in_fallback,
+            fallback=fallback,
+            stopping=self.braking,
+            challenge_failed=self.challenge_failed,
+        )
 
     def report(self) -> GateReport:
         """What result.json records of the gate after a run (sim.contracts.Gate)."""
@@ -93,7 +105,9 @@ class GatedAgent:
         )
 
     def reset_state(self) -> None:
-        self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = False
+        self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = self.challenge_failed = False
+        if self.check is not None:
+            self.check.reset()
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
         self.stream = self.rule.stream()  # the rule over the frames of this route
         self.last_clean: Observation | None = None
@@ -116,7 +130,8 @@ class GatedAgent:
         t0 = time.perf_counter()
         self.scores = checked_scores(call_plugin("detector", self.detector.observe, obs))  # a fault is the detector's, not the agent's
         self.detector_seconds += time.perf_counter() - t0
-        self.suspect, self.alarmed = self.stream.push(1.0 - float(self.scores[0]))  # the attack probability, 1 - P(benign)
+        attack_p = 1.0 if self.challenge_failed else 1.0 - float(self.scores[0])  # the attack probability, 1 - P(benign)
+        self.suspect, self.alarmed = self.stream.push(attack_p)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
         self.quiet = 0 if self.alarmed else self.quiet + 1
         if not self.suspect:
@@ -140,7 +155,16 @@ class GatedAgent:
         else:
             self.brake.take_over(getattr(self.agent, "plan", None), obs.compass)
 
+    def answer_challenge(self, obs: Observation) -> Observation:
+        """With a camera challenge: check the frame honours it (`challenge_failed`) and divide its gain out, so the
+        detector and the agent see the frame as the camera would unchallenged; without one, the frame as it is."""
+        if self.check is None:
+            return obs
+        self.challenge_failed = self.check.observe(obs.frame, obs.cameras)
+        return replace(obs, cameras=undo_gain(obs.cameras, self.check.challenge.gain(obs.frame)))
+
     def act(self, obs: Observation, *world) -> Control:
+        obs = self.answer_challenge(obs)
         self.judge(obs)
         self.in_fallback = self.braking or (self.mode == "hold" and self.suspect)
         if self.braking:

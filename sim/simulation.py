@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.challenge import ExposureChallenge
 from sim.collision import STATIC_ID, StaticWorld
 from sim.contracts import Attack, Control, Observation, Schedule, WorldView
 from sim.criteria import Tick
@@ -42,6 +43,7 @@ class SimConfig:
     blank_cameras: bool = False  # replace every camera image by mid-grey (does the agent use its cameras?)
     attack: Attack | None = None  # applied to the cameras only
     schedule: Schedule = Schedule()
+    challenge: ExposureChallenge | None = None  # the gate's per-frame exposure pattern (sim.challenge); None: a fixed exposure
 
 
 @dataclass
@@ -162,7 +164,8 @@ class Simulation:
             cams = np.full((3, self.cfg.camera.height, self.cfg.camera.width, 3), 128, np.uint8)
         else:
             cam = self.cfg.camera
-            cams = sensor_effects(self.cameras.render(e.x, e.y, e.yaw), cam.exposure, cam.noise, self.sensor_rng)
+            exposure = cam.exposure if self.cfg.challenge is None else cam.exposure * self.cfg.challenge.gain(self.frame)
+            cams = sensor_effects(self.cameras.render(e.x, e.y, e.yaw), exposure, cam.noise, self.sensor_rng)
         t1 = time.perf_counter()
         hit = self.cfg.attack is not None and self.cfg.schedule.attacked(self.frame)
         if hit:  # a user attack's fault, or output that breaks the contract, is a PluginFault("attack")

@@ -19,6 +19,7 @@ from attacks.snal import EPSILONS
 from core.cli import UsageError
 from core.plugins import PluginLoadError, instantiate, load_plugin_class
 from gate.gate import FALLBACKS
+from sim.challenge import MAX_DELTA, ExposureChallenge
 from sim.contracts import Attack, Schedule
 from sim.sensors import CameraConfig
 from sim.simulation import TRAFFIC_PRESETS, SimConfig
@@ -116,6 +117,14 @@ class RunSpec:
         choices=FALLBACK_MODES,
         env=False,
     )
+    challenge: float = option(
+        0.0,
+        f"with a --fallback: vary the cameras' exposure by up to this share every frame, in a pattern from the seed, and "
+        f"check each frame honours it (a delayed, replayed or frozen feed does not); 0: off, at most {MAX_DELTA:g}",
+        env=False,
+        grid=True,
+        later=True,
+    )
     agent_timeout: float = option(0.0, "seconds one act() may take; past it the route ends as agent_timeout (0: no limit)", env=False)
 
     @classmethod
@@ -207,6 +216,10 @@ class RunSpec:
             raise UsageError(f"unknown fallback {self.fallback!r}; valid: {', '.join(FALLBACK_MODES)}")
         if self.fallback != "none" and self.detector == "none":
             raise UsageError("--fallback needs a --detector to gate it (e.g. --detector ad2)")
+        if not (math.isfinite(self.challenge) and 0 <= self.challenge <= MAX_DELTA):
+            raise UsageError(f"--challenge must be an exposure swing from 0 (off) to {MAX_DELTA:g}, got {self.challenge}")
+        if self.challenge > 0 and self.fallback == "none":
+            raise UsageError("--challenge is the gate's: it needs a --fallback (and a --detector)")
 
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""
@@ -221,8 +234,17 @@ class RunSpec:
             noise=float(self.camera_noise),
         )
         return SimConfig(
-            camera=camera, traffic=self.traffic, blank_cameras=self.blank_cameras, attack=attack, schedule=Schedule(self.interval, self.attack_start)
+            camera=camera,
+            traffic=self.traffic,
+            blank_cameras=self.blank_cameras,
+            attack=attack,
+            schedule=Schedule(self.interval, self.attack_start),
+            challenge=self.exposure_challenge(),
         )
+
+    def exposure_challenge(self) -> ExposureChallenge | None:
+        """The run's camera challenge (the same gains for the cameras and the gate), or None when it is off."""
+        return ExposureChallenge(self.seed, self.challenge) if self.challenge > 0 else None
 
     def make_agent(self):
         """Instantiate the spec's agent (agents.registry.AgentLoadError on failure); with a fallback, the agent
@@ -236,7 +258,7 @@ class RunSpec:
         from detectors import make_detector
         from gate.gate import GatedAgent
 
-        return GatedAgent(agent, make_detector(self.detector), self.fallback)
+        return GatedAgent(agent, make_detector(self.detector), self.fallback, challenge=self.exposure_challenge())
 
     def make_detector(self):
         """Instantiate the spec's detector that only watches, or None: none given, or the gate runs it

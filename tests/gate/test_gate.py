@@ -234,3 +234,21 @@ def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
     assert np.abs(t["lane_deviation"][t["frame"] >= 200]).max() < 0.6  # in its lane
     assert not any(r["infractions"].values())
     assert "detector" in r["ms_per_stage"]
+
+
+def test_the_gate_alarms_on_a_camera_that_fails_the_challenge_and_shows_the_agent_the_frame_without_the_gain():
+    from sim.challenge import ExposureChallenge
+
+    challenge, base = ExposureChallenge(5, 0.04), np.random.default_rng(0).uniform(40, 200, (3, 8, 8, 3)).astype(np.float32)
+    live = [np.clip(np.rint(base * np.float32(challenge.gain(t))), 0, 255).astype(np.uint8) for t in range(80)]
+    gate = GatedAgent(Driver(), Alarms([]), "brake", challenge=challenge)
+    driver = gate.agent
+    gate.reset(None, np.random.default_rng(0))
+    steps = []
+    for t, cams in enumerate(live[:40] + [live[39]] * 40):  # the feed frozen from frame 40
+        gate.act(obs(t, cameras=cams))
+        steps.append(gate.last_step())
+    assert not any(s.alarmed or s.challenge_failed for s in steps[:40])
+    assert any(s.challenge_failed for s in steps[40:]) and all(s.in_fallback for s in steps[50:])
+    assert all(abs(seen - round(float(base[0, 0, 0, 0]))) <= 1 for seen in driver.seen[:40])  # the gain divided out
+    assert gate.settings()["challenge"] == 0.04 and "challenge" not in GatedAgent(Driver(), Alarms([]), "brake").settings()

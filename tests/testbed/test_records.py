@@ -56,9 +56,9 @@ def test_every_published_record_passes_validation():
 def test_a_record_from_before_the_camera_options_runs_with_their_defaults():
     record = base()
     for key in RunSpec.options("later"):
-        del record["spec"][key]
+        record["spec"].pop(key, None)
     spec = check_record(record).spec
-    assert (spec.lighting, spec.exposure, spec.camera_noise) == (RunSpec.lighting, RunSpec.exposure, RunSpec.camera_noise)
+    assert (spec.lighting, spec.exposure, spec.camera_noise, spec.challenge) == (RunSpec.lighting, RunSpec.exposure, RunSpec.camera_noise, 0.0)
 
 
 @pytest.mark.parametrize("kind", ["agent", "attack", "detector"])

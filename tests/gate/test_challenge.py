@@ -1,0 +1,52 @@
+"""The camera challenge: the gains the camera and the gate share, the check that a live feed passes and a delayed or
+frozen one fails, and the frame with its gain divided out (the gate's use of it: tests/gate/test_gate.py)."""
+
+import numpy as np
+import pytest
+
+from gate.challenge import ChallengeCheck, undo_gain
+from sim.challenge import LEVELS, ExposureChallenge
+
+
+def scene(n: int, seed: int = 0) -> list[np.ndarray]:
+    """n frames of a scene drifting a pixel a frame past the cameras, (3, 24, 40, 3) float32 grey levels: smooth
+    shading with fine texture, whose mean brightness changes by a fraction of a per cent from frame to frame."""
+    rng = np.random.default_rng(seed)
+    columns = np.arange(40 + n, dtype=np.float32)
+    shading = 110 + 40 * np.sin(columns / 23.0)[None, None, :, None] + rng.uniform(-15, 15, (3, 24, 40 + n, 3))
+    return [shading[:, :, t : t + 40].astype(np.float32) for t in range(n)]
+
+
+def challenged(frames: list[np.ndarray], challenge: ExposureChallenge) -> list[np.ndarray]:
+    """The frames as the challenged camera delivers them: each frame's gain applied, rounded to uint8."""
+    return [np.clip(np.rint(f * np.float32(challenge.gain(t))), 0, 255).astype(np.uint8) for t, f in enumerate(frames)]
+
+
+def test_the_gains_come_from_the_seed_and_never_repeat_a_level():
+    a, b, c = ExposureChallenge(3, 0.04), ExposureChallenge(3, 0.04), ExposureChallenge(4, 0.04)
+    gains = [a.gain(t) for t in range(200)]
+    assert gains == [b.gain(t) for t in range(200)] and gains != [c.gain(t) for t in range(200)]
+    assert all(g != h for g, h in zip(gains, gains[1:]))  # every frame moves against the one before
+    assert {round((g - 1) / 0.04, 6) for g in gains} == {round(v, 6) for v in LEVELS}
+    assert a.gain(17) == gains[17]  # asked again, the same
+    with pytest.raises(ValueError, match="swing"):
+        ExposureChallenge(0, 0.5)
+
+
+def test_a_live_feed_passes_and_a_delayed_or_frozen_one_fails():
+    challenge = ExposureChallenge(1, 0.04)
+    live = challenged(scene(120), challenge)
+    feeds = {"live": live, "delayed": live[:1] * 10 + live[:-10], "frozen": [live[0]] * len(live)}
+    flagged = {}
+    for name, feed in feeds.items():
+        check = ChallengeCheck(challenge)
+        flagged[name] = [check.observe(t, f) for t, f in enumerate(feed)]
+    assert not any(flagged["live"])
+    assert np.mean(flagged["delayed"][20:]) >= 0.9 and np.mean(flagged["frozen"][20:]) >= 0.9
+
+
+def test_undoing_the_gain_gives_back_the_frame_within_a_grey_level():
+    challenge = ExposureChallenge(2, 0.1)
+    frames = scene(5)
+    for t, (f, c) in enumerate(zip(frames, challenged(frames, challenge))):
+        assert np.abs(undo_gain(c, challenge.gain(t)).astype(int) - np.rint(f)).max() <= 1
