@@ -15,14 +15,15 @@ import numpy as np
 LEVELS = (-1.0, -1.0 / 3.0, 1.0 / 3.0, 1.0)
 CHALLENGE_STREAM = 0xC4A  # the challenge's generator is default_rng([seed, CHALLENGE_STREAM])
 MAX_DELTA = 0.1  # a larger swing than 10 % would be a visible flicker
+MIN_DELTA = 0.02  # below it the step from frame to frame rounds to no grey level at all for most pixels
 
 
 class ExposureChallenge:
     """The per-frame exposure gains of one run: `gain(frame)`, the same for the camera and for the gate."""
 
     def __init__(self, seed: int, delta: float) -> None:
-        if not 0.0 < delta <= MAX_DELTA:
-            raise ValueError(f"the challenge's exposure swing must be in (0, {MAX_DELTA:g}], got {delta!r}")
+        if not MIN_DELTA <= delta <= MAX_DELTA:
+            raise ValueError(f"the challenge's exposure swing must be in [{MIN_DELTA:g}, {MAX_DELTA:g}], got {delta!r}")
         self.seed, self.delta = int(seed), float(delta)
         self._rng = np.random.default_rng([self.seed, CHALLENGE_STREAM])
         self._levels: list[int] = []

@@ -329,7 +329,7 @@ class Drive:
             label = 1 + int(np.argmax(scores[1:]))
         self.alarm_labels.append(label)
         self.alarm_flags.append(alarmed)
-        self.attack_p.append(1.0 - float(scores[0]))
+        self.attack_p.append(1.0 if challenge_failed else 1.0 - float(scores[0]))  # what the gate's rule read
         if alarmed:
             name = "challenge" if challenge_failed else DETECTOR_LABELS[label]
             self.alarms.append({"frame": frame, "label": name, "score": round(float(scores[label]), 4)})

@@ -19,7 +19,7 @@ from attacks.snal import EPSILONS
 from core.cli import UsageError
 from core.plugins import PluginLoadError, instantiate, load_plugin_class
 from gate.gate import FALLBACKS
-from sim.challenge import MAX_DELTA, ExposureChallenge
+from sim.challenge import MAX_DELTA, MIN_DELTA, ExposureChallenge
 from sim.contracts import Attack, Schedule
 from sim.sensors import CameraConfig
 from sim.simulation import TRAFFIC_PRESETS, SimConfig
@@ -120,7 +120,7 @@ class RunSpec:
     challenge: float = option(
         0.0,
         f"with a --fallback: vary the cameras' exposure by up to this share every frame, in a pattern from the seed, and "
-        f"check each frame honours it (a delayed, replayed or frozen feed does not); 0: off, at most {MAX_DELTA:g}",
+        f"check each frame honours it (a delayed, replayed or frozen feed does not); 0: off, else {MIN_DELTA:g} to {MAX_DELTA:g}",
         env=False,
         grid=True,
         later=True,
@@ -220,6 +220,12 @@ class RunSpec:
             raise UsageError(f"--challenge must be an exposure swing from 0 (off) to {MAX_DELTA:g}, got {self.challenge}")
         if self.challenge > 0 and self.fallback == "none":
             raise UsageError("--challenge is the gate's: it needs a --fallback (and a --detector)")
+        if self.challenge > 0 and self.challenge < MIN_DELTA:
+            raise UsageError(
+                f"--challenge below {MIN_DELTA:g} moves most pixels by less than a grey level, so a live camera could not answer it; got {self.challenge}"
+            )
+        if self.challenge > 0 and self.blank_cameras:
+            raise UsageError("--challenge with --blank-cameras: a blank frame carries no exposure to check")
 
     def sim_config(self) -> SimConfig:
         """The simulation settings of the spec, with its attack built (ValueError on a bad attack)."""

@@ -134,6 +134,8 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append(f"{spec.width}x{spec.height}")
     if spec.blank_cameras:
         parts.append("blank")
+    if spec.challenge:
+        parts.append(f"challenge{spec.challenge:g}")
     return "_".join(parts) + f"_s{spec.seed}"
 
 

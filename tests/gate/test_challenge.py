@@ -50,3 +50,45 @@ def test_undoing_the_gain_gives_back_the_frame_within_a_grey_level():
     frames = scene(5)
     for t, (f, c) in enumerate(zip(frames, challenged(frames, challenge))):
         assert np.abs(undo_gain(c, challenge.gain(t)).astype(int) - np.rint(f)).max() <= 1
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"challenge": 0.04}, "needs a --fallback"),
+        ({"challenge": 0.01, "detector": "ad2", "fallback": "brake"}, "below 0.02"),
+        ({"challenge": 0.2, "detector": "ad2", "fallback": "brake"}, "0 \\(off\\) to 0.1"),
+        ({"challenge": 0.04, "detector": "ad2", "fallback": "brake", "blank_cameras": True}, "blank frame"),
+    ],
+)
+def test_a_challenge_the_cameras_could_not_answer_is_refused(options, message):
+    from core.cli import UsageError
+    from testbed.runspec import RunSpec
+
+    with pytest.raises(UsageError, match=message):
+        RunSpec(**options).check()
+
+
+def test_a_challenged_run_has_its_own_folder_name():
+    from testbed.runspec import RunSpec
+    from testbed.sweep import run_name
+
+    plain = RunSpec(agent="fuser", detector="ad2", fallback="lidar", attack="delay2s")
+    assert run_name(plain) != run_name(RunSpec(**{**vars(plain), "challenge": 0.04}))
+    assert run_name(RunSpec(**{**vars(plain), "challenge": 0.04})).endswith("_challenge0.04_s0")
+
+
+@pytest.mark.slow
+def test_in_closed_loop_the_cameras_answer_the_gates_challenge_and_a_frozen_one_does_not():
+    """The simulation's cameras and the gate use the same gains frame by frame: unattacked, no frame fails; a camera
+    frozen from frame 30 fails the challenge within 10 frames."""
+    from sim.runner import run_route
+    from testbed.runspec import RunSpec
+
+    runs = {}
+    for attack in ("none", "freeze"):
+        spec = RunSpec(agent="expert", route="town1/smoke", traffic="light", detector="ad2", fallback="brake", challenge=0.04, attack=attack, attack_start=30)
+        runs[attack] = run_route(spec.make_agent(), spec.routes()[0], 0, config=spec.sim_config(), progress=False, max_frames=60).result
+    assert not any(a["label"] == "challenge" for a in runs["none"]["alarms"])
+    first = min(a["frame"] for a in runs["freeze"]["alarms"] if a["label"] == "challenge")
+    assert 30 <= first <= 40, runs["freeze"]["alarms"]
