@@ -45,13 +45,20 @@ def _light_on_route(route0, town1):
     raise AssertionError("route0 has no signal")
 
 
-def test_one_vehicle_collision_and_one_red_light(route0, town1, ticks_along):
+def _only_route_light(route0, town1, state):
+    """Per tick, the town's light states: every light green but the route's first, which shows `state`."""
     light = _light_on_route(route0, town1)
 
     def lights(i):
         s = ["green"] * len(town1.lights)
-        s[light.id] = "red"
+        s[light.id] = state
         return s
+
+    return lights
+
+
+def test_one_vehicle_collision_and_one_red_light(route0, town1, ticks_along):
+    lights = _only_route_light(route0, town1, "red")
 
     c = run(route0, town1, ticks_along(route0, town=town1, lights=lights), collide=lambda t: [(42, "vehicle")] if t.frame == 100 else [])
     R, P, DS = score(c)
@@ -62,12 +69,7 @@ def test_one_vehicle_collision_and_one_red_light(route0, town1, ticks_along):
 
 
 def test_yellow_light_is_not_an_infraction(route0, town1, ticks_along):
-    light = _light_on_route(route0, town1)
-
-    def lights(i):
-        s = ["green"] * len(town1.lights)
-        s[light.id] = "yellow"
-        return s
+    lights = _only_route_light(route0, town1, "yellow")
 
     c = run(route0, town1, ticks_along(route0, town=town1, lights=lights))
     assert c.infractions()["red_light"] == []
