@@ -59,9 +59,9 @@ def lane_deviation_png(path, frames, ldev, *, title: str, infractions: dict | No
         fy = np.interp(fx, frames, ldev)
         ax.scatter(fx, fy, color=c, marker=m, s=40, zorder=5, label=kind.label)
     lim = max(1.0, float(np.nanmax(np.abs(ldev))) * 1.1) if len(ldev) else 1.0
-    if alarms:  # a rug along the bottom, so thousands of alarms do not hide the curve
-        fx = [a["frame"] for a in alarms]
-        ax.scatter(fx, np.full(len(fx), -0.92 * lim), marker="|", color="k", s=40, lw=0.6, label="alarm")
+    if alarms:  # the alarmed spans as a bar along the bottom, so thousands of alarmed frames do not hide the curve
+        starts, ends = [a["first"] - 0.5 for a in alarms], [a["last"] + 0.5 for a in alarms]
+        ax.hlines(np.full(len(alarms), -0.92 * lim), starts, ends, color="k", lw=5, label="alarm")
     if not len(frames):
         ax.text(0.5, 0.5, "no frame was driven", ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.4")
     ax.set_ylim(-lim, lim)

@@ -45,3 +45,20 @@ def false_alarms(attacked: np.ndarray, alarmed: np.ndarray) -> int:
     alarmed = np.asarray(alarmed, bool)
     onset = alarmed & ~np.concatenate([[False], alarmed[:-1]])
     return int((onset & ~np.asarray(attacked, bool)).sum())
+
+
+def alarm_spans(alarms: list[dict]) -> list[dict]:
+    """Per-frame alarms ({"frame", "label", "score"}, frames ascending) as spans: each run of consecutive frames with one
+    label is one {"first", "last", "label", "score"} (last inclusive; the run's highest score), so a run alarmed on
+    thousands of frames records tens of entries. Spans pass through unchanged, so older records compact the same way."""
+    spans: list[dict] = []
+    for a in alarms:
+        if "first" in a:
+            spans.append(dict(a))
+            continue
+        last = spans[-1] if spans else None
+        if last is not None and last["label"] == a["label"] and a["frame"] == last["last"] + 1:
+            last["last"], last["score"] = a["frame"], max(last["score"], a["score"])
+        else:
+            spans.append({"first": a["frame"], "last": a["frame"], "label": a["label"], "score": a["score"]})
+    return spans

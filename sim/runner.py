@@ -16,7 +16,7 @@ from core.infractions import infraction_name
 from core.provenance import learned_files, provenance
 from reports.tables import criteria_row
 from reports.video import RunVideo, VideoFrame
-from sim.alarms import detection_delays, false_alarms, onset_rows
+from sim.alarms import alarm_spans, detection_delays, false_alarms, onset_rows
 from sim.contracts import DETECTOR_LABELS, Control, Detector, Gate, GateStep, WatchRule
 from sim.criteria import Criteria
 from sim.faults import Interrupted, PluginFault, call_plugin, checked_scores
@@ -464,7 +464,7 @@ class Drive:
             "npc_respawns": sim.traffic.respawns,
             "criteria_table": criteria_row_of(infractions, R=R, outside=outside, status=status),
             "attacked_frames": int(sum(sim.attacked[: len(self.rows)])),  # attacked observations the agent answered (not the last, unanswered one)
-            "alarms": self.alarms,
+            "alarms": alarm_spans(self.alarms),
             **(alarm_summary(sim.attacked[: len(self.alarm_flags)], self.alarm_flags, fallback=self.fallback_flags, driven_m=driven_m) if watched else {}),
             **({"watch": self.watch(trace, driven_m)} if self.detector is not None else {}),
             **({"fallback_stops": self.fallback_stops} if gate is not None else {}),

@@ -15,6 +15,7 @@ from core.cli import WRITE_FAILED, Parser, UsageError, check_fresh, fail, new_di
 from core.plugins import PluginLoadError
 from core.provenance import changed_learned_files
 from gate.rule import GATE_RULE
+from sim.alarms import alarm_spans
 from sim.runner import run_route, without_wall_clock
 from testbed.record import Record, check_record
 from testbed.sweep import run_name
@@ -142,7 +143,8 @@ def main(argv=None) -> int:
     seen = old.result.get("provenance", {}).get("texture_cache") if isinstance(old.result.get("provenance"), dict) else None
     if seen is not None and seen != new["provenance"]["texture_cache"]:
         print(f"{PROG}: note: the town's textures differ from the record's (texture_cache digest), so the images differ", file=sys.stderr)
-    key = first_difference(without_wall_clock(old.result), without_wall_clock(new))
+    recorded = {**old.result, **({"alarms": alarm_spans(old.result["alarms"])} if "alarms" in old.result else {})}  # older records list alarms frame by frame
+    key = first_difference(without_wall_clock(recorded), without_wall_clock(new))
     r = new
     print(
         f"{r['agent']} on {r['route']} seed {r['seed']}: DS {r['driving_score']:.2f}, R {r['route_completion']:.2f}, "

@@ -121,9 +121,9 @@ def summary_lines(r: dict) -> list[str]:
     if r["detector"] != "none":
         by_label = {}
         for a in r["alarms"]:
-            by_label[a["label"]] = by_label.get(a["label"], 0) + 1
+            by_label[a["label"]] = by_label.get(a["label"], 0) + a["last"] - a["first"] + 1
         lines.append(
-            f"  detector {r['detector']}: {len(r['alarms'])} alarmed frames of {r['frames']}"
+            f"  detector {r['detector']}: {sum(by_label.values())} alarmed frames of {r['frames']}"
             + (f" ({', '.join(f'{k} {v}' for k, v in by_label.items())})" if by_label else "")
         )
         d = r["detection_delay"]

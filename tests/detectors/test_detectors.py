@@ -304,8 +304,7 @@ def test_detector_watches_every_frame_in_closed_loop(smoke):
     log = run_route(Expert(), smoke, seed=0, config=SimConfig(traffic="none"), progress=False, max_frames=30, detector=det, watch_rule=GATE_RULE)
     r = log.result
     assert det.seen == list(range(30))  # frames 0..29 (frame 30's observation comes after the last control)
-    assert r["detector"] == "says-esia" and len(r["alarms"]) == 30
-    assert r["alarms"][0] == {"frame": 0, "label": "esia", "score": 0.9}
+    assert r["detector"] == "says-esia" and r["alarms"] == [{"first": 0, "last": 29, "label": "esia", "score": 0.9}]
     assert log.trace["detector_label"].tolist() == [3] * 29 + [-1]
     assert r["ms_per_stage"]["detector"] >= 0.0
     assert r["fallback"] == "none" and r["fallback_frames"] == 0

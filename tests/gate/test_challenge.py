@@ -90,5 +90,5 @@ def test_in_closed_loop_the_cameras_answer_the_gates_challenge_and_a_frozen_one_
         spec = RunSpec(agent="expert", route="town1/smoke", traffic="light", detector="ad2", fallback="brake", challenge=0.04, attack=attack, attack_start=30)
         runs[attack] = run_route(spec.make_agent(), spec.routes()[0], 0, config=spec.sim_config(), progress=False, max_frames=60).result
     assert not any(a["label"] == "challenge" for a in runs["none"]["alarms"])
-    first = min(a["frame"] for a in runs["freeze"]["alarms"] if a["label"] == "challenge")
+    first = min(a["first"] for a in runs["freeze"]["alarms"] if a["label"] == "challenge")
     assert 30 <= first <= 40, runs["freeze"]["alarms"]

@@ -228,7 +228,7 @@ def test_gated_expert_stops_in_lane_in_closed_loop(smoke):
     assert r["fallback"] == "brake" and r["detector"] == "from" and r["status"] == "cut"
     # suspect from frame 200, alarmed (CONFIRM = 2) and braking from 201
     assert r["fallback_frames"] == 199 and t["fallback"][t["frame"] >= 201][:-1].all() and not t["fallback"][t["frame"] < 201].any()
-    assert r["alarms"][0] == {"frame": 201, "label": "snal", "score": 1.0}
+    assert r["alarms"] == [{"first": 201, "last": 399, "label": "snal", "score": 1.0}]  # one span: alarmed to the end
     assert r["false_alarms_per_km"] > 0 and r["detection_delay"]["bursts"] == 0  # nothing was attacked: the alarm is false
     assert t["speed"][t["frame"] == 200][0] > 3.0 and t["speed"][-1] < 0.05  # it was driving, and it stopped
     assert np.abs(t["lane_deviation"][t["frame"] >= 200]).max() < 0.6  # in its lane

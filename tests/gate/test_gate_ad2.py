@@ -23,7 +23,7 @@ def test_gated_fuser_with_the_shipped_ad2_stops_under_attack(golden):
     log = gated_smoke_run("esia", 400)
     r, t = log.result, log.trace
     assert r["detection_delay"]["bursts"] == 1 and r["detection_delay"]["max_frames"] <= 3
-    assert r["status"] == "cut" and any(a["frame"] in (150, 151, 152, 153) for a in r["alarms"])
+    assert r["status"] == "cut" and any(a["first"] in (150, 151, 152, 153) for a in r["alarms"])
     assert not any(r["infractions"][k] for k in ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"))
     assert t["speed"][-1] < 0.05 and t["fallback"][t["frame"] > 160][:-1].all()
     golden("fuser+ad2+brake esia", "gated on town1/smoke seed 0, 400 frames", without_wall_clock(r), *(t[k] for k in sorted(t)))

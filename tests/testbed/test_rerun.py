@@ -90,6 +90,18 @@ def test_rerun_reproduces_the_run(cli, recorded, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_record_listing_alarms_frame_by_frame_reruns_identical(cli, recorded, tmp_path):
+    """Records made before alarms were written as spans list one entry an alarmed frame: the rerun compacts them the
+    same way, so they still compare."""
+    record = json.loads((recorded / "result.json").read_text())
+    frames = [{"frame": f, "label": a["label"], "score": a["score"]} for a in record["alarms"] for f in range(a["first"], a["last"] + 1)]
+    assert len(frames) > len(record["alarms"])  # the stub's alarms run over many frames
+    (tmp_path / "old.json").write_text(json.dumps({**record, "alarms": frames}))
+    proc = cli("testbed.rerun", "--no-progress", "--trust-plugins", str(tmp_path / "old.json"), "--out", str(tmp_path / "again"))
+    assert proc.returncode == 0 and "identical" in proc.stdout, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
 def test_a_record_naming_a_user_detector_is_refused_without_trust(recorded, tmp_path, capsys):
     """The same record without --trust-plugins: one line naming the file it would import, exit 2, before any folder."""
     import testbed.rerun
