@@ -70,23 +70,29 @@ NEAR_REACH, NEAR_HALF_WIDTH = 8, 8  # the near field: 0-8 m ahead within 8 m to 
 CROSSING_WEIGHT = 3.0  # something in the near field moves towards the centre line: a walker about to cross
 CROSSING_SPEED = 0.5  # m/s across the road that counts as crossing
 NEAR_POS_WEIGHT = 10.0  # occupied near-field cells count this much more than empty ones (5 elsewhere)
+WAIT_WEIGHT = 8.0  # standing and staying while something crosses ahead (a walker on the zebra or stepping onto it): the
+# waits that balance the oversampled departures, so a car learns when not to move off (about 2 % of the samples)
 
 
 def sample_weights(data: dict, blockers: bool = False) -> np.ndarray:
-    """Relative draw probability per sample: departures and turns are oversampled, and with `blockers` (the safety
-    network, whose density head must see them) objects in the way ahead.
+    """Relative draw probability per sample: departures and turns are oversampled, and so are the waits that balance
+    the departures (standing still and staying while something crosses ahead), where density labels exist; with
+    `blockers` (the safety network, whose density head must see them) every object in the way ahead.
 
     Turns are judged on the path (10 m ahead, whatever the speed), not on the 2-s waypoint: a car
     waiting at a stop line before a left turn has a short 2-s waypoint but a path that bends. An object in
     the way is an occupied density-label cell up to 12 m ahead within 3 m of the centre line."""
     speed, wps = data["meas"][:, 0], data["waypoints"]
-    departure = (speed < 0.5) & (np.linalg.norm(wps[:, -1], axis=1) > 1.0)
+    still, moves = speed < 0.5, np.linalg.norm(wps[:, -1], axis=1) > 1.0
     side = np.where(data["path_valid"], np.abs(data["path"][:, -1, 1]), 0.0)
     turn = np.where(side > SHARP_OFFSET, TURN_WEIGHT * SHARP_WEIGHT, np.where(side > TURN_OFFSET, TURN_WEIGHT, 1.0))
-    w = np.where(departure, DEPARTURE_WEIGHT, 1.0) * turn
+    w = np.where(still & moves, DEPARTURE_WEIGHT, 1.0) * turn
+    if "density" not in data:
+        return w
+    blocked, crosses = (corridor(data["density"][:, 0]) > 0.5).any(axis=(1, 2)), crossing(data["density"])
+    w = w * np.where(still & ~moves & (crosses | across(data["density"])), WAIT_WEIGHT, 1.0)
     if blockers:
-        w = w * np.where((corridor(data["density"][:, 0]) > 0.5).any(axis=(1, 2)), BLOCKER_WEIGHT, 1.0)
-        w = w * np.where(crossing(data["density"]), CROSSING_WEIGHT, 1.0)
+        w = w * np.where(blocked, BLOCKER_WEIGHT, 1.0) * np.where(crosses, CROSSING_WEIGHT, 1.0)
     return w
 
 
@@ -97,6 +103,12 @@ def crossing(density: np.ndarray) -> np.ndarray:
     side = np.arange(2 * NEAR_HALF_WIDTH) - mid  # > 0: left of the centre line
     towards = (near[:, 2].astype(np.float32) * -np.sign(side)) > CROSSING_SPEED
     return ((near[:, 0] > 0.5) & towards).any(axis=(1, 2))
+
+
+def across(density: np.ndarray) -> np.ndarray:
+    """Per sample of (n, 3, 20, 20) density labels: an occupied corridor cell moves sideways (a walker on the zebra ahead,
+    whichever way it walks), unlike a queue, which moves along the lane."""
+    return ((corridor(density[:, 0]) > 0.5) & (np.abs(corridor(density[:, 2]).astype(np.float32)) > CROSSING_SPEED)).any(axis=(1, 2))
 
 
 AUGMENT = "exposure x0.5-1.3 (log-uniform), colour balance 0.85-1.15 a channel, contrast 0.8-1.2 and brightness +-0.06 a view, pixel noise 0-4 grey levels"
@@ -288,13 +300,14 @@ def weights_card(s: TrainSettings, data: dict, split: tuple, state: dict, entry:
             **{k: v for k, v in asdict(s).items() if k not in ("name", "command")},
             "max_epochs": s.epochs,
             "departure_weight": DEPARTURE_WEIGHT,
+            "wait_weight": WAIT_WEIGHT,
             "turn_weight": TURN_WEIGHT,
             "turn_offset_m": TURN_OFFSET,
             "sharp_weight": SHARP_WEIGHT,
             "sharp_offset_m": SHARP_OFFSET,
             "blocker_weight": BLOCKER_WEIGHT if s.extra_heads else 1.0,
             "corridor_m": [BLOCKER_REACH, 2 * BLOCKER_HALF_WIDTH],
-            "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH] if s.extra_heads else None,
+            "near_field_m": [NEAR_REACH, 2 * NEAR_HALF_WIDTH],
             "crossing_weight": CROSSING_WEIGHT if s.extra_heads else 1.0,
             "near_pos_weight": NEAR_POS_WEIGHT if s.extra_heads else None,
             "augment": None if s.density_only else AUGMENT,

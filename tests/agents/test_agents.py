@@ -164,7 +164,7 @@ def test_lidar_bev_counts_obstacles_only():
 
 
 def test_sample_weights_oversample_departures_and_turns():
-    from agents.training import BLOCKER_WEIGHT, CROSSING_WEIGHT, DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, sample_weights
+    from agents.training import BLOCKER_WEIGHT, CROSSING_WEIGHT, DEPARTURE_WEIGHT, SHARP_WEIGHT, TURN_WEIGHT, WAIT_WEIGHT, crossing, sample_weights
 
     wps = np.zeros((5, 4, 2), np.float32)
     wps[:, :, 0] = [2.0, 4.0, 6.0, 8.0]
@@ -187,7 +187,7 @@ def test_sample_weights_oversample_departures_and_turns():
     with_density = {"meas": meas, "waypoints": wps, "path": path, "path_valid": valid, "density": density}
     w2 = sample_weights(with_density, blockers=True)
     assert w2[1] == BLOCKER_WEIGHT * w[1] and w2[2] == w[2] and w2[0] == w[0]
-    assert np.array_equal(sample_weights(with_density), w)  # the fuser's recipe is unchanged
+    assert np.array_equal(sample_weights(with_density), w)  # nobody waits: the fuser's weights are the same
     # a walker 4.5 m to the left and 5 m ahead, walking right at 1.3 m/s (towards the centre line): a crossing;
     # the same walker walking away, or one 8 m ahead of the near field's 0-8 m, is not
     density[3, :, 5, 14] = (1.0, 0.0, -1.3)
@@ -195,6 +195,18 @@ def test_sample_weights_oversample_departures_and_turns():
     density[0, :, 9, 14] = (1.0, 0.0, -1.3)
     w3 = sample_weights(with_density, blockers=True)
     assert w3[3] == CROSSING_WEIGHT * w[3] and w3[4] == w[4] and w3[0] == w[0]
+    # standing and staying (the 2-s waypoint under 1 m) with the crossing walker ahead: a wait, for both agents;
+    # the same wait with nothing ahead, or while driving, is not
+    wps[[3, 1]] = 0.5
+    waits = sample_weights(with_density)
+    assert waits[3] == WAIT_WEIGHT * TURN_WEIGHT and waits[1] == 1.0  # the second drives at 5 m/s
+    assert sample_weights(with_density, blockers=True)[3] == WAIT_WEIGHT * TURN_WEIGHT * CROSSING_WEIGHT
+    density[3] = 0.0
+    density[3, :, 4, 9] = (1.0, 0.0, 0.0)  # a car standing in the lane ahead: a queue, not a wait for a walker
+    assert sample_weights(with_density)[3] == TURN_WEIGHT
+    density[3, :, 4, 9] = (1.0, 0.0, -1.0)  # a walker on the zebra 4 m ahead walking away to the right: still in the way
+    assert not crossing(density)[3]
+    assert sample_weights(with_density)[3] == WAIT_WEIGHT * TURN_WEIGHT
 
 
 def test_still_clock_remembers_a_stop_until_the_car_has_driven_on():
