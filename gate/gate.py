@@ -53,6 +53,7 @@ class GatedAgent:
         release: int = RELEASE,
         hold_frames: int = HOLD_FRAMES,
         challenge: ExposureChallenge | None = None,
+        lidar_check=None,
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; valid: {', '.join(FALLBACKS)}")
@@ -65,6 +66,7 @@ class GatedAgent:
         self.privileged = bool(getattr(agent, "privileged", False))
         self.brake, self.driver = Brake(), LidarDriver()
         self.check = None if challenge is None else ChallengeCheck(challenge)  # the camera challenge, when the run has one
+        self.lidar_check = lidar_check  # the cameras against the lidar (detectors.lidar_check.LidarCheck: margin(cameras, lidar)), or None
         self.zones: list[tuple[float, float]] = []
         self.has_route = False  # reset() hands the route plan; without one (unit tests) the fallback is the stop in lane
         self.reset_state()
@@ -72,12 +74,17 @@ class GatedAgent:
     @property
     def learned_files(self) -> dict[str, str]:
         """The agent's and the detector's learned files (result.json records them)."""
-        return {**getattr(self.agent, "learned_files", {}), **getattr(self.detector, "learned_files", {})}
+        own = {} if self.lidar_check is None else self.lidar_check.learned_files
+        return {**getattr(self.agent, "learned_files", {}), **getattr(self.detector, "learned_files", {}), **own}
 
     def settings(self) -> dict:
         """The gate's rule, as result.json records it."""
         out = {**self.rule.record(), "release": self.release, "hold_frames": self.hold_frames}
-        return out if self.check is None else {**out, "challenge": self.check.challenge.delta}
+        if self.check is not None:
+            out["challenge"] = self.check.challenge.delta
+        if self.lidar_check is not None:
+            out["lidar_check"] = {"confidence": self.lidar_check.confidence, "wedges": self.lidar_check.wedges}
+        return out
 
     def last_step(self) -> GateStep:
         """What the gate made of the frame it just answered (sim.contracts.Gate)."""
@@ -90,7 +97,7 @@ class GatedAgent:
             in_fallback=self.in_fallback,
             fallback=fallback,
             stopping=self.braking,
-            challenge_failed=self.challenge_failed,
+            failed_check=self.failed_check,
         )
 
     def report(self) -> GateReport:
@@ -105,7 +112,9 @@ class GatedAgent:
         )
 
     def reset_state(self) -> None:
-        self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = self.challenge_failed = False
+        self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = False
+        self.failed_check: str | None = None  # the gate's own check this frame failed, if any
+        self.since_fault = self.rule.window  # frames since one of the gate's own checks last failed
         if self.check is not None:
             self.check.reset()
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
@@ -129,8 +138,11 @@ class GatedAgent:
         """Score the frame and update the verdicts: suspect, alarmed, and whether the brake drives."""
         t0 = time.perf_counter()
         self.scores = checked_scores(call_plugin("detector", self.detector.observe, obs))  # a fault is the detector's, not the agent's
+        if self.failed_check is None and self.lidar_check is not None and self.lidar_check.margin(obs.cameras, obs.lidar) >= 1.0:
+            self.failed_check = "lidar"
         self.detector_seconds += time.perf_counter() - t0
-        attack_p = 1.0 if self.challenge_failed else 1.0 - float(self.scores[0])  # the attack probability, 1 - P(benign)
+        self.since_fault = 0 if self.failed_check else self.since_fault + 1
+        attack_p = 1.0 if self.failed_check else 1.0 - float(self.scores[0])  # the attack probability, 1 - P(benign)
         self.suspect, self.alarmed = self.stream.push(attack_p)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0
         self.quiet = 0 if self.alarmed else self.quiet + 1
@@ -139,28 +151,34 @@ class GatedAgent:
         s = self.driver.locate(obs)[2] if self.has_route else None
         if self.braking and self.quiet >= self.release:
             self.braking = self.driving_on = False
-        start = self.alarmed if self.mode in ("brake", "lidar") else self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
+        not_live = self.alarmed and self.since_fault < self.rule.window  # the alarm's window holds a frame a check of the cameras' own failed
+        held_too_long = self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
+        start = self.alarmed if self.mode in ("brake", "lidar") else not_live or held_too_long
         if start and not self.braking:
             self.braking = True
-            self.take_over(obs, s)
+            self.take_over(obs, s, not_live)
 
-    def take_over(self, obs: Observation, s: float | None) -> None:
-        """Hand control to the fallback: the camera-free driver (`lidar`, or a stop that must not fall in a junction or
-        on a zebra: it drives on to the end of that zone), else the stop in lane along the agent's latest plan."""
+    def take_over(self, obs: Observation, s: float | None, not_live: bool = False) -> None:
+        """Hand control to the fallback: the camera-free driver (`lidar`; a camera that is not live or not the world,
+        whatever the mode, since the cameras no longer say where the car is; or a stop that must not fall in a junction
+        or on a zebra: it drives on to the end of that zone), else the stop in lane along the agent's latest plan."""
         rest = None if s is None else s + obs.speed**2 / (2 * COMFORT_DECEL)  # where a stop in lane would come to rest
         zone = next((hi for lo, hi in self.zones if rest is not None and lo <= rest and s <= hi), None)
-        self.driving_on = self.has_route and (self.mode == "lidar" or zone is not None)
+        drive_on = self.mode == "lidar" or not_live
+        self.driving_on = self.has_route and (drive_on or zone is not None)
         if self.driving_on:
-            self.driver.stop_at = None if self.mode == "lidar" else zone
+            self.driver.stop_at = None if drive_on else zone
         else:
             self.brake.take_over(getattr(self.agent, "plan", None), obs.compass)
 
     def answer_challenge(self, obs: Observation) -> Observation:
-        """With a camera challenge: check the frame honours it (`challenge_failed`) and divide its gain out, so the
-        detector and the agent see the frame as the camera would unchallenged; without one, the frame as it is."""
+        """With a camera challenge: check the frame honours it (else `failed_check` is "challenge") and divide its gain
+        out, so the detector and the agent see the frame as the camera would unchallenged; without one, the frame as it is."""
+        self.failed_check = None
         if self.check is None:
             return obs
-        self.challenge_failed = self.check.observe(obs.frame, obs.cameras)
+        if self.check.observe(obs.frame, obs.cameras):
+            self.failed_check = "challenge"
         return replace(obs, cameras=undo_gain(obs.cameras, self.check.challenge.gain(obs.frame)))
 
     def act(self, obs: Observation, *world) -> Control:

@@ -18,7 +18,8 @@ from reports.tables import criteria_row, csv_text, markdown_table  # noqa: E402
 AGENT_NAMES = {"fuser": "Fuser (TransFuser-style)", "safety": "Safety (InterFuser-style)"}
 
 
-WORLD_DEFAULTS = {"lighting": "noon", "exposure": 1.0, "camera_noise": 0.0, "challenge": 0.0}  # the world and camera options a grid may change
+# the world and camera options a grid may change
+WORLD_DEFAULTS = {"lighting": "noon", "exposure": 1.0, "camera_noise": 0.0, "challenge": 0.0, "lidar_check": False}
 
 
 def world(r: dict) -> tuple:

@@ -109,7 +109,7 @@ class GateStep:
     in_fallback: bool  # the agent was kept from the live frame
     fallback: str | None  # what answered instead, as the video names it ("brake", "lidar", "hold (frame dropped)"), or None
     stopping: bool  # a fallback has taken control to bring the car to rest (where it stands is recorded)
-    challenge_failed: bool = False  # the cameras failed the gate's exposure challenge on this frame (sim.challenge)
+    failed_check: str | None = None  # the gate's own check the frame failed ("challenge": the exposure challenge, "lidar": the lidar disagrees), or None
 
 
 @dataclass(frozen=True)

@@ -125,6 +125,14 @@ class RunSpec:
         grid=True,
         later=True,
     )
+    lidar_check: bool = option(
+        False,
+        "with a --fallback: check what each camera shows against the lidar (detectors.lidar_check); a frame it contradicts, "
+        "like one failing --challenge, hands the car to the camera-free driver",
+        env=False,
+        grid=True,
+        later=True,
+    )
     agent_timeout: float = option(0.0, "seconds one act() may take; past it the route ends as agent_timeout (0: no limit)", env=False)
 
     @classmethod
@@ -224,6 +232,8 @@ class RunSpec:
             raise UsageError(
                 f"--challenge below {MIN_DELTA:g} moves most pixels by less than a grey level, so a live camera could not answer it; got {self.challenge}"
             )
+        if self.lidar_check and self.fallback == "none":
+            raise UsageError("--lidar-check is the gate's: it needs a --fallback (and a --detector)")
         if self.challenge > 0 and self.blank_cameras:
             raise UsageError("--challenge with --blank-cameras: a blank frame carries no exposure to check")
 
@@ -264,7 +274,12 @@ class RunSpec:
         from detectors import make_detector
         from gate.gate import GatedAgent
 
-        return GatedAgent(agent, make_detector(self.detector), self.fallback, challenge=self.exposure_challenge())
+        lidar_check = None
+        if self.lidar_check:
+            from detectors.lidar_check import LidarCheck
+
+            lidar_check = LidarCheck()
+        return GatedAgent(agent, make_detector(self.detector), self.fallback, challenge=self.exposure_challenge(), lidar_check=lidar_check)
 
     def make_detector(self):
         """Instantiate the spec's detector that only watches, or None: none given, or the gate runs it

@@ -136,6 +136,8 @@ def run_name(spec: RunSpec, agent_name: str | None = None) -> str:
         parts.append("blank")
     if spec.challenge:
         parts.append(f"challenge{spec.challenge:g}")
+    if spec.lidar_check:
+        parts.append("lidarcheck")
     return "_".join(parts) + f"_s{spec.seed}"
 
 

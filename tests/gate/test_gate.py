@@ -248,7 +248,39 @@ def test_the_gate_alarms_on_a_camera_that_fails_the_challenge_and_shows_the_agen
     for t, cams in enumerate(live[:40] + [live[39]] * 40):  # the feed frozen from frame 40
         gate.act(obs(t, cameras=cams))
         steps.append(gate.last_step())
-    assert not any(s.alarmed or s.challenge_failed for s in steps[:40])
-    assert any(s.challenge_failed for s in steps[40:]) and all(s.in_fallback for s in steps[50:])
+    assert not any(s.alarmed or s.failed_check for s in steps[:40])
+    assert any(s.failed_check == "challenge" for s in steps[40:]) and all(s.in_fallback for s in steps[50:])
     assert all(abs(seen - round(float(base[0, 0, 0, 0]))) <= 1 for seen in driver.seen[:40])  # the gain divided out
     assert gate.settings()["challenge"] == 0.04 and "challenge" not in GatedAgent(Driver(), Alarms([]), "brake").settings()
+
+
+class ContradictsFrom:
+    """Stub lidar check: the cameras contradict the lidar from frame `start` on (a feed that is not the world)."""
+
+    confidence, wedges, learned_files = 0.99, 2, {"lidar_check.safetensors": "0" * 64}
+
+    def __init__(self, start):
+        self.start, self.frame = start, -1
+
+    def margin(self, cameras, lidar):
+        self.frame += 1
+        return 2.0 if self.frame >= self.start else 0.0
+
+
+@pytest.mark.slow
+def test_a_frame_the_lidar_contradicts_hands_the_car_to_the_camera_free_driver_whatever_the_mode(smoke):
+    """The same drive as the stop in lane above, but the alarm comes from the lidar check: under `brake` the car is not
+    stopped, the camera-free driver drives it on, and the alarms name the check."""
+    from agents.expert import Expert
+    from sim.runner import run_route
+    from sim.sensors import CameraConfig
+    from sim.simulation import SimConfig
+
+    small = SimConfig(traffic="none", camera=CameraConfig(width=64, height=48))
+    gate = GatedAgent(Expert(), AlarmFrom(10**9), "brake", lidar_check=ContradictsFrom(200))
+    log = run_route(gate, smoke, seed=0, config=small, progress=False, max_frames=400)
+    r, t = log.result, log.trace
+    assert r["alarms"] == [{"first": 201, "last": 399, "label": "lidar", "score": 1.0}]
+    assert t["fallback"][t["frame"] >= 201][:-1].all() and not t["fallback"][t["frame"] < 201].any()
+    assert t["speed"][-1] > 3.0 and not any(r["infractions"].values())  # driven on, not stopped
+    assert r["gate"]["lidar_check"] == {"confidence": 0.99, "wedges": 2} and "lidar_check.safetensors" in r["learned_files"]

@@ -58,7 +58,8 @@ def test_a_record_from_before_the_camera_options_runs_with_their_defaults():
     for key in RunSpec.options("later"):
         record["spec"].pop(key, None)
     spec = check_record(record).spec
-    assert (spec.lighting, spec.exposure, spec.camera_noise, spec.challenge) == (RunSpec.lighting, RunSpec.exposure, RunSpec.camera_noise, 0.0)
+    camera = (spec.lighting, spec.exposure, spec.camera_noise, spec.challenge, spec.lidar_check)
+    assert camera == (RunSpec.lighting, RunSpec.exposure, RunSpec.camera_noise, 0.0, False)
 
 
 @pytest.mark.parametrize("kind", ["agent", "attack", "detector"])

@@ -83,7 +83,7 @@ def test_a_new_option_is_a_grid_key_and_a_sweep_flag(foggy, monkeypatch, tmp_pat
     todo = runs.value.args[0][0][0]
     assert [spec.fog for spec, _ in todo] == [0.25, 1.0]  # the flag for every run, the grid's value over it (an int read as a float)
     grid.write_text(json.dumps([{"attack": "none", "haze": 0.5}]))
-    with pytest.raises(UsageError, match="unknown key 'haze'; valid: attack, .*, camera_noise, challenge, fog$"):
+    with pytest.raises(UsageError, match="unknown key 'haze'; valid: attack, .*, camera_noise, challenge, lidar_check, fog$"):
         sweep.load_grid(str(grid))
 
 
@@ -99,13 +99,14 @@ def test_the_declared_marks_give_the_options_each_place_took_before():
         "exposure": float,
         "camera_noise": float,
         "challenge": float,  # the gate's camera challenge, on or off per cell
+        "lidar_check": bool,  # the gate's camera-against-lidar check, likewise
     }
     assert set(RunSpec.options("env")) == {
         *("route", "traffic", "width", "height", "attack", "interval", "attack_start", "epsilon", "severity"),
         *("lighting", "exposure", "camera_noise", "seed"),
     }
     assert list(RunSpec.options("sweep")) == ["traffic", "width", "height", "blank_cameras"]
-    assert list(RunSpec.options("later")) == ["lighting", "exposure", "camera_noise", "challenge"]
+    assert list(RunSpec.options("later")) == ["lighting", "exposure", "camera_noise", "challenge", "lidar_check"]
 
 
 def test_the_env_refuses_a_run_option_it_does_not_take():
