@@ -50,7 +50,7 @@ class FitSettings:
     lr: float = 1e-3
     seed: int = 0
     threads: int = 1
-    benign_rate: float = 0.002  # benign frames flagged, at most
+    benign_rate: float = 0.0005  # benign frames flagged, at most (at 20 Hz and 6 m/s, under two a km)
     command: str = ""
 
 
