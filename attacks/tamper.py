@@ -17,7 +17,10 @@ from collections import deque
 
 import numpy as np
 
+from sim.sensors import CameraConfig
+
 CAMERAS = 3
+RIG = CameraConfig()  # the default rig: a phantom is drawn as its cameras would see a real car
 
 
 def _check_lag(frames: int, what: str) -> int:
@@ -202,7 +205,7 @@ class Phantom:
     name = "phantom"
     WIDTH, HEIGHT = 1.9, 1.5  # m, a small car's rear
 
-    def __init__(self, camera: int = 1, distance: float = 10.0, fov_deg: float = 100.0, mount_height: float = 2.3) -> None:
+    def __init__(self, camera: int = 1, distance: float = 10.0, fov_deg: float = RIG.fov_deg, mount_height: float = RIG.mount_height) -> None:
         self.camera = _check_camera(camera)
         if not 3.0 <= distance <= 60.0:
             raise ValueError(f"phantom distance must be in 3..60 m, got {distance!r}")

@@ -66,7 +66,10 @@ RESULT = {  # every result.json: the keys every reader needs, and the kind of ea
         "route_deviation": BOOLEAN,
         "vehicle_blocked": BOOLEAN,
         "route_timeout": BOOLEAN,
-        "spec": {"type": ["object", "null"], "properties": {"lighting": STRING, "exposure": NUMBER, "camera_noise": NUMBER}},
+        "spec": {
+            "type": ["object", "null"],
+            "properties": {"lighting": STRING, "exposure": NUMBER, "camera_noise": NUMBER, "challenge": NUMBER, "lidar_check": BOOLEAN},
+        },
         "fallback": NAME,  # it becomes part of a table's file name
         "alarms": {  # spans of alarmed frames (sim.alarms.alarm_spans); records made before spans list one entry a frame
             "type": "array",
