@@ -3,7 +3,7 @@ demonstrations, choose where it flags on their validation episodes, and measure 
 
 The network learns, per camera wedge, whether the lidar's nearest return lies within each of REACH_M, from clean
 demonstration shards (`python -m agents.collect`: training towns, benign light, dusk held out) with the agents'
-photometric jitter; an eighth of the episodes validate. Then, on the validation episodes' clean frames, the number
+photometric jitter; a quarter of the episodes validate (VALIDATION_SHARE). Then, on the validation episodes' clean frames, the number
 of contradicting wedges that flags a frame is the smallest for which a confidence of at most MAX_CONFIDENCE keeps the
 benign flag rate at `--benign-rate` (the confidence is that count's benign quantile), so the check flags
 small tampering where it can and benign frames as rarely as asked. The tampering families are applied to the same
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.training import augment, split_episodes
+from agents.training import augment
 from attacks.tamper import TAMPERING
 from core.cli import Parser, UsageError, fail
 from core.io import atomic_write_json
@@ -34,6 +34,7 @@ PROG = "python -m detectors.lidar_check_fit"
 MAX_CONFIDENCE = 0.995  # the most a wedge's call may need to be trusted before it counts
 CAMERAS = ("left camera", "centre camera", "right camera")
 TABLE_COLUMNS = ("frames", *CAMERAS, "whole rig")
+VALIDATION_SHARE = 0.25  # of the episodes: they choose the flagging point and measure it
 RECORD_HZ = 10  # the demonstrations' frame rate: a lag of the 20-Hz tampering families is halved on them
 
 
@@ -50,7 +51,7 @@ class FitSettings:
     lr: float = 1e-3
     seed: int = 0
     threads: int = 1
-    benign_rate: float = 0.0005  # benign frames flagged, at most (at 20 Hz and 6 m/s, under two a km)
+    benign_rate: float = 0.0002  # benign frames flagged, at most (at 20 Hz and 6 m/s, under one a km)
     command: str = ""
 
 
@@ -66,6 +67,15 @@ def load_views(folders: list[str]) -> dict[str, np.ndarray]:
             ranges.append(wedge_ranges(z["bev"]))
             episode.append(np.full(len(z["bev"]), k))
     return {"views": np.concatenate(views), "ranges": np.concatenate(ranges), "episode": np.concatenate(episode), "shards": np.array([p.name for p in shards])}
+
+
+def split_episodes(episode: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Training and validation frame indices, split by whole episodes: a VALIDATION_SHARE of them validate (drawn from
+    `seed`), so that the flagging point is chosen on enough benign frames to estimate a rate of a few in 10,000."""
+    episodes = np.unique(episode)
+    val = np.random.default_rng(seed).choice(episodes, size=max(1, int(round(len(episodes) * VALIDATION_SHARE))), replace=False)
+    is_val = np.isin(episode, val)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val), sorted(int(e) for e in val)
 
 
 def targets(ranges: np.ndarray) -> torch.Tensor:
@@ -133,7 +143,7 @@ def fit(s: FitSettings) -> dict:
     """Train, choose the flagging point and measure; writes the weights and card, returns the card."""
     seed_torch(s.seed, s.threads)
     data = load_views(s.data.split(","))
-    train_idx, val_idx, val_eps = split_episodes(data, s.seed)
+    train_idx, val_idx, val_eps = split_episodes(data["episode"], s.seed)
     net = LidarCheckNet()
     opt = torch.optim.AdamW(net.parameters(), lr=s.lr, weight_decay=1e-4)
     Path(s.work).mkdir(parents=True, exist_ok=True)
