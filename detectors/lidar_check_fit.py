@@ -35,6 +35,7 @@ MAX_CONFIDENCE = 0.995  # the most a wedge's call may need to be trusted before 
 CAMERAS = ("left camera", "centre camera", "right camera")
 TABLE_COLUMNS = ("frames", *CAMERAS, "whole rig")
 VALIDATION_SHARE = 0.25  # of the episodes: they choose the flagging point and measure it
+MEASURE_EVERY = 4  # the tamper table reads every 4th validation frame (the flagging point is chosen on all of them)
 RECORD_HZ = 10  # the demonstrations' frame rate: a lag of the 20-Hz tampering families is halved on them
 
 
@@ -207,8 +208,10 @@ def measure(net: NumpyLidarCheckNet, views, ranges, episode, confidence: float, 
     """The share of validation frames flagged: benign, then each tampering family on each camera (all three for the
     delayed feed)."""
 
+    every = slice(None, None, MEASURE_EVERY)  # tampered along every frame (lags are frames), read on every 4th
+
     def share(v: np.ndarray) -> str:
-        return f"{(flagged_wedges(calls(net, v), ranges, confidence) >= wedges).mean():.4f}"
+        return f"{(flagged_wedges(calls(net, v[every]), ranges[every], confidence) >= wedges).mean():.4f}"
 
     rows = [{"frames": "benign", "whole rig": share(views)}]
     for name, cls in TAMPERING.items():
