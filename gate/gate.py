@@ -98,6 +98,7 @@ class GatedAgent:
             fallback=fallback,
             stopping=self.braking,
             failed_check=self.failed_check,
+            alarm_check=self.fault if self.alarmed and self.since_fault < self.rule.window else None,
         )
 
     def report(self) -> GateReport:
@@ -115,6 +116,7 @@ class GatedAgent:
         self.suspect = self.alarmed = self.braking = self.in_fallback = self.driving_on = False
         self.failed_check: str | None = None  # the gate's own check this frame failed, if any
         self.since_fault = self.rule.window  # frames since one of the gate's own checks last failed
+        self.fault: str | None = None  # which check that was
         if self.check is not None:
             self.check.reset()
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
@@ -142,6 +144,7 @@ class GatedAgent:
             self.failed_check = "lidar"
         self.detector_seconds += time.perf_counter() - t0
         self.since_fault = 0 if self.failed_check else self.since_fault + 1
+        self.fault = self.failed_check or self.fault
         attack_p = 1.0 if self.failed_check else 1.0 - float(self.scores[0])  # the attack probability, 1 - P(benign)
         self.suspect, self.alarmed = self.stream.push(attack_p)
         self.suspect_run = self.suspect_run + 1 if self.suspect else 0

@@ -110,6 +110,7 @@ class GateStep:
     fallback: str | None  # what answered instead, as the video names it ("brake", "lidar", "hold (frame dropped)"), or None
     stopping: bool  # a fallback has taken control to bring the car to rest (where it stands is recorded)
     failed_check: str | None = None  # the gate's own check the frame failed ("challenge": the exposure challenge, "lidar": the lidar disagrees), or None
+    alarm_check: str | None = None  # the gate's own check the alarm stands on (one failed within the rule's window), or None
 
 
 @dataclass(frozen=True)

@@ -311,7 +311,7 @@ class Drive:
         self.agent_time += time.perf_counter() - t0
         if self.gate is not None:
             self.step = self.gate.last_step()
-            self.note(self.step.scores, obs.frame, self.step.alarmed, self.step.failed_check)
+            self.note(self.step.scores, obs.frame, self.step.alarmed, self.step.failed_check, self.step.alarm_check)
             self.fallback_flags.append(bool(self.step.in_fallback))
         if self.video is not None and self.video.wants(obs.frame):
             fallback = self.step.fallback if self.step is not None else None
@@ -321,9 +321,9 @@ class Drive:
             self.pending = []
         return control
 
-    def note(self, scores: np.ndarray, frame: int, alarmed: bool, failed_check: str | None = None) -> None:
-        """Record the detector's verdict on a frame (an alarm below the arg-max names the likeliest attack; one a check
-        of the gate's own raised, the camera challenge or the lidar check, names that check)."""
+    def note(self, scores: np.ndarray, frame: int, alarmed: bool, failed_check: str | None = None, alarm_check: str | None = None) -> None:
+        """Record the detector's verdict on a frame (an alarm below the arg-max names the likeliest attack; one that
+        stands on a check of the gate's own, the camera challenge or the lidar check, names that check)."""
         label = int(np.argmax(scores)) if alarmed else 0
         if alarmed and label == 0:
             label = 1 + int(np.argmax(scores[1:]))
@@ -332,7 +332,7 @@ class Drive:
         self.attack_p.append(1.0 if failed_check else 1.0 - float(scores[0]))  # what the gate's rule read
         if alarmed:
             score = 1.0 if failed_check else round(float(scores[label]), 4)  # a failed check is what the rule read: certain
-            self.alarms.append({"frame": frame, "label": failed_check or DETECTOR_LABELS[label], "score": score})
+            self.alarms.append({"frame": frame, "label": alarm_check or failed_check or DETECTOR_LABELS[label], "score": score})
 
     def tick(self, control: Control) -> None:
         """Step the world with the agent's control, score the tick, and record it."""

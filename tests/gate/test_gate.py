@@ -284,3 +284,16 @@ def test_a_frame_the_lidar_contradicts_hands_the_car_to_the_camera_free_driver_w
     assert t["fallback"][t["frame"] >= 201][:-1].all() and not t["fallback"][t["frame"] < 201].any()
     assert t["speed"][-1] > 3.0 and not any(r["infractions"].values())  # driven on, not stopped
     assert r["gate"]["lidar_check"] == {"confidence": 0.99, "wedges": 2} and "lidar_check.safetensors" in r["learned_files"]
+
+
+def test_an_alarm_that_stands_on_a_failed_check_names_it_on_the_frames_between_failures():
+    gate = GatedAgent(Driver(), Alarms([]), "brake", lidar_check=ContradictsFrom(10**9))
+    gate.reset(None, np.random.default_rng(0))
+    steps = []
+    for t in range(12):
+        gate.lidar_check.start = 0 if t in (4, 5, 8) else 10**9  # the lidar contradicts frames 4, 5 and 8 only
+        gate.act(obs(t))
+        steps.append(gate.last_step())
+    assert [s.failed_check for s in steps[3:10]] == [None, "lidar", "lidar", None, None, "lidar", None]
+    assert all(s.alarmed and s.alarm_check == "lidar" for s in steps[5:10])  # frames 6, 7 and 9 alarm on the window's failures
+    assert not steps[3].alarmed and steps[3].alarm_check is None
