@@ -68,3 +68,42 @@ def test_the_check_is_the_gates_and_refused_without_a_fallback():
 
     with pytest.raises(UsageError, match="--lidar-check is the gate's"):
         RunSpec(agent="expert", detector="ad2", lidar_check=True).check()
+
+
+def test_the_fit_flags_with_the_fewest_wedges_a_sure_call_allows_for_the_benign_rate_asked():
+    from detectors.lidar_check_fit import MAX_CONFIDENCE, choose
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0.0, 0.5, (1000, 3, len(REACH_M), WEDGES))  # unsure calls everywhere ...
+    ranges = np.full((1000, 3, WEDGES), np.inf, np.float32)  # ... of a rig the lidar shows empty
+    p[:50, 1, 1, 4] = 0.999  # one wedge sure of something near on 5 % of the frames: too often for a single wedge
+    confidence, wedges = choose(p, ranges, benign_rate=0.01)
+    assert wedges == 2 and 0.5 <= confidence <= MAX_CONFIDENCE
+    assert (flagged_wedges(p, ranges, confidence) >= wedges).mean() <= 0.01
+    confidence, wedges = choose(p, ranges, benign_rate=0.1)  # a tenth of the frames may flag: one wedge will do
+    assert wedges == 1
+
+
+def test_the_fit_tampers_each_episode_afresh_with_lags_in_its_own_frames():
+    from detectors.lidar_check_fit import tampered
+
+    views = np.arange(8, dtype=np.uint8)[:, None, None, None, None] * np.ones((8, 3, 2, 2, 3), np.uint8)
+    episode = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    out = tampered(views, episode, "delay500ms", None, seed=0)  # 10 frames at 20 Hz: 5 of these 10-Hz frames
+    assert out[:, 0, 0, 0, 0].tolist() == [0, 0, 0, 0, 4, 4, 4, 4]  # each episode shows its own first frame
+    frozen = tampered(views, episode, "freeze", 2, seed=0)
+    assert frozen[:, 2, 0, 0, 0].tolist() == [0, 0, 0, 0, 4, 4, 4, 4] and (frozen[:, :2] == views[:, :2]).all()
+
+
+def test_the_shipped_check_loads_with_its_flagging_point_and_a_missing_file_names_the_fit(tmp_path):
+    from core.plugins import PluginLoadError
+    from detectors.lidar_check import FIT_COMMAND, WEIGHTS, LidarCheck
+
+    check = LidarCheck()
+    card = __import__("json").loads(WEIGHTS.with_suffix(".json").read_text())
+    assert (check.confidence, check.wedges) == (card["confidence"], card["wedges"]) and 0.5 <= check.confidence < 1 and check.wedges >= 1
+    assert list(check.learned_files) == [str(WEIGHTS)]
+    margin = check.margin(np.full((3, 96, 160, 3), 128, np.uint8), np.zeros((0, 3), np.float32))
+    assert margin == 0.0  # nothing to contradict: the lidar sees nothing, a grey camera is sure of nothing near
+    with pytest.raises(PluginLoadError, match=FIT_COMMAND):
+        LidarCheck(tmp_path / "none.safetensors")
