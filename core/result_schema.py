@@ -33,7 +33,6 @@ def nullable(kind: str) -> dict:
 # A pattern matches the whole string: `(?!\n)$` keeps Python's `$` from matching before a final newline.
 NAME = {"type": "string", "pattern": r"^[A-Za-z0-9][A-Za-z0-9_.-]*(?!\n)$", "description": "a name of letters, digits, '_', '.' and '-'"}
 ROUTE = {"type": "string", "pattern": r"^[^/]+/.+(?!\n)$", "description": "a route (town/name)"}
-ALARM = {"label": STRING, "score": NUMBER}
 MACHINE = {"cpu": {"type": ["object", "null"], "properties": {"model": nullable("string")}}, "python": nullable("string")}
 
 RESULT = {  # every result.json: the keys every reader needs, and the kind of each key a reader takes wherever it is there
@@ -71,15 +70,7 @@ RESULT = {  # every result.json: the keys every reader needs, and the kind of ea
             "properties": {"lighting": STRING, "exposure": NUMBER, "camera_noise": NUMBER, "challenge": NUMBER, "lidar_check": BOOLEAN},
         },
         "fallback": NAME,  # it becomes part of a table's file name
-        "alarms": {  # spans of alarmed frames (sim.alarms.alarm_spans); records made before spans list one entry a frame
-            "type": "array",
-            "items": {
-                "oneOf": [
-                    {"type": "object", "required": ["first", "last", "label", "score"], "properties": {"first": INTEGER, "last": INTEGER, **ALARM}},
-                    {"type": "object", "required": ["frame", "label", "score"], "properties": {"frame": INTEGER, **ALARM}},
-                ]
-            },
-        },
+        "alarms": LIST,  # spans of alarmed frames (sim.alarms.alarm_spans; testbed.rerun checks each before it drives)
         "watch": {  # a run a detector watched without a gate: the gate's rule over its frames (reports.benign reads it)
             "type": "object",
             "required": ["rule", "onsets", "onsets_per_km"],

@@ -41,6 +41,20 @@ def read_record(path: Path, *, trust_plugins: bool = False) -> Record:
         raise UsageError(f"{str(path)!r}: {e}") from None
 
 
+def with_alarm_spans(result: dict, path: str) -> dict:
+    """The recorded result with its alarms as spans (records made before spans list them frame by frame), so it compares
+    with a new run's; UsageError when they are neither."""
+    if "alarms" not in result:
+        return result
+    try:
+        spans = alarm_spans(result["alarms"])
+        if not all(isinstance(s[k], int) and not isinstance(s[k], bool) for s in spans for k in ("first", "last")):
+            raise TypeError
+    except (KeyError, TypeError, ValueError):
+        raise UsageError(f"{path!r}: its alarms are neither spans (first, last, label, score) nor frames (frame, label, score)") from None
+    return {**result, "alarms": spans}
+
+
 def changed_files(recorded: dict) -> list[str]:
     """One line for each learned file of the record that is not, byte for byte, the file here."""
     return [
@@ -102,6 +116,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         old = read_record(Path(args.record), trust_plugins=args.trust_plugins)
+        recorded = with_alarm_spans(old.result, args.record)
         if args.out:
             check_fresh(Path(args.out))
         spec = old.spec
@@ -143,7 +158,6 @@ def main(argv=None) -> int:
     seen = old.result.get("provenance", {}).get("texture_cache") if isinstance(old.result.get("provenance"), dict) else None
     if seen is not None and seen != new["provenance"]["texture_cache"]:
         print(f"{PROG}: note: the town's textures differ from the record's (texture_cache digest), so the images differ", file=sys.stderr)
-    recorded = {**old.result, **({"alarms": alarm_spans(old.result["alarms"])} if "alarms" in old.result else {})}  # older records list alarms frame by frame
     key = first_difference(without_wall_clock(recorded), without_wall_clock(new))
     r = new
     print(

@@ -191,6 +191,12 @@ def test_rerun_refuses_an_out_folder_that_holds_a_run(tmp_path, capsys):
     assert status == 2 and len(err) == 1 and "already holds a run" in err[0] and (run / "result.json").read_text() == "{}"
 
 
+@pytest.mark.parametrize("alarms", [[{"foo": 1}], [{"first": "a", "last": 2, "label": "snal", "score": 1}], ["first"], [5]])
+def test_rerun_refuses_alarms_that_are_neither_spans_nor_frames_before_it_drives(tmp_path, capsys, alarms):
+    status, err = rerun(tmp_path, capsys, {**base(), "alarms": alarms})
+    assert status == 2 and len(err) == 1 and "neither spans" in err[0] and not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("where", ["result.json", "summary.json", "town1_smoke/result.json"])
 def test_route_refuses_an_out_folder_that_holds_a_run(tmp_path, capsys, where):
     run = tmp_path / "run"
