@@ -36,8 +36,8 @@ RIG = CameraConfig()  # the rig the geometry is for: its yaws, field of view and
 
 
 @lru_cache(maxsize=1)
-def wedge_cells() -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
-    """Per camera: the flat indices of the bird's-eye cells it sees, each cell's wedge and its range from the camera."""
+def wedge_cells() -> tuple[tuple[tuple[np.ndarray, np.ndarray], ...], ...]:
+    """Per camera and wedge: the flat indices of the bird's-eye cells it sees there and their ranges from the camera."""
     ix, iy = np.meshgrid(np.arange(BEV_SIZE), np.arange(BEV_SIZE), indexing="ij")
     x = BEV_X[0] + (ix.ravel() + 0.5) * BEV_RES - RIG.forward  # from the cameras' optical centre
     y = BEV_Y[0] + (iy.ravel() + 0.5) * BEV_RES
@@ -49,7 +49,8 @@ def wedge_cells() -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
         seen = np.abs(a) < half
         column = IMG_W / 2 - focal * np.tan(a[seen])  # image column: left of the view is column 0
         wedge = np.clip(column // (IMG_W // WEDGES), 0, WEDGES - 1).astype(np.int64)
-        out.append((np.flatnonzero(seen), wedge, np.hypot(x, y)[seen].astype(np.float32)))
+        cells, r = np.flatnonzero(seen), np.hypot(x, y)[seen].astype(np.float32)
+        out.append(tuple((cells[wedge == k], r[wedge == k]) for k in range(WEDGES)))
     return tuple(out)
 
 
@@ -57,10 +58,9 @@ def wedge_ranges(bev: np.ndarray) -> np.ndarray:
     """(B, 2, 64, 64) lidar histograms -> (B, 3, WEDGES): the range of each camera wedge's nearest return (inf: none)."""
     occupied = (bev.reshape(len(bev), 2, -1) > 0).any(1)
     out = np.full((len(bev), 3, WEDGES), np.inf, np.float32)
-    for c, (cells, wedge, r) in enumerate(wedge_cells()):
-        ranges = np.where(occupied[:, cells], r, np.inf)
-        for k in range(WEDGES):
-            out[:, c, k] = ranges[:, wedge == k].min(1)
+    for c, wedges in enumerate(wedge_cells()):
+        for k, (cells, r) in enumerate(wedges):
+            out[:, c, k] = np.where(occupied[:, cells], r, np.inf).min(1)
     return out
 
 

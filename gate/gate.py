@@ -98,7 +98,7 @@ class GatedAgent:
             fallback=fallback,
             stopping=self.braking,
             failed_check=self.failed_check,
-            alarm_check=self.fault if self.alarmed and self.since_fault < self.rule.window else None,
+            alarm_check=self.alarm_check,
         )
 
     def report(self) -> GateReport:
@@ -117,6 +117,7 @@ class GatedAgent:
         self.failed_check: str | None = None  # the gate's own check this frame failed, if any
         self.since_fault = self.rule.window  # frames since one of the gate's own checks last failed
         self.fault: str | None = None  # which check that was
+        self.alarm_check: str | None = None  # the check the frame's alarm stands on (one failed within the window), or None
         if self.check is not None:
             self.check.reset()
         self.suspect_run = self.quiet = 0  # suspect frames in a row (how old the last clean frame is); frames in a row without an alarm
@@ -154,7 +155,8 @@ class GatedAgent:
         s = self.driver.locate(obs)[2] if self.has_route else None
         if self.braking and self.quiet >= self.release:
             self.braking = self.driving_on = False
-        not_live = self.alarmed and self.since_fault < self.rule.window  # the alarm's window holds a frame a check of the cameras' own failed
+        self.alarm_check = self.fault if self.alarmed and self.since_fault < self.rule.window else None
+        not_live = self.alarm_check is not None  # the alarm's window holds a frame a check of the cameras' own failed
         held_too_long = self.suspect_run > self.hold_frames or (self.suspect and self.last_clean is None)
         start = self.alarmed if self.mode in ("brake", "lidar") else not_live or held_too_long
         if start and not self.braking:

@@ -332,7 +332,7 @@ class Drive:
         self.attack_p.append(1.0 if failed_check else 1.0 - float(scores[0]))  # what the gate's rule read
         if alarmed:
             score = 1.0 if failed_check else round(float(scores[label]), 4)  # a failed check is what the rule read: certain
-            self.alarms.append({"frame": frame, "label": alarm_check or failed_check or DETECTOR_LABELS[label], "score": score})
+            self.alarms.append({"frame": frame, "label": alarm_check or DETECTOR_LABELS[label], "score": score})
 
     def tick(self, control: Control) -> None:
         """Step the world with the agent's control, score the tick, and record it."""
